@@ -1,0 +1,38 @@
+"""harness: a plugin-based benchmarking harness for soft-robot controllers.
+
+The public API that plugins import. Nothing here imports torch.
+"""
+
+from harness.errors import PluginError, UserError
+from harness.hookspecs import (
+    ControllerRecord,
+    ModelRecord,
+    RobotRecord,
+    SuiteRecord,
+    TrajectoryRecord,
+    hookimpl,
+)
+from harness.interfaces import Controller, Model, Robot
+from harness.spec import MM_PER_M, NOMINAL, SCENARIO_FAMILIES, RobotSpec, Scenario
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "MM_PER_M",
+    "NOMINAL",
+    "SCENARIO_FAMILIES",
+    "Controller",
+    "ControllerRecord",
+    "Model",
+    "ModelRecord",
+    "PluginError",
+    "Robot",
+    "RobotRecord",
+    "RobotSpec",
+    "Scenario",
+    "SuiteRecord",
+    "TrajectoryRecord",
+    "UserError",
+    "__version__",
+    "hookimpl",
+]

@@ -1,0 +1,283 @@
+"""The ``harness`` command line: argument parsing, printing and exit codes, no logic.
+
+Exit codes: 0 every case ok; 1 some case failed (results still written); 2 bad input
+(one line on stderr, no traceback); 130 interrupted (what finished is on disk).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from harness import __version__
+from harness.errors import UserError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, like every other bad input
+        self.exit(2, f"harness: error: {message} (see '{self.prog} --help')\n")
+
+
+def _parse_sets(items: list[str] | None, flag: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise UserError(f"{flag} expects key=value, got {item!r}")
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw  # a bare word is a string
+        out[key.strip()] = value
+    return out
+
+
+def _add_run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--controller", required=True, help="controller name (see 'harness plugins')")
+    p.add_argument("--robot", required=True, help="robot name (see 'harness plugins')")
+    p.add_argument("--seed", type=int, action="append", dest="seeds", help="seed (repeatable; default: the suite's)")
+    p.add_argument("--scenario", action="append", dest="scenarios", help="scenario, e.g. payload-25g (repeatable)")
+    p.add_argument("--out", type=Path, help="run directory (default runs/<suite>/<controller>--<robot>/<time>)")
+    p.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting (repeatable)")
+    p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
+    p.add_argument("--no-train", action="store_true", help="fail instead of training when no artifact is cached")
+    p.add_argument("--train", action="store_true", help="allow training on a hardware robot")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (also used to render ``--help``)."""
+    p = _Parser(prog="harness", description="Benchmark soft-robot controllers on simulated and real arms.")
+    p.add_argument("--version", action="version", version=f"harness {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    run = sub.add_parser("run", help="run a suite or a single trajectory")
+    run_sub = run.add_subparsers(dest="what", metavar="WHAT", parser_class=_Parser)
+    rs = run_sub.add_parser("suite", help="run a benchmark suite (default: standard)")
+    rs.add_argument("suite", nargs="?", default="standard", help="suite name or path to a .toml file")
+    _add_run_args(rs)
+    rt = run_sub.add_parser("trajectory", help="run one trajectory (an id such as circle-v1, or a CSV file)")
+    rt.add_argument("trajectory", help="trajectory id or path to an N x 3 CSV file in metres")
+    rt.add_argument("--param", action="append", dest="params", metavar="KEY=VALUE", help="trajectory parameter")
+    rt.add_argument("--lead-in", type=float, default=3.0, help="unscored seconds to reach the start (default 3)")
+    _add_run_args(rt)
+
+    rr = sub.add_parser("rerun", help="run again what a run directory's config.toml describes")
+    rr.add_argument("config", type=Path, help="config.toml of an earlier run (or its run directory)")
+    rr.add_argument("--out", type=Path, help="new run directory")
+    rr.add_argument("--quiet", action="store_true", help="no progress lines")
+
+    pl = sub.add_parser("plugins", help="list installed plugins")
+    pl.add_argument("--json", action="store_true", help="machine-readable output")
+    sub.add_parser("suites", help="list available suites")
+
+    ca = sub.add_parser("cache", help="inspect or clear the artifact cache")
+    ca_sub = ca.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
+    cl = ca_sub.add_parser("list", help="list cached artifacts")
+    cl.add_argument("--json", action="store_true")
+    ca_sub.add_parser("clear", help="delete every cached artifact")
+
+    ro = sub.add_parser("robots", help="robot tools")
+    ro_sub = ro.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
+    rd = ro_sub.add_parser("describe", help="measure and print a robot's calibration")
+    rd.add_argument("name")
+    rd.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE")
+    rd.add_argument("--json", action="store_true")
+    return p
+
+
+def _cmd_plugins(args: argparse.Namespace) -> int:
+    from harness import plugins
+
+    rows = plugins.listing()
+    if args.json:
+        print(
+            json.dumps(
+                [{k: r[k] for k in ("name", "kind", "version", "distribution", "description")} for r in rows], indent=2
+            )
+        )
+        return 0
+    width = max((len(r["name"]) for r in rows), default=4)
+    kind = ""
+    for r in rows:
+        if r["kind"] != kind:
+            kind = r["kind"]
+            print(f"{kind.replace('trajectory', 'trajectorie')}s:")
+        print(f"  {r['name'].ljust(width)}  {r['version']:>4}  [{r['distribution']}]  {r['description']}")
+    return 0
+
+
+def _cmd_suites(args: argparse.Namespace) -> int:
+    from harness import suite
+
+    for name, path in sorted(suite.suite_files().items()):
+        s = suite.load_file(path)
+        cases = ", ".join(c.name for c in s.cases)
+        print(f"{name}: {s.description} [{cases}] ({path})")
+    return 0
+
+
+def _finish(run_dir: Path, results: list[Any]) -> int:
+    from harness.results import text_table
+
+    print(text_table(results))
+    print(f"\nrun directory: {run_dir}")
+    failed = [r for r in results if not r.ok]
+    for r in failed:
+        print(f"FAILED {r.trajectory} / {r.scenario} / seed {r.seed}: {r.error}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _request_from_args(args: argparse.Namespace, suite_obj: Any) -> Any:
+    from harness.runner import RunRequest
+
+    return RunRequest(
+        suite=suite_obj,
+        controller=args.controller,
+        robot=args.robot,
+        controller_config=_parse_sets(args.sets, "--set"),
+        robot_config=_parse_sets(args.robot_sets, "--robot-set"),
+        seeds=tuple(args.seeds) if args.seeds else None,
+        scenarios=tuple(args.scenarios) if args.scenarios else None,
+        train=not args.no_train,
+        train_on_hardware=args.train,
+    )
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from harness import runner, suite
+    from harness.spec import Scenario
+
+    for s in args.scenarios or []:
+        Scenario.parse(s)
+    if args.what == "suite":
+        suite_obj = suite.load(args.suite)
+    else:
+        params = _parse_sets(args.params, "--param")
+        traj = args.trajectory
+        if traj.endswith(".csv") or Path(traj).is_file():
+            params["path"] = str(Path(traj).resolve())
+            traj = "csv-v1"
+        data = {
+            "suite": {"name": "trajectory", "lead_in_s": args.lead_in},
+            "cases": [
+                {"name": Path(args.trajectory).stem if traj == "csv-v1" else traj, "trajectory": traj, "params": params}
+            ],
+        }
+        suite_obj = suite.from_dict(data, "command line", suite._known_trajectories())
+    request = _request_from_args(args, suite_obj)
+    run_dir, results = runner.run(request, args.out, progress=not args.quiet)
+    return _finish(run_dir, results)
+
+
+def _cmd_rerun(args: argparse.Namespace) -> int:
+    from harness import runner, suite
+    from harness.runner import RunRequest
+
+    path = args.config / "config.toml" if args.config.is_dir() else args.config
+    if not path.is_file():
+        raise UserError(f"{path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{path}: malformed TOML: {exc}") from None
+    run = data.pop("run", None)
+    if not isinstance(run, dict) or "controller" not in run or "robot" not in run:
+        raise UserError(f"{path} is not a harness run config (no [run] table with controller and robot)")
+    suite_obj = suite.from_dict(data, str(path), suite._known_trajectories())
+    request = RunRequest(
+        suite=suite_obj,
+        controller=run["controller"],
+        robot=run["robot"],
+        controller_config=run.get("controller_config", {}),
+        robot_config=run.get("robot_config", {}),
+        seeds=tuple(run.get("seeds", ())) or None,
+        scenarios=tuple(run.get("scenarios", ())) or None,
+        train=bool(run.get("train", True)),
+        train_on_hardware=bool(run.get("train_on_hardware", False)),
+    )
+    run_dir, results = runner.run(request, args.out, progress=not args.quiet)
+    return _finish(run_dir, results)
+
+
+def _cmd_cache(args: argparse.Namespace) -> int:
+    from harness.artifacts import Cache
+
+    cache = Cache()
+    if args.action == "clear":
+        n = cache.clear()
+        print(f"removed {n} cached artifact(s) from {cache.root}")
+        return 0
+    entries = cache.entries()
+    if getattr(args, "json", False):
+        print(json.dumps(entries, indent=2, default=str))
+        return 0
+    print(f"cache: {cache.root}")
+    if not entries:
+        print("  (empty)")
+    for e in entries:
+        robot = (e.get("robot_spec") or {}).get("name", "?")
+        print(
+            f"  {e.get('key', '?')}  {e.get('name', '?')} for {robot}, seed {e.get('seed', '?')}, "
+            f"{e['size_bytes'] / 1e6:.1f} MB"
+        )
+    return 0
+
+
+def _cmd_robots(args: argparse.Namespace) -> int:
+    from harness.runner import make_robot
+
+    robot, _ = make_robot(args.name, _parse_sets(args.robot_sets, "--robot-set"))
+    try:
+        describe = getattr(robot, "describe", None)
+        info: dict[str, Any] = {"spec": robot.spec.to_dict()}
+        if callable(describe):
+            info["calibration"] = describe()
+    finally:
+        robot.close()
+    if args.json:
+        print(json.dumps(info, indent=2, default=str))
+        return 0
+    for k, v in info["spec"].items():
+        if k != "extra":
+            print(f"{k}: {v}")
+    for k, v in info.get("calibration", {}).items():
+        print(f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``harness`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handlers = {
+        "run": _cmd_run,
+        "rerun": _cmd_rerun,
+        "plugins": _cmd_plugins,
+        "suites": _cmd_suites,
+        "cache": _cmd_cache,
+        "robots": _cmd_robots,
+    }
+    if (
+        args.command is None
+        or (args.command == "run" and args.what is None)
+        or (args.command in ("cache", "robots") and args.action is None)
+    ):
+        parser.parse_args([*(argv if argv is not None else sys.argv[1:]), "--help"])
+        return 2
+    try:
+        return handlers[args.command](args)
+    except UserError as exc:
+        print(f"harness: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("harness: interrupted; every finished case is in the run directory", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

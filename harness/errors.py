@@ -1,0 +1,9 @@
+"""Errors a user can cause, as opposed to bugs."""
+
+
+class UserError(Exception):
+    """Bad input from the user: the CLI prints its message on one line and exits 2."""
+
+
+class PluginError(UserError):
+    """A plugin could not be found, loaded or is registered twice."""

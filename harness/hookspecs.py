@@ -1,0 +1,109 @@
+"""pluggy hook specifications: what a harness plugin can provide.
+
+A plugin is a module (or object) named by an entry point in group ``harness``; it
+implements any of these hooks with ``@harness.hookimpl``. Each hook returns a list of
+records, never instances, so that listing plugins imports nothing heavy.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import pluggy
+
+PROJECT = "harness"
+hookspec = pluggy.HookspecMarker(PROJECT)
+hookimpl = pluggy.HookimplMarker(PROJECT)
+
+
+@dataclass(frozen=True)
+class Record:
+    """A named, versioned factory that a plugin contributes.
+
+    ``factory`` is a callable or an import path ``"package.module:attribute"``; the
+    string form is preferred because it is imported only when the thing is used.
+    ``capabilities`` are free-form tags (``"static_inverse"``, ``"hardware"``, ...).
+    """
+
+    name: str
+    factory: Callable[..., Any] | str
+    description: str = ""
+    version: str = "0"
+    capabilities: tuple[str, ...] = ()
+    # Filled in by the plugin manager: which installed distribution provided it.
+    distribution: str = field(default="", compare=False)
+
+    kind = "record"
+
+    def load(self) -> Callable[..., Any]:
+        """The factory itself, importing its module if it was given as a path."""
+        if callable(self.factory):
+            return self.factory
+        module, _, attr = self.factory.partition(":")
+        obj: Any = importlib.import_module(module)
+        for part in attr.split(".") if attr else ():
+            obj = getattr(obj, part)
+        return obj
+
+
+@dataclass(frozen=True)
+class RobotRecord(Record):
+    """A robot: ``factory(**config) -> harness.Robot``."""
+
+    kind = "robot"
+
+
+@dataclass(frozen=True)
+class ControllerRecord(Record):
+    """A controller: ``factory(**config) -> harness.Controller``."""
+
+    kind = "controller"
+
+
+@dataclass(frozen=True)
+class ModelRecord(Record):
+    """A learned model: ``factory(**config) -> harness.Model``."""
+
+    kind = "model"
+
+
+@dataclass(frozen=True)
+class TrajectoryRecord(Record):
+    """A trajectory generator: ``factory(spec, *, seed, **params) -> (N, 3) array``."""
+
+    kind = "trajectory"
+
+
+@dataclass(frozen=True)
+class SuiteRecord(Record):
+    """A suite: ``factory`` is the path of a TOML file, or a callable returning one."""
+
+    kind = "suite"
+
+
+@hookspec
+def harness_robots() -> list[RobotRecord]:
+    """Return the robots this plugin provides."""
+
+
+@hookspec
+def harness_controllers() -> list[ControllerRecord]:
+    """Return the controllers this plugin provides."""
+
+
+@hookspec
+def harness_models() -> list[ModelRecord]:
+    """Return the learned-model kinds this plugin provides."""
+
+
+@hookspec
+def harness_trajectories() -> list[TrajectoryRecord]:
+    """Return the trajectory generators this plugin provides."""
+
+
+@hookspec
+def harness_suites() -> list[SuiteRecord]:
+    """Return the benchmark suites (TOML files) this plugin provides."""

@@ -1,0 +1,203 @@
+"""Suite files (TOML) -> validated :class:`Suite` objects.
+
+A suite file::
+
+    [suite]
+    name = "standard"
+    description = "circle, infinity and star, two laps each"
+    seeds = [0]                 # default seeds (``--seed`` overrides)
+    scenarios = ["nominal"]     # default scenarios (``--scenario`` overrides)
+    lead_in_s = 3.0             # unscored move from rest to the first point and hold
+
+    [[cases]]
+    trajectory = "circle-v1"    # a registered trajectory id (``harness plugins``)
+    params = { laps = 2 }       # the generator's parameters
+    # name = "circle"           # label in results (default: the trajectory id)
+    # trajectory_seed = 7       # fixed seed for random trajectories (default: run seed)
+
+Every key is checked: an unknown key, a wrong type, an unknown trajectory or a
+malformed scenario is a ``UserError`` naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from harness.errors import UserError
+from harness.spec import Scenario
+
+
+@dataclass(frozen=True)
+class Case:
+    """One trajectory of a suite (run once per seed and scenario)."""
+
+    name: str
+    trajectory: str
+    params: dict[str, Any] = field(default_factory=dict)
+    trajectory_seed: int | None = None
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A validated benchmark suite."""
+
+    name: str
+    cases: tuple[Case, ...]
+    seeds: tuple[int, ...] = (0,)
+    scenarios: tuple[str, ...] = ("nominal",)
+    lead_in_s: float = 3.0
+    description: str = ""
+    source: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The suite as the TOML structure it came from (for ``config.toml``)."""
+        cases = []
+        for c in self.cases:
+            d: dict[str, Any] = {"name": c.name, "trajectory": c.trajectory, "params": dict(c.params)}
+            if c.trajectory_seed is not None:
+                d["trajectory_seed"] = c.trajectory_seed
+            cases.append(d)
+        return {
+            "suite": {
+                "name": self.name,
+                "description": self.description,
+                "seeds": list(self.seeds),
+                "scenarios": list(self.scenarios),
+                "lead_in_s": self.lead_in_s,
+            },
+            "cases": cases,
+        }
+
+
+_SUITE_KEYS: dict[str, type | tuple[type, ...]] = {
+    "name": str,
+    "description": str,
+    "seeds": list,
+    "scenarios": list,
+    "lead_in_s": (int, float),
+}
+_CASE_KEYS: dict[str, type | tuple[type, ...]] = {
+    "name": str,
+    "trajectory": str,
+    "params": dict,
+    "trajectory_seed": int,
+}
+
+
+def _type_name(t: type | tuple[type, ...]) -> str:
+    if isinstance(t, tuple):
+        return " or ".join(x.__name__ for x in t)
+    return {"str": "string", "list": "array", "dict": "table", "int": "integer"}.get(t.__name__, t.__name__)
+
+
+def _check_table(where: str, table: dict[str, Any], keys: dict[str, Any], required: tuple[str, ...]) -> None:
+    for k, v in table.items():
+        if k not in keys:
+            raise UserError(f"{where}: unknown key {k!r}; allowed keys: {', '.join(keys)}")
+        t = keys[k]
+        if isinstance(v, bool) or not isinstance(v, t):
+            raise UserError(f"{where}: key {k!r} must be a {_type_name(t)}, got {type(v).__name__} {v!r}")
+    for k in required:
+        if k not in table:
+            raise UserError(f"{where}: missing required key {k!r}")
+
+
+def from_dict(data: dict[str, Any], source: str = "<suite>", known_trajectories: set[str] | None = None) -> Suite:
+    """Validate a parsed suite file."""
+    for k in data:
+        if k not in ("suite", "cases"):
+            raise UserError(f"{source}: unknown top-level key {k!r}; expected [suite] and [[cases]]")
+    head = data.get("suite")
+    if not isinstance(head, dict):
+        raise UserError(f"{source}: missing [suite] table")
+    _check_table(f"{source} [suite]", head, _SUITE_KEYS, ("name",))
+    seeds = head.get("seeds", [0])
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+        raise UserError(f"{source} [suite]: 'seeds' must be a non-empty array of non-negative integers")
+    scenarios = head.get("scenarios", ["nominal"])
+    if not scenarios or not all(isinstance(s, str) for s in scenarios):
+        raise UserError(f"{source} [suite]: 'scenarios' must be a non-empty array of strings")
+    for s in scenarios:
+        try:
+            Scenario.parse(s)
+        except UserError as exc:
+            raise UserError(f"{source} [suite]: {exc}") from None
+    lead_in_s = float(head.get("lead_in_s", 3.0))
+    if not 0 <= lead_in_s <= 60:
+        raise UserError(f"{source} [suite]: 'lead_in_s' must be between 0 and 60 seconds")
+
+    raw_cases = data.get("cases")
+    if not isinstance(raw_cases, list) or not raw_cases:
+        raise UserError(f"{source}: a suite needs at least one [[cases]] entry")
+    cases: list[Case] = []
+    seen: set[str] = set()
+    for i, c in enumerate(raw_cases, start=1):
+        where = f"{source} case {i}"
+        if not isinstance(c, dict):
+            raise UserError(f"{where}: must be a table")
+        _check_table(where, c, _CASE_KEYS, ("trajectory",))
+        traj = c["trajectory"]
+        if known_trajectories is not None and traj not in known_trajectories:
+            raise UserError(f"{where}: unknown trajectory {traj!r}; known: {', '.join(sorted(known_trajectories))}")
+        name = c.get("name", traj)
+        if name in seen:
+            raise UserError(f"{where}: case name {name!r} is used twice; give each case a distinct 'name'")
+        seen.add(name)
+        cases.append(Case(name, traj, dict(c.get("params", {})), c.get("trajectory_seed")))
+    return Suite(
+        name=head["name"],
+        cases=tuple(cases),
+        seeds=tuple(seeds),
+        scenarios=tuple(scenarios),
+        lead_in_s=lead_in_s,
+        description=head.get("description", ""),
+        source=source,
+    )
+
+
+def _known_trajectories() -> set[str]:
+    from harness import plugins
+
+    return set(plugins.registry().records("trajectory"))
+
+
+def load_file(path: str | Path) -> Suite:
+    """Read and validate a suite TOML file."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"suite file {p} does not exist")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{p}: malformed TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise UserError(f"{p}: not a text file") from None
+    return from_dict(data, str(p), _known_trajectories())
+
+
+def suite_files() -> dict[str, Path]:
+    """The registered suites (``harness_suites`` hook): name -> TOML path."""
+    from harness import plugins
+
+    out: dict[str, Path] = {}
+    for name, rec in plugins.registry().records("suite").items():
+        target = rec.factory() if callable(rec.factory) else rec.factory
+        out[name] = Path(target)
+    return out
+
+
+def load(name_or_path: str | Path) -> Suite:
+    """A registered suite by name, or a suite file by path."""
+    text = str(name_or_path)
+    files = suite_files()
+    if text in files:
+        return load_file(files[text])
+    p = Path(text)
+    if p.suffix == ".toml" or p.exists():
+        return load_file(p)
+    raise UserError(
+        f"unknown suite {text!r}; known suites: {', '.join(sorted(files)) or 'none'} (or give a .toml path)"
+    )

@@ -1,0 +1,90 @@
+"""Fitting a trainable controller's pipeline for a robot, through the artifact cache.
+
+A controller is trainable when it has ``fit(robot_factory, config, progress, workdir)``
+(which writes its artifact into ``workdir`` and returns metadata) and
+``load(artifact_dir)``. ``ensure`` loads a cached artifact or runs ``fit`` once and
+caches it, keyed by (controller, config, robot spec, seed, versions).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from harness.artifacts import Cache, cache_key
+from harness.errors import UserError
+from harness.interfaces import Controller, Robot
+from harness.spec import RobotSpec
+
+
+def is_trainable(controller: Controller) -> bool:
+    """Whether ``controller`` declares a training pipeline."""
+    return callable(getattr(controller, "fit", None)) and callable(getattr(controller, "load", None))
+
+
+def versions() -> dict[str, str]:
+    """Versions that change what a training run produces."""
+    import platform
+
+    from harness import __version__
+
+    out = {"harness": __version__, "python": platform.python_version()}
+    try:
+        import torch
+
+        out["torch"] = torch.__version__
+    except ImportError:  # pragma: no cover
+        pass
+    return out
+
+
+def ensure(
+    controller: Controller,
+    name: str,
+    config: dict[str, Any],
+    spec: RobotSpec,
+    robot_factory: Callable[[], Robot],
+    *,
+    seed: int = 0,
+    allow_train: bool = True,
+    allow_hardware: bool = False,
+    cache: Cache | None = None,
+    log: Callable[[str], None] = print,
+) -> Path | None:
+    """Load ``controller``'s artifact from the cache, training it first if needed.
+
+    Returns the artifact folder, or None for a controller with nothing to train.
+    ``allow_train=False`` (``--no-train``) refuses to train; on hardware, training also
+    needs ``allow_hardware`` (``--train`` on the command line).
+    """
+    if not is_trainable(controller):
+        return None
+    cache = cache or Cache()
+    key = cache_key("controller", name, config, spec.to_dict(), seed, versions())
+    hit = cache.get(key)
+    if hit is None:
+        if spec.hardware and not allow_hardware:
+            raise UserError(
+                f"no trained {name} artifact for {spec.name} in the cache; training runs on the real arm, "
+                "so ask for it explicitly with --train"
+            )
+        if not allow_train:
+            raise UserError(f"no trained {name} artifact for {spec.name} in the cache and --no-train was given")
+        log(f"training {name} for {spec.name} (seed {seed}); the artifact goes to {cache.path(key)}")
+
+        def build(workdir: Path) -> dict[str, Any]:
+            meta = controller.fit(robot_factory, config, seed=seed, workdir=workdir)  # type: ignore[attr-defined]
+            return {
+                "kind": "controller",
+                "name": name,
+                "config": config,
+                "robot_spec": spec.to_dict(),
+                "seed": seed,
+                "versions": versions(),
+                **(meta or {}),
+            }
+
+        hit = cache.build(key, build)
+    controller.load(hit)  # type: ignore[attr-defined]
+    return hit

@@ -1,0 +1,1 @@
+"""First-party plugins of harness, installed as the package ``harness_plugins``."""

@@ -1,0 +1,21 @@
+"""Benchmark suites shipped with harness, registered through the ``harness_suites`` hook."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from harness import SuiteRecord, hookimpl
+
+_HERE = Path(__file__).parent
+
+
+@hookimpl
+def harness_suites() -> list[SuiteRecord]:
+    """The suites in this folder, one per TOML file."""
+    import tomllib
+
+    out = []
+    for path in sorted(_HERE.glob("*.toml")):
+        head = tomllib.loads(path.read_text()).get("suite", {})
+        out.append(SuiteRecord(name=path.stem, factory=str(path), description=head.get("description", ""), version="1"))
+    return out

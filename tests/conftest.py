@@ -1,0 +1,34 @@
+"""Test setup: the core's test plugin, a private cache, a fresh registry per test."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+TESTS = Path(__file__).parent
+sys.path.insert(0, str(TESTS))
+
+
+@pytest.fixture(autouse=True)
+def _isolated(monkeypatch, tmp_path):
+    from harness import plugins
+
+    monkeypatch.setenv("HARNESS_PLUGINS", "harness_testplugin")
+    monkeypatch.setenv("HARNESS_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("HARNESS_DISABLED_PLUGINS", raising=False)
+    monkeypatch.delenv("HARNESS_DISABLE_PLUGIN_AUTOLOAD", raising=False)
+    plugins.reset_registry()
+    yield
+    plugins.reset_registry()
+
+
+def cli_env(**extra: str) -> dict[str, str]:
+    """Environment for running the ``harness`` command in a subprocess with the test plugin."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(TESTS), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env["HARNESS_PLUGINS"] = "harness_testplugin"
+    env.update(extra)
+    return env

@@ -1,0 +1,44 @@
+import pytest
+import torch
+from harness_testplugin import InverseController, LagArm, NanController
+
+from harness.testing import ConformanceError, check_controller, check_robot
+
+
+def test_the_kit_passes_a_conforming_robot_and_controller():
+    check_robot(LagArm(noise_mm=0.1))
+    check_controller(InverseController(), LagArm().spec)
+
+
+class _WrongShape(LagArm):
+    def _step(self, actuation):
+        return super()._step(actuation)[:, 0, :]
+
+
+class _Random(LagArm):
+    def _step(self, actuation):
+        return super()._step(actuation) + torch.rand(1)[0] * 1e-3
+
+
+class _Wanders(LagArm):
+    def _step(self, actuation):
+        return super()._step(actuation) + 1.0
+
+
+class _AcceptsNan(LagArm):
+    def step(self, actuation):
+        return self._step(torch.as_tensor(actuation))
+
+
+@pytest.mark.parametrize(
+    "robot,needle",
+    [(_WrongShape(), "shape"), (_Random(), "same seed"), (_Wanders(), "workspace"), (_AcceptsNan(), "wrong shape")],
+)
+def test_the_kit_catches_broken_robots(robot, needle):
+    with pytest.raises((ConformanceError, ValueError), match=needle):
+        check_robot(robot)
+
+
+def test_the_kit_catches_a_nan_controller():
+    with pytest.raises(ConformanceError, match="NaN"):
+        check_controller(NanController(), LagArm().spec)
