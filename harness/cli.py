@@ -47,6 +47,11 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-train", action="store_true", help="fail instead of training when no artifact is cached")
     p.add_argument("--train", action="store_true", help="allow training on a hardware robot")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--no-plots", action="store_true", help="do not write PNG figures into the run directory")
+
+
+# Modules that add their own subcommands: each has ``register(subparsers) -> {name: handler}``.
+COMMAND_MODULES = ("harness.report",)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument("config", type=Path, help="config.toml of an earlier run (or its run directory)")
     rr.add_argument("--out", type=Path, help="new run directory")
     rr.add_argument("--quiet", action="store_true", help="no progress lines")
+    rr.add_argument("--no-plots", action="store_true", help="do not write PNG figures")
 
     pl = sub.add_parser("plugins", help="list installed plugins")
     pl.add_argument("--json", action="store_true", help="machine-readable output")
@@ -87,6 +93,20 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("name")
     rd.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE")
     rd.add_argument("--json", action="store_true")
+
+    import importlib
+
+    p.set_defaults(_extra_handlers={})
+    extra: dict = {}
+    for modname in COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(modname)
+        except ModuleNotFoundError as exc:
+            if exc.name != modname:
+                raise
+            continue
+        extra.update(mod.register(sub))
+    p.set_defaults(_extra_handlers=extra)
     return p
 
 
@@ -121,9 +141,11 @@ def _cmd_suites(args: argparse.Namespace) -> int:
     return 0
 
 
-def _finish(run_dir: Path, results: list[Any]) -> int:
+def _finish(run_dir: Path, results: list[Any], plots: bool = True) -> int:
     from harness.results import text_table
 
+    if plots:
+        _write_plots(run_dir)
     print(text_table(results))
     print(f"\nrun directory: {run_dir}")
     failed = [r for r in results if not r.ok]
@@ -171,7 +193,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
         suite_obj = suite.from_dict(data, "command line", suite._known_trajectories())
     request = _request_from_args(args, suite_obj)
     run_dir, results = runner.run(request, args.out, progress=not args.quiet)
-    return _finish(run_dir, results)
+    return _finish(run_dir, results, plots=not args.no_plots)
+
+
+def _write_plots(run_dir: Path) -> None:
+    """Figures for a finished run (``harness.plots``); a run without them is still complete."""
+    import importlib
+
+    try:
+        plots = importlib.import_module("harness.plots")
+    except ModuleNotFoundError as exc:
+        if exc.name != "harness.plots":
+            raise
+        return
+    plots.write_run_plots(run_dir)
 
 
 def _cmd_rerun(args: argparse.Namespace) -> int:
@@ -201,7 +236,7 @@ def _cmd_rerun(args: argparse.Namespace) -> int:
         train_on_hardware=bool(run.get("train_on_hardware", False)),
     )
     run_dir, results = runner.run(request, args.out, progress=not args.quiet)
-    return _finish(run_dir, results)
+    return _finish(run_dir, results, plots=not args.no_plots)
 
 
 def _cmd_cache(args: argparse.Namespace) -> int:
@@ -261,6 +296,7 @@ def main(argv: list[str] | None = None) -> int:
         "suites": _cmd_suites,
         "cache": _cmd_cache,
         "robots": _cmd_robots,
+        **args._extra_handlers,
     }
     if (
         args.command is None
