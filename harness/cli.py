@@ -94,6 +94,40 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE")
     rd.add_argument("--json", action="store_true")
 
+    co = sub.add_parser("collect", help="record a babbling dataset (Alg. 1 static, Alg. 2 dynamic) to MCAP")
+    co.add_argument("algorithm", choices=("static", "dynamic"))
+    co.add_argument("--robot", required=True)
+    co.add_argument("--samples", type=int, required=True, help="number of samples (rounded up to a multiple of chains)")
+    co.add_argument("--out", type=Path, required=True, help="dataset file (.mcap)")
+    co.add_argument("--seed", type=int, default=0)
+    co.add_argument("--resume", action="store_true", help="continue an interrupted collection in --out")
+    co.add_argument("--chains", type=int, help="independent chains on a batched robot (default 20 static, 10 dynamic)")
+    co.add_argument("--delta", type=float, default=0.1, help="step size as a fraction of the range (Alg. 1/2: 0.1)")
+    co.add_argument("--settle", type=float, default=2.0, help="static: seconds to settle before each reading")
+    co.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE")
+    co.add_argument("--quiet", action="store_true")
+
+    fi = sub.add_parser("fit", help="fit a learned model on a dataset")
+    fi.add_argument("model", help="model kind (see 'harness plugins'): ik-ann, id-ann, id-lstm, fm-ann, fm-lstm")
+    fi.add_argument("--data", type=Path, required=True, help="dataset file (.mcap)")
+    fi.add_argument("--out", type=Path, required=True, help="artifact folder")
+    fi.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="e.g. horizon=3, epochs=300")
+    fi.add_argument("--quiet", action="store_true")
+
+    mo = sub.add_parser("models", help="model tools")
+    mo_sub = mo.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
+    sw = mo_sub.add_parser("sweep", help="fit models over horizons and print Tables 6.2/6.3 (FM) or 5.1 (ID)")
+    sw.add_argument("models", nargs="+")
+    sw.add_argument("--horizons", type=int, nargs="+", default=[1, 2, 3, 4])
+    src = sw.add_mutually_exclusive_group(required=True)
+    src.add_argument("--data", type=Path, help="dataset file")
+    src.add_argument("--robot", help="collect a fresh dynamic dataset on this robot (forward models)")
+    sw.add_argument("--samples", type=int, default=10000, help="with --robot: dynamic samples to collect")
+    sw.add_argument("--seed", type=int, default=0)
+    sw.add_argument("--out", type=Path, help="CSV file for the table (default: sweep-<robot or data>.csv)")
+    sw.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE")
+    sw.add_argument("--quiet", action="store_true")
+
     import importlib
 
     p.set_defaults(_extra_handlers={})
@@ -285,6 +319,60 @@ def _cmd_robots(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_collect(args: argparse.Namespace) -> int:
+    from harness import datasets
+    from harness.runner import make_robot
+
+    robot, _ = make_robot(args.robot, _parse_sets(args.robot_sets, "--robot-set"))
+    out = datasets.collect(
+        robot,
+        args.algorithm,
+        args.samples,
+        args.out,
+        seed=args.seed,
+        chains=args.chains,
+        delta=args.delta,
+        settle_s=args.settle,
+        resume=args.resume,
+        progress=not args.quiet,
+    )
+    ds = datasets.load(out)
+    print(f"{out}: {len(ds)} {args.algorithm} samples from {args.robot} in {int(ds.chain.max()) + 1} chain(s)")
+    return 0
+
+
+def _cmd_fit(args: argparse.Namespace) -> int:
+    from harness import modeling
+
+    model = modeling.fit(args.model, args.data, args.out, _parse_sets(args.sets, "--set"), progress=not args.quiet)
+    test = ", ".join(f"{k} {v:.3f}" for k, v in model.meta["test"].items() if k != "n")
+    print(f"{args.model} saved to {args.out}; held-out test split: {test}")
+    return 0
+
+
+def _cmd_models(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from harness import datasets, modeling
+    from harness.runner import make_robot
+
+    with tempfile.TemporaryDirectory() as tmp:
+        data = args.data
+        if data is None:
+            robot, _ = make_robot(args.robot, {})
+            data = datasets.collect(
+                robot, "dynamic", args.samples, Path(tmp) / "dynamic.mcap", seed=args.seed, progress=not args.quiet
+            )
+        rows = modeling.sweep(
+            args.models, data, args.horizons, _parse_sets(args.sets, "--set"), progress=not args.quiet
+        )
+    print(modeling.sweep_table(rows))
+    out = args.out or Path(f"sweep-{args.robot or Path(args.data).stem}.csv")
+    modeling.write_csv(rows, out)
+    print(f"table written to {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``harness`` console script."""
     parser = build_parser()
@@ -296,12 +384,15 @@ def main(argv: list[str] | None = None) -> int:
         "suites": _cmd_suites,
         "cache": _cmd_cache,
         "robots": _cmd_robots,
+        "collect": _cmd_collect,
+        "fit": _cmd_fit,
+        "models": _cmd_models,
         **args._extra_handlers,
     }
     if (
         args.command is None
         or (args.command == "run" and args.what is None)
-        or (args.command in ("cache", "robots") and args.action is None)
+        or (args.command in ("cache", "robots", "models") and args.action is None)
     ):
         parser.parse_args([*(argv if argv is not None else sys.argv[1:]), "--help"])
         return 2

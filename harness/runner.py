@@ -289,6 +289,9 @@ def run(
     progress: bool = True,
 ) -> tuple[Path, list[CaseResult]]:
     """Run a suite end to end and write the run directory; return it and the results."""
+    import torch
+
+    torch.set_num_threads(1)  # batch-1 loops of small ops: more threads only add overhead
     suite = request.suite
     seeds, scenario_names = request.resolved_seeds(), request.resolved_scenarios()
     scenarios = [Scenario.parse(s) for s in scenario_names]

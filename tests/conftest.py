@@ -8,8 +8,12 @@ from pathlib import Path
 
 import pytest
 
+import torch
+
 TESTS = Path(__file__).parent
 sys.path.insert(0, str(TESTS))
+# Small networks and batch-1 robots: one thread is fastest and keeps two test workers apart.
+torch.set_num_threads(1)
 
 
 @pytest.fixture(autouse=True)

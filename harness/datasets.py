@@ -1,0 +1,386 @@
+"""Babbling datasets: static (Alg. 1, thesis §5.2) and dynamic (Alg. 2, §6.1).
+
+A dataset is one MCAP file. Each control step writes one JSON message per channel,
+holding every chain of the batch: ``/actuation`` (device units, ``(B, k)``), ``/tip``
+and, for robots that track it, ``/mid`` (metres, ``(B, 3)``), and ``/time`` (seconds
+since the start of the chain). Metadata record ``dataset``: robot spec, algorithm and
+its parameters, seed, number of chains, versions.
+
+Alignment follows the thesis: sample ``t`` of a chain pairs the actuation ``tau_t``
+with the position ``x_t`` read when it was sent, so ``tau_t`` applied at ``x_t`` leads to
+``x_{t+1}`` (the next sample). For static babbling the position is read after the
+settle pause, so it is the equilibrium reached under ``tau_t``.
+
+On a batched (simulated) robot, B independent chains of the same algorithm run side by
+side (``n_chains`` in the metadata); on hardware there is one chain. The file is
+flushed every ``flush_every`` steps, so an interrupted collection keeps what it wrote,
+and ``resume=True`` continues it: the samples already on disk are copied into a new
+file and each chain goes on from its last actuation, with a random stream derived from
+(seed, samples done). A resumed dataset is valid babbling but not bit-identical to an
+uninterrupted one (the robot restarts from rest, and its settle covers the jump).
+
+Alg. 2 writes delta = 10 % of the range while the text of §6.1 says 20 %; ``delta``
+is a parameter defaulting to Alg. 2's 10 %.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness.errors import UserError
+from harness.interfaces import Robot
+from harness.progress import Progress
+from harness.recording import McapWriter, read_messages
+from harness.spec import NOMINAL, RobotSpec
+
+FORMAT = "harness.dataset/1"
+ALGORITHMS = ("static", "dynamic")
+
+
+@dataclass
+class Dataset:
+    """Babbling samples, chain by chain (each chain contiguous and in time order)."""
+
+    actuation: np.ndarray  # (N, k) device units
+    tip: np.ndarray  # (N, 3) m
+    mid: np.ndarray | None  # (N, 3) m, or None
+    time: np.ndarray  # (N,) s since the chain started
+    chain: np.ndarray  # (N,) chain index
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.actuation)
+
+    @property
+    def spec(self) -> RobotSpec:
+        """The spec of the robot the data came from."""
+        return RobotSpec.from_dict(self.meta["robot_spec"])
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Tracked positions side by side: ``(N, 3)`` tip, or ``(N, 6)`` tip then mid."""
+        return self.tip if self.mid is None else np.concatenate([self.tip, self.mid], axis=1)
+
+    def chains(self) -> list[slice]:
+        """The slice of every chain, in order."""
+        if len(self.chain) == 0:
+            return []
+        edges = np.flatnonzero(np.diff(self.chain)) + 1
+        starts = np.concatenate([[0], edges])
+        ends = np.concatenate([edges, [len(self.chain)]])
+        return [slice(int(s), int(e)) for s, e in zip(starts, ends, strict=True)]
+
+    def expanded(self) -> Dataset:
+        """Mid-point expansion (§5.3): between every two successive samples of a chain,
+        append their mid-point (positions and actuations alike); static data only."""
+        parts = []
+        for sl in self.chains():
+            a, tp = self.actuation[sl], self.tip[sl]
+            md = self.mid[sl] if self.mid is not None else None
+            mids = (
+                (a[1:] + a[:-1]) / 2,
+                (tp[1:] + tp[:-1]) / 2,
+                None if md is None else (md[1:] + md[:-1]) / 2,
+                (self.time[sl][1:] + self.time[sl][:-1]) / 2,
+            )
+            parts.append(((a, tp, md, self.time[sl]), mids, self.chain[sl][0]))
+        acts, tips, mids_, times, chains = [], [], [], [], []
+        for orig, mids, c in parts:
+            for block in (orig, mids):
+                acts.append(block[0])
+                tips.append(block[1])
+                mids_.append(block[2])
+                times.append(block[3])
+                chains.append(np.full(len(block[0]), c))
+        return Dataset(
+            actuation=np.concatenate(acts),
+            tip=np.concatenate(tips),
+            mid=None if self.mid is None else np.concatenate(mids_),
+            time=np.concatenate(times),
+            chain=np.concatenate(chains),
+            meta={**self.meta, "expanded": True},
+        )
+
+    def sha256(self) -> str:
+        """A hash of the samples (recorded in model artifacts)."""
+        h = hashlib.sha256()
+        for arr in (self.actuation, self.tip, self.mid, self.chain):
+            if arr is not None:
+                h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+        return h.hexdigest()
+
+
+# ---------------------------------------------------------------------------- babbling
+
+
+class StaticBabbler:
+    """Alg. 1: small random steps of at most delta, bounce away from the limits (the next
+    two steps point inward), a random repositioning every ``reposition_every`` steps."""
+
+    def __init__(
+        self, low: np.ndarray, high: np.ndarray, delta: float, reposition_every: int, rng: np.random.Generator
+    ):
+        self.low, self.high = low, high
+        self.delta = delta * (high - low)
+        self.every = reposition_every
+        self.rng = rng
+        self.bounce_up = np.zeros_like(low, dtype=int)
+        self.bounce_down = np.zeros_like(low, dtype=int)
+
+    def next(self, prev: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """The next actuation of every chain; ``t`` is each chain's step count."""
+        low, high, d = self.low, self.high, self.delta
+        self.bounce_up = np.where(prev < low + d, 2, self.bounce_up)
+        self.bounce_down = np.where(prev > high - d, 2, self.bounce_down)
+        u = self.rng.uniform(-1.0, 1.0, size=prev.shape)
+        step = np.where(self.bounce_up > 0, np.abs(u) * d, np.where(self.bounce_down > 0, -np.abs(u) * d, u * d))
+        self.bounce_up = np.maximum(self.bounce_up - 1, 0)
+        self.bounce_down = np.maximum(self.bounce_down - 1, 0)
+        nxt = np.clip(prev + step, low, high)
+        reposition = (t > 0) & (t % self.every == 0)
+        if reposition.any():
+            fresh = self.rng.uniform(low, high, size=prev.shape)
+            nxt = np.where(reposition[:, None], fresh, nxt)
+        return nxt
+
+
+class DynamicBabbler:
+    """Alg. 2: each step adds U(-delta, delta) per actuator and clips to the bounds."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray, delta: float, rng: np.random.Generator):
+        self.low, self.high = low, high
+        self.delta = delta * (high - low)
+        self.rng = rng
+
+    def next(self, prev: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """The next actuation of every chain."""
+        return np.clip(prev + self.rng.uniform(-self.delta, self.delta, size=prev.shape), self.low, self.high)
+
+
+# ---------------------------------------------------------------------------- collection
+
+
+def _versions() -> dict[str, str]:
+    from harness.training import versions
+
+    return versions()
+
+
+def collect(
+    robot: Robot,
+    algorithm: str,
+    samples: int,
+    out: str | Path,
+    *,
+    seed: int = 0,
+    chains: int | None = None,
+    delta: float = 0.1,
+    settle_s: float = 2.0,
+    reposition_every: int = 200,
+    resume: bool = False,
+    flush_every: int = 50,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> Path:
+    """Run Alg. 1 (``static``) or Alg. 2 (``dynamic``) on ``robot`` and write an MCAP dataset.
+
+    ``samples`` is rounded up to a multiple of ``chains``. On a simulated robot the
+    settle pause of Alg. 1 is simulated by stepping the robot for ``settle_s``.
+    """
+    if algorithm not in ALGORITHMS:
+        raise UserError(f"unknown babbling algorithm {algorithm!r}; use static or dynamic")
+    if samples < 1:
+        raise UserError("--samples must be at least 1")
+    if not 0 < delta <= 1:
+        raise UserError("delta must be in (0, 1] (a fraction of the actuation range)")
+    spec = robot.spec
+    if chains is None:
+        chains = 1 if spec.hardware else min(samples, 20 if algorithm == "static" else 10)
+    if spec.hardware and chains != 1:
+        raise UserError("a hardware robot babbles in one chain (--chains 1)")
+    if chains < 1:
+        raise UserError("--chains must be at least 1")
+    steps_total = math.ceil(samples / chains)
+    out = Path(out)
+    settle_steps = max(1, int(round(settle_s * spec.control_rate_hz))) if algorithm == "static" else 1
+    params = {
+        "delta": delta,
+        "samples": steps_total * chains,
+        "n_chains": chains,
+        "settle_s": settle_s if algorithm == "static" else 1.0 / spec.control_rate_hz,
+        "reposition_every": reposition_every if algorithm == "static" else None,
+    }
+
+    done: Dataset | None = None
+    if out.exists():
+        if not resume:
+            raise UserError(f"{out} exists; pass --resume to continue it or choose another --out")
+        done = load(out, recover=True)
+        m = done.meta
+        if m.get("algorithm") != algorithm or m.get("robot_spec") != spec.to_dict():
+            raise UserError(f"{out} was collected with another algorithm or robot; it cannot be resumed here")
+        if m.get("params", {}).get("n_chains") != chains or m.get("seed") != seed:
+            raise UserError(f"{out} was collected with other chains/seed; resume with the same --chains and --seed")
+    elif resume:
+        log(f"{out} does not exist yet; starting a new collection")
+
+    per_chain_done = 0
+    if done is not None and len(done):
+        counts = np.bincount(done.chain.astype(int), minlength=chains)
+        per_chain_done = int(counts.min())  # a torn last step is dropped for every chain
+
+    meta = {
+        "format": FORMAT,
+        "algorithm": algorithm,
+        "params": params,
+        "seed": seed,
+        "robot_spec": spec.to_dict(),
+        "versions": _versions(),
+    }
+    low = np.asarray(spec.actuation_low, dtype=np.float64)
+    high = np.asarray(spec.actuation_high, dtype=np.float64)
+    rng = np.random.default_rng([seed, per_chain_done])
+    babbler: StaticBabbler | DynamicBabbler
+    if algorithm == "static":
+        babbler = StaticBabbler(low, high, delta, reposition_every, rng)
+    else:
+        babbler = DynamicBabbler(low, high, delta, rng)
+
+    tmp = out.with_name(out.name + ".resume.tmp") if done is not None else out
+    writer = McapWriter(tmp, atomic=False, metadata={"dataset": {"json": json.dumps(meta)}})
+    topics = ["/actuation", "/tip", "/time"] + (["/mid"] if "mid" in spec.tracked_points else [])
+    for topic in topics:
+        writer.add_channel(topic, f"harness.dataset{topic.replace('/', '.')}", {"type": "object"})
+    dt = 1.0 / spec.control_rate_hz
+    t_ns_step = int(round(1e9 * dt * settle_steps))
+
+    def write_step(s: int, act: np.ndarray, obs: np.ndarray) -> None:
+        t_ns = s * t_ns_step
+        writer.write("/actuation", t_ns, {"step": s, "value": act.tolist()})
+        writer.write("/tip", t_ns, {"step": s, "value": obs[:, 0].tolist()})
+        if "mid" in spec.tracked_points:
+            writer.write("/mid", t_ns, {"step": s, "value": obs[:, spec.tracked_points.index("mid")].tolist()})
+        writer.write("/time", t_ns, {"step": s, "value": [s * dt * settle_steps] * chains})
+
+    import torch
+
+    torch.set_num_threads(1)  # small batched steps: threads only add overhead
+    prev = np.zeros((chains, spec.n_actuators))
+    try:
+        if done is not None and per_chain_done:
+            # copy what is on disk, step by step, then continue every chain
+            for s in range(per_chain_done):
+                idx = [np.flatnonzero(done.chain == c)[s] for c in range(chains)]
+                obs = np.zeros((chains, spec.n_points, 3))
+                obs[:, 0] = done.tip[idx]
+                if done.mid is not None:
+                    obs[:, 1] = done.mid[idx]
+                write_step(s, done.actuation[idx], obs)
+            prev = done.actuation[[np.flatnonzero(done.chain == c)[per_chain_done - 1] for c in range(chains)]]
+        obs_t = robot.reset(seed=seed + per_chain_done, scenario=NOMINAL, batch_size=chains)
+        obs = _np(obs_t)
+        bar = Progress(steps_total * chains, f"collect {algorithm} on {spec.name}", enabled=progress)
+        bar.update(per_chain_done * chains)
+        for s in range(per_chain_done, steps_total):
+            act = babbler.next(prev, np.full(chains, s))
+            a_t = torch.as_tensor(act, dtype=torch.float64)
+            if algorithm == "static":
+                for _ in range(settle_steps):  # the 2 s pause of Alg. 1, simulated
+                    obs_t = robot.step(a_t)
+                obs = _np(obs_t)
+                write_step(s, act, obs)
+            else:
+                write_step(s, act, obs)  # tau_t with the x_t it is applied at
+                obs = _np(robot.step(a_t))
+            prev = act
+            if (s + 1) % flush_every == 0:
+                writer.flush()
+            bar.update(chains)
+        bar.close()
+    finally:
+        writer.close()  # also on Ctrl-C: everything written so far stays readable
+        robot.close()
+    if tmp != out:
+        os.replace(tmp, out)
+    return out
+
+
+def _np(x: Any) -> np.ndarray:
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=np.float64)
+
+
+# ---------------------------------------------------------------------------- loading
+
+
+def load(path: str | Path, *, recover: bool = False, expand: bool = False) -> Dataset:
+    """Read a dataset file. ``recover`` reads a file whose collection was interrupted;
+    ``expand`` applies the mid-point expansion of §5.3."""
+    path = Path(path)
+    from harness.recording import read_metadata
+
+    meta: dict[str, Any] | None = None
+    if not recover:
+        md = read_metadata(path)
+        if "dataset" not in md:
+            raise UserError(f"{path} is an MCAP file but not a harness dataset (no 'dataset' metadata)")
+        meta = json.loads(md["dataset"]["json"])
+    by_step: dict[str, dict[int, Any]] = {"/actuation": {}, "/tip": {}, "/mid": {}, "/time": {}}
+    for topic, _, msg in read_messages(path, recover=recover):
+        if topic in by_step:
+            by_step[topic][int(msg["step"])] = msg["value"]
+    if meta is None:
+        meta = _recover_meta(path)
+    if meta.get("format") != FORMAT:
+        raise UserError(f"{path} is not a {FORMAT} dataset")
+    steps = sorted(set(by_step["/actuation"]) & set(by_step["/tip"]) & set(by_step["/time"]))
+    has_mid = "mid" in meta["robot_spec"]["tracked_points"]
+    if has_mid:
+        steps = [s for s in steps if s in by_step["/mid"]]
+    if steps != list(range(len(steps))):
+        steps = steps[: next((i for i, s in enumerate(steps) if s != i), len(steps))]
+    if not steps:
+        raise UserError(f"{path} holds no complete sample")
+    act = np.asarray([by_step["/actuation"][s] for s in steps], dtype=np.float64)  # (S, B, k)
+    tip = np.asarray([by_step["/tip"][s] for s in steps], dtype=np.float64)
+    tim = np.asarray([by_step["/time"][s] for s in steps], dtype=np.float64)
+    b = act.shape[1]
+
+    def chain_major(x: np.ndarray) -> np.ndarray:
+        return np.swapaxes(x, 0, 1).reshape(b * len(steps), *x.shape[2:])
+
+    mid = None
+    if has_mid:
+        mid = chain_major(np.asarray([by_step["/mid"][s] for s in steps], dtype=np.float64))
+    ds = Dataset(
+        actuation=chain_major(act),
+        tip=chain_major(tip),
+        mid=mid,
+        time=chain_major(tim),
+        chain=np.repeat(np.arange(b), len(steps)),
+        meta=meta,
+    )
+    return ds.expanded() if expand else ds
+
+
+def _recover_meta(path: Path) -> dict[str, Any]:
+    from mcap.reader import NonSeekingReader
+
+    with open(path, "rb") as f:
+        try:
+            for m in NonSeekingReader(f).iter_metadata():
+                if m.name == "dataset":
+                    return json.loads(m.metadata["json"])
+        except Exception:  # a torn tail after the metadata record
+            pass
+    raise UserError(f"{path} is not a harness dataset (no 'dataset' metadata)")

@@ -1,0 +1,550 @@
+"""``harness report`` (a self-contained HTML page) and ``harness compare`` (a Markdown table).
+
+Both read only what a run directory holds: ``results.csv`` for the numbers (the
+contract a CI baseline keeps), ``results.json`` for the case logs, ``plots/`` for the
+figures (drawn on the fly, outside the run directory, where a run has none), and
+``config.toml`` / ``env.json`` as written. Cases of different runs are matched by
+(trajectory, scenario, seed).
+
+``compare`` follows asv's ``asv compare``: ``+`` the error grew by more than the
+threshold factor, ``-`` it shrank by more than it, ``!`` the case failed in the new run
+only, ``x`` the case is in one run only; a blank means no significant change.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import csv
+import datetime as _dt
+import html
+import json
+import math
+import re
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from harness.errors import UserError
+from harness.metrics import METRIC_COLUMNS
+
+Key = tuple[str, str, int]
+REQUIRED_COLUMNS = ("trajectory", "scenario", "seed", "status", "e_mean_mm", "e_std_mm")
+DEFAULT_THRESHOLD = 1.1  # asv compare's default factor
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def results_csv_path(run: Path) -> Path:
+    """``RUN/results.csv`` (or ``run`` itself when it is a CSV file); a clear error otherwise."""
+    run = Path(run)
+    if not run.exists():
+        raise UserError(f"{run} does not exist")
+    if run.is_file():
+        if run.suffix == ".csv":
+            return run
+        raise UserError(f"{run} is not a run directory (expected a folder holding results.csv)")
+    path = run / "results.csv"
+    if not path.is_file():
+        raise UserError(f"{run} has no results.csv; is it a harness run directory?")
+    return path
+
+
+def load_results(run: Path) -> list[dict[str, Any]]:
+    """The rows of a run's ``results.csv``, validated: seed int, metrics float or None.
+
+    A missing file, a missing column, a non-numeric value or two rows for the same
+    (trajectory, scenario, seed) is a ``UserError`` naming the file and the line.
+    """
+    path = results_csv_path(run)
+    try:
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            header = reader.fieldnames or []
+            missing = [c for c in REQUIRED_COLUMNS if c not in header]
+            if missing:
+                raise UserError(f"{path}: malformed results table: missing column(s) {', '.join(missing)}")
+            rows = []
+            seen: set[Key] = set()
+            for row in reader:
+                line = reader.line_num
+                if None in row or any(v is None for v in row.values()):
+                    raise UserError(f"{path} line {line}: malformed row (wrong number of fields)")
+                try:
+                    row["seed"] = int(row["seed"])
+                    if row.get("steps") not in (None, ""):
+                        row["steps"] = int(row["steps"])
+                    for c in METRIC_COLUMNS:
+                        if c in row:
+                            row[c] = float(row[c]) if row[c] != "" else None
+                except ValueError as exc:
+                    raise UserError(f"{path} line {line}: not a number ({exc})") from None
+                key = case_key(row)
+                if key in seen:
+                    raise UserError(f"{path} line {line}: case {format_key(key)} appears twice")
+                seen.add(key)
+                rows.append(row)
+    except UnicodeDecodeError:
+        raise UserError(f"{path}: not a text CSV file") from None
+    except csv.Error as exc:
+        raise UserError(f"{path}: malformed CSV ({exc})") from None
+    return rows
+
+
+def case_key(row: dict[str, Any]) -> Key:
+    """What matches a case across runs: (trajectory, scenario, seed)."""
+    return (str(row["trajectory"]), str(row["scenario"]), int(row["seed"]))
+
+
+def format_key(key: Key) -> str:
+    """``circle-v1 (nominal, seed 0)``, as asv writes ``benchmark (parameters)``."""
+    return f"{key[0]} ({key[1]}, seed {key[2]})"
+
+
+def _ok(row: dict[str, Any] | None) -> bool:
+    return row is not None and row.get("status") == "ok" and _finite(row.get("e_mean_mm"))
+
+
+def _finite(v: Any) -> bool:
+    return isinstance(v, float) and math.isfinite(v)
+
+
+def _fmt_mm(mean: float, std: float | None, unit: str = " mm") -> str:
+    """Three significant digits on the mean, the std to the same decimals."""
+    if not _finite(mean):
+        return "n/a"
+    digits = 2 - math.floor(math.log10(abs(mean))) if mean else 2
+    digits = min(max(digits, 0), 6)
+    s = f"{mean:.{digits}f}"
+    if std is not None and _finite(std):
+        s += f"±{std:.{digits}f}"
+    return s + unit
+
+
+# --------------------------------------------------------------------------- compare
+
+
+@dataclass
+class Comparison:
+    """One case of ``harness compare``: the Euclidean mean error before and after."""
+
+    key: Key
+    before: dict[str, Any] | None
+    after: dict[str, Any] | None
+    ratio: float | None
+    change: str  # "+", "-", "!", "x" or " "
+
+    @property
+    def worse(self) -> bool:
+        """Got worse beyond the threshold, or failed where it used to work."""
+        return self.change in ("+", "!")
+
+
+def ratio(before: float, after: float) -> float:
+    """``after / before``; 1 when both are 0, inf when only ``before`` is."""
+    if before == 0:
+        return 1.0 if after == 0 else math.inf
+    return after / before
+
+
+def check_threshold(threshold: float) -> None:
+    """A threshold is a factor of at least 1 (1.1: flag changes beyond 10 %)."""
+    if not (threshold >= 1.0 and math.isfinite(threshold)):
+        raise UserError(f"--threshold must be a factor of at least 1 (e.g. 1.1), got {threshold}")
+
+
+def compare_rows(
+    base: Sequence[dict[str, Any]], new: Sequence[dict[str, Any]], threshold: float = DEFAULT_THRESHOLD
+) -> list[Comparison]:
+    """Match cases by key (base order, then cases only in ``new``) and mark each change."""
+    check_threshold(threshold)
+    b = {case_key(r): r for r in base}
+    n = {case_key(r): r for r in new}
+    keys = list(b) + [k for k in n if k not in b]
+    out = []
+    for key in keys:
+        before, after = b.get(key), n.get(key)
+        r: float | None = None
+        if before is None or after is None:
+            change = "x"
+        elif _ok(before) and _ok(after):
+            r = ratio(before["e_mean_mm"], after["e_mean_mm"])
+            change = "+" if r > threshold else "-" if r < 1.0 / threshold else " "
+        elif _ok(before):
+            change = "!"
+        elif _ok(after):
+            change = "-"  # it used to fail and now works
+        else:
+            change = " "
+        out.append(Comparison(key, before, after, r, change))
+    return out
+
+
+def _cell(row: dict[str, Any] | None) -> str:
+    if row is None:
+        return "n/a"
+    if not _ok(row):
+        return "failed"
+    return _fmt_mm(row["e_mean_mm"], row.get("e_std_mm"), unit="mm")
+
+
+def _md(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def compare_markdown(
+    base_dir: Path,
+    new_dir: Path,
+    threshold: float = DEFAULT_THRESHOLD,
+    *,
+    only_changed: bool = False,
+) -> tuple[str, list[Comparison]]:
+    """The Markdown of ``harness compare`` and the comparisons it shows."""
+    comps = compare_rows(load_results(base_dir), load_results(new_dir), threshold)
+    shown = [c for c in comps if c.change != " "] if only_changed else comps
+    lines = [
+        "| Change | Before | After | Ratio | Case |",
+        "|:------:|-------:|------:|------:|:-----|",
+    ]
+    for c in shown:
+        r = "n/a" if c.ratio is None else "inf" if math.isinf(c.ratio) else f"{c.ratio:.2f}"
+        lines.append(f"| {c.change} | {_cell(c.before)} | {_cell(c.after)} | {r} | {_md(format_key(c.key))} |")
+    worse = sum(c.worse for c in comps)
+    better = sum(c.change == "-" for c in comps)
+    other = sum(c.change == "x" for c in comps)
+    same = len(comps) - worse - better - other
+    summary = (
+        f"Euclidean tracking error, mean ± std (Eq. 6.15). Before: `{_md(str(base_dir))}`; "
+        f"after: `{_md(str(new_dir))}`. Threshold ×{threshold:g}: {worse} worse, {better} better, "
+        f"{same} unchanged" + (f", {other} in one run only" if other else "") + "."
+    )
+    verdict = "ERRORS INCREASED." if worse else "No case got worse."
+    return "\n".join([*lines, "", summary, "", verdict]) + "\n", shown
+
+
+# --------------------------------------------------------------------------- report
+
+
+@dataclass
+class _Run:
+    path: Path
+    rows: list[dict[str, Any]]
+    logs: dict[Key, Path]
+    config: str
+    env: str
+    label: str = ""
+    figures: dict[Key, list[tuple[str, bytes]]] = field(default_factory=dict)
+    suite_png: bytes | None = None
+    curve_png: bytes | None = None
+
+    @property
+    def title(self) -> str:
+        if not self.rows:
+            return str(self.path)
+        r = self.rows[0]
+        return f"{r.get('suite', '')}: {r.get('controller', '')} on {r.get('robot', '')}"
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(errors="replace")
+    except OSError:
+        return ""
+
+
+def _logs(run: Path, rows: list[dict[str, Any]]) -> dict[Key, Path]:
+    """Each case's log: named in ``results.json``, else found in ``cases/`` by its name."""
+    out: dict[Key, Path] = {}
+    try:
+        for r in json.loads((run / "results.json").read_text()):
+            if r.get("log"):
+                out[case_key(r)] = run / r["log"]
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        pass
+    for r in rows:
+        key = case_key(r)
+        if key not in out:
+
+            def safe(t: str) -> str:
+                return re.sub(r"[^A-Za-z0-9._@-]+", "_", t)
+
+            hits = sorted((run / "cases").glob(f"*-{safe(key[0])}-{safe(key[1])}-s{key[2]}.mcap*"))
+            if hits:
+                out[key] = hits[0]
+    return {k: p for k, p in out.items() if p.is_file()}
+
+
+def _load_run(path: Path) -> _Run:
+    rows = load_results(path)
+    run = path if path.is_dir() else path.parent
+    env = _read_text(run / "env.json")
+    try:
+        env = json.dumps(json.loads(env), indent=2)
+    except ValueError:
+        pass
+    return _Run(run, rows, _logs(run, rows), _read_text(run / "config.toml"), env)
+
+
+def _labels(paths: Sequence[Path]) -> list[str]:
+    """The shortest trailing part of each path that tells the runs apart."""
+    parts = [p.resolve().parts for p in paths]
+    for n in range(1, max((len(p) for p in parts), default=1) + 1):
+        labels = ["/".join(p[-n:]) for p in parts]
+        if len(set(labels)) == len(labels):
+            return labels
+    return [f"{label} #{i + 1}" for i, label in enumerate("/".join(p[-2:]) for p in parts)]
+
+
+def _figures(run: _Run, tmp: Path, progress: Any) -> None:
+    """Fill a run's figures: the PNGs in ``plots/`` where present, else drawn into ``tmp``."""
+    from harness import plots
+
+    plots_dir = run.path / plots.PLOTS_DIR
+    for row in run.rows:
+        key = case_key(row)
+        log = run.logs.get(key)
+        if log is not None:
+            paths = plots.case_plot_paths(plots_dir, log)
+            if not all(p.is_file() for p in paths.values()):
+                try:
+                    plots.plot_case(log, tmp)
+                    paths = plots.case_plot_paths(tmp, log)
+                except Exception as exc:  # a damaged log loses its figures, not the report
+                    plots._warn(f"no figures for {log}: {type(exc).__name__}: {exc}")
+            run.figures[key] = [(kind, p.read_bytes()) for kind, p in paths.items() if p.is_file()]
+        progress.update(1, info=format_key(key))
+    suite = plots_dir / plots.SUITE_PNG
+    if not suite.is_file() and run.rows:
+        suite = plots.plot_error_bars([(run.title, run.rows)], tmp / f"{id(run)}-suite.png", title=run.title)
+    run.suite_png = suite.read_bytes() if suite.is_file() else None
+    curve = plots_dir / plots.LEARNING_CURVE_PNG
+    if not curve.is_file():
+        csv_path = plots.learning_curve_csv(run.path)
+        if csv_path is not None:
+            try:
+                curve = plots.plot_learning_curve(csv_path, tmp / f"{id(run)}-curve.png")
+            except Exception as exc:
+                plots._warn(f"no learning curve for {run.path}: {type(exc).__name__}: {exc}")
+    run.curve_png = curve.read_bytes() if curve.is_file() else None
+
+
+_CSS = """
+body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 1.5em auto; max-width: 1200px;
+       padding: 0 1em; color: #222; }
+h1 { font-size: 1.5em; } h2 { font-size: 1.25em; border-bottom: 1px solid #ddd; padding-bottom: .2em; }
+h3 { font-size: 1.05em; margin-bottom: .3em; }
+table { border-collapse: collapse; margin: .5em 0 1em; font-size: .9em; }
+th, td { border: 1px solid #ccc; padding: .25em .6em; text-align: right; }
+th { background: #f3f3f3; } td.l, th.l { text-align: left; }
+tr.failed td { background: #fde8e8; } td.worse { background: #fde2e2; } td.better { background: #e2f5e2; }
+.grid { display: grid; grid-template-columns: repeat(auto-fit, minmax(420px, 1fr)); gap: .5em; }
+img { max-width: 100%; height: auto; border: 1px solid #eee; }
+pre { background: #f7f7f7; padding: .6em; overflow-x: auto; font-size: .8em; }
+.meta { color: #666; font-size: .9em; } details { margin: .4em 0; } summary { cursor: pointer; }
+"""
+
+
+def _e(text: Any) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def _img(png: bytes, alt: str) -> str:
+    data = base64.b64encode(png).decode("ascii")
+    return f'<img alt="{_e(alt)}" src="data:image/png;base64,{data}">'
+
+
+def _pm(row: dict[str, Any], stem: str) -> str:
+    mean, std = row.get(f"{stem}_mean_mm"), row.get(f"{stem}_std_mm")
+    if not _finite(mean):
+        return "-"
+    return f"{mean:.2f} ± {std:.2f}" if _finite(std) else f"{mean:.2f}"
+
+
+def _results_table(rows: list[dict[str, Any]]) -> str:
+    head = ["trajectory", "scenario", "seed", "status", "x [mm]", "y [mm]", "z [mm]", "‖Δx‖ [mm]", "max", "rmse"]
+    out = ["<table><tr>" + "".join(f'<th class="{"l" if i < 4 else ""}">{_e(h)}</th>' for i, h in enumerate(head))]
+    out[0] += "</tr>"
+    for r in rows:
+        cls = "" if r.get("status") == "ok" else ' class="failed"'
+        cells = [r["trajectory"], r["scenario"], r["seed"], r.get("status", "")]
+        tds = "".join(f'<td class="l">{_e(c)}</td>' for c in cells)
+        tds += "".join(f"<td>{_e(_pm(r, s))}</td>" for s in ("ex", "ey", "ez", "e"))
+        for c in ("e_max_mm", "e_rmse_mm"):
+            tds += f"<td>{_e(f'{r[c]:.2f}' if _finite(r.get(c)) else '-')}</td>"
+        out.append(f"<tr{cls}>{tds}</tr>")
+        if r.get("status") != "ok" and r.get("error"):
+            out.append(f'<tr class="failed"><td class="l" colspan="{len(head)}">{_e(r["error"])}</td></tr>')
+    out.append("</table>")
+    return "\n".join(out)
+
+
+def _comparison_table(runs: list[_Run], threshold: float) -> str:
+    keys: list[Key] = []
+    tables = []
+    for run in runs:
+        t = {case_key(r): r for r in run.rows}
+        keys += [k for k in t if k not in keys]
+        tables.append(t)
+    head = '<tr><th class="l">case</th>' + f"<th>{_e(runs[0].label)} [mm]</th>"
+    head += "".join(f"<th>{_e(r.label)} [mm]</th><th>ratio</th>" for r in runs[1:]) + "</tr>"
+    out = [f"<table>{head}"]
+    for key in keys:
+        base = tables[0].get(key)
+        tds = f'<td class="l">{_e(format_key(key))}</td><td>{_e(_cell(base))}</td>'
+        for t in tables[1:]:
+            row = t.get(key)
+            tds += f"<td>{_e(_cell(row))}</td>"
+            if _ok(base) and _ok(row):
+                r = ratio(base["e_mean_mm"], row["e_mean_mm"])  # type: ignore[index]
+                cls = "worse" if r > threshold else "better" if r < 1 / threshold else ""
+                tds += f'<td class="{cls}">{_e("inf" if math.isinf(r) else f"{r:.2f}")}</td>'
+            else:
+                tds += "<td>n/a</td>"
+        out.append(f"<tr>{tds}</tr>")
+    out.append("</table>")
+    return "\n".join(out)
+
+
+def _run_section(run: _Run, multi: bool) -> str:
+    rows = run.rows
+    n_ok = sum(r.get("status") == "ok" for r in rows)
+    out = [
+        f"<section><h2>{_e(run.label + ': ' if multi else '')}{_e(run.title)}</h2>",
+        f'<p class="meta">{_e(run.path)} — {len(rows)} case(s), {n_ok} ok, {len(rows) - n_ok} failed</p>',
+        _results_table(rows),
+    ]
+    if run.suite_png:
+        out.append(_img(run.suite_png, f"{run.title}: Euclidean error per case"))
+    if run.curve_png:
+        out.append("<h3>Learning curve</h3>" + _img(run.curve_png, f"{run.title}: learning curve"))
+    for row in rows:
+        key = case_key(row)
+        figs = run.figures.get(key, [])
+        out.append(f"<details open><summary><b>{_e(format_key(key))}</b> — {_e(_cell(row))}</summary>")
+        if figs:
+            out.append('<div class="grid">' + "".join(_img(png, f"{format_key(key)}: {k}") for k, png in figs))
+            out.append("</div>")
+        else:
+            out.append('<p class="meta">no log to draw from</p>')
+        out.append("</details>")
+    out.append(f"<details><summary>config.toml</summary><pre>{_e(run.config or '(missing)')}</pre></details>")
+    out.append(f"<details><summary>env.json</summary><pre>{_e(run.env or '(missing)')}</pre></details>")
+    out.append("</section>")
+    return "\n".join(out)
+
+
+def render_html(runs: list[_Run], threshold: float = DEFAULT_THRESHOLD, overlay_png: bytes | None = None) -> str:
+    """The report page: everything inline (CSS, base64 PNGs), every text escaped."""
+    from harness import __version__
+
+    multi = len(runs) > 1
+    title = "harness report: " + (f"{len(runs)} runs" if multi else runs[0].title)
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        f"<title>{_e(title)}</title><style>{_CSS}</style></head><body>",
+        f"<h1>{_e(title)}</h1>",
+        f'<p class="meta">harness {_e(__version__)}, generated {_e(stamp)}. Errors in mm, mean ± population '
+        "std over the scored steps (thesis Eqs. 6.14, 6.15).</p>",
+    ]
+    if multi:
+        parts.append("<h2>Comparison</h2>")
+        parts.append(
+            f'<p class="meta">Euclidean error per case; ratio to the first run ({_e(runs[0].label)}), '
+            f"flagged beyond ×{threshold:g}.</p>"
+        )
+        parts.append(_comparison_table(runs, threshold))
+        if overlay_png:
+            parts.append(_img(overlay_png, "Euclidean error per case, all runs"))
+    parts += [_run_section(run, multi) for run in runs]
+    parts.append("</body></html>")
+    return "\n".join(parts) + "\n"
+
+
+def write_report(
+    run_dirs: Sequence[Path],
+    out: Path | None = None,
+    *,
+    threshold: float = DEFAULT_THRESHOLD,
+    progress: bool = True,
+) -> Path:
+    """Write ``report.html`` for one or more run directories; return its path.
+
+    ``out`` defaults to ``RUN_DIR/report.html`` for one run and ``./report.html`` for
+    several. The run directories are only read: missing figures are drawn elsewhere.
+    """
+    from harness import _atomic, plots
+    from harness.progress import Progress
+
+    if not run_dirs:
+        raise UserError("give at least one run directory")
+    check_threshold(threshold)
+    runs = [_load_run(Path(p)) for p in run_dirs]
+    for run, label in zip(runs, _labels([r.path for r in runs]), strict=True):
+        run.label = label
+    if out is None:
+        out = runs[0].path / "report.html" if len(runs) == 1 else Path("report.html")
+    total = sum(len(r.rows) for r in runs)
+    with (
+        tempfile.TemporaryDirectory(prefix="harness-report-") as tmp,
+        Progress(total, "report", enabled=progress) as bar,
+    ):
+        tmp_dir = Path(tmp)
+        for i, run in enumerate(runs):
+            sub = tmp_dir / str(i)
+            sub.mkdir()
+            _figures(run, sub, bar)
+        overlay = None
+        if len(runs) > 1:
+            png = plots.plot_error_bars(
+                [(r.label, r.rows) for r in runs], tmp_dir / "overlay.png", title="Euclidean error per case"
+            )
+            overlay = png.read_bytes()
+        page = render_html(runs, threshold, overlay)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _atomic.write_text(out, page)
+    return out
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    path = write_report(args.run_dirs, args.out, threshold=args.threshold, progress=not args.quiet)
+    print(f"report: {path}")
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    text, comps = compare_markdown(args.base, args.new, args.threshold, only_changed=args.only_changed)
+    print(text, end="")
+    return 1 if args.fail_on_regression and any(c.worse for c in comps) else 0
+
+
+def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
+    """Add ``report`` and ``compare`` to the ``harness`` subcommands; return their handlers."""
+    rp = sub.add_parser("report", help="write a self-contained report.html for one or more run directories")
+    rp.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR", help="run directories (the first is the base)")
+    rp.add_argument("--out", type=Path, help="output file (default RUN_DIR/report.html, or ./report.html for several)")
+    rp.add_argument(
+        "--threshold", type=float, default=DEFAULT_THRESHOLD, help="ratio flagged in the comparison (default 1.1)"
+    )
+    rp.add_argument("--quiet", action="store_true", help="no progress lines")
+
+    cp = sub.add_parser("compare", help="Markdown table of the Euclidean error per case, base vs new (asv style)")
+    cp.add_argument("base", type=Path, metavar="BASE_RUN", help="the run to compare against")
+    cp.add_argument("new", type=Path, metavar="NEW_RUN", help="the new run")
+    cp.add_argument(
+        "--threshold",
+        type=float,
+        default=DEFAULT_THRESHOLD,
+        help="factor beyond which a change is flagged: + worse, - better (default 1.1)",
+    )
+    cp.add_argument("--fail-on-regression", action="store_true", help="exit 1 when a case got worse or failed")
+    cp.add_argument("--only-changed", action="store_true", help="list only the flagged cases")
+    return {"report": _cmd_report, "compare": _cmd_compare}

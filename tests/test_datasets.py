@@ -1,0 +1,106 @@
+import numpy as np
+import pytest
+import torch
+from harness_testplugin import GAIN, REST, LagArm
+
+from harness import UserError, datasets
+
+
+def test_dynamic_babbling_follows_alg_2_and_aligns_tau_t_with_x_t(tmp_path):
+    out = datasets.collect(LagArm(alpha=0.6), "dynamic", 600, tmp_path / "d.mcap", seed=1, chains=3, progress=False)
+    ds = datasets.load(out)
+    assert len(ds) == 600 and ds.meta["algorithm"] == "dynamic" and ds.meta["params"]["n_chains"] == 3
+    assert ds.meta["params"]["delta"] == 0.1
+    assert ds.actuation.min() >= 0 and ds.actuation.max() <= 100
+    for sl in ds.chains():
+        a, x = ds.actuation[sl], ds.tip[sl]
+        assert np.abs(np.diff(a, axis=0)).max() <= 10.0 + 1e-9  # |delta tau| <= 10 % of the range
+        np.testing.assert_allclose(x[0], REST)  # x_0 is read before tau_0 acts
+        # tau_t applied at x_t leads to x_{t+1}: the test arm's own law, exactly
+        goal = np.asarray(REST) + (a[:-1] / 100.0) @ GAIN.T
+        np.testing.assert_allclose(x[1:], x[:-1] + 0.6 * (goal - x[:-1]), atol=1e-12)
+
+
+def test_static_babbling_follows_alg_1(tmp_path):
+    out = datasets.collect(LagArm(alpha=0.6), "static", 1000, tmp_path / "s.mcap", seed=0, chains=2, progress=False)
+    ds = datasets.load(out)
+    for sl in ds.chains():
+        a = ds.actuation[sl]
+        steps = np.abs(np.diff(a, axis=0)).max(axis=1)
+        repositions = np.flatnonzero(steps > 10.0 + 1e-9) + 1
+        assert set(repositions) <= {200, 400}  # only the repositioning every 200 actuations jumps
+        near_low = np.flatnonzero((a[:-2] < 10.0).any(axis=1))
+        for t in near_low:
+            i = int(np.argmax(a[t] < 10.0))
+            if t + 1 not in (200, 400) and t + 2 not in (200, 400):
+                assert a[t + 1, i] >= a[t, i] and a[t + 2, i] >= a[t + 1, i]  # bounce away from the limit
+    # the reading comes after the settle pause: it is the equilibrium under tau_t
+    goal = np.asarray(REST) + (ds.actuation / 100.0) @ GAIN.T
+    assert np.abs(ds.tip - goal).max() < 1e-3
+    ex = ds.expanded()
+    assert len(ex) == 2 * len(ds) - 2
+
+
+def test_an_interrupted_collection_keeps_its_samples_and_resumes(tmp_path):
+    class Dies(LagArm):
+        calls = 0
+
+        def _step(self, actuation):
+            Dies.calls += 1
+            if Dies.calls > 120:
+                raise KeyboardInterrupt
+            return super()._step(actuation)
+
+    path = tmp_path / "d.mcap"
+    with pytest.raises(KeyboardInterrupt):
+        datasets.collect(Dies(), "dynamic", 1000, path, chains=2, flush_every=10, progress=False)
+    partial = datasets.load(path)
+    # steps 0..120 were written (tau_120 with the x_120 it was sent at) when step 121 died
+    assert len(partial) == 2 * 121
+    with pytest.raises(UserError, match="--resume"):
+        datasets.collect(LagArm(), "dynamic", 1000, path, chains=2, progress=False)
+    datasets.collect(LagArm(), "dynamic", 1000, path, chains=2, resume=True, progress=False)
+    full = datasets.load(path)
+    assert len(full) == 1000
+    np.testing.assert_array_equal(full.actuation[:120], partial.actuation[:120])
+    assert np.abs(np.diff(full.actuation[:500], axis=0)).max() <= 10.0 + 1e-9  # the chain goes on smoothly
+
+
+def test_a_truncated_file_is_recovered_and_a_foreign_one_refused(tmp_path):
+    path = datasets.collect(LagArm(noise_mm=0.1), "dynamic", 4000, tmp_path / "d.mcap", chains=2, progress=False)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    with pytest.raises(UserError, match="truncated or damaged"):
+        datasets.load(cut)
+    got = datasets.load(cut, recover=True)
+    assert 0 < len(got) < 4000
+    foreign = tmp_path / "f.mcap"
+    foreign.write_bytes(b"not a dataset at all")
+    with pytest.raises(UserError, match="not an MCAP file"):
+        datasets.load(foreign)
+
+
+def test_a_hardware_robot_gets_one_chain(tmp_path):
+    class Hw(LagArm):
+        def __init__(self):
+            super().__init__()
+            from dataclasses import replace
+
+            self.spec = replace(self.spec, hardware=True)
+
+    with pytest.raises(UserError, match="one chain"):
+        datasets.collect(Hw(), "dynamic", 10, tmp_path / "h.mcap", chains=4, progress=False)
+    ds = datasets.load(datasets.collect(Hw(), "dynamic", 10, tmp_path / "h.mcap", progress=False))
+    assert ds.meta["params"]["n_chains"] == 1
+
+
+def test_the_same_seed_gives_the_same_dataset(tmp_path):
+    a = datasets.load(
+        datasets.collect(LagArm(noise_mm=0.2), "dynamic", 200, tmp_path / "a.mcap", seed=5, progress=False)
+    )
+    b = datasets.load(
+        datasets.collect(LagArm(noise_mm=0.2), "dynamic", 200, tmp_path / "b.mcap", seed=5, progress=False)
+    )
+    assert a.sha256() == b.sha256()
+    assert torch.equal(torch.as_tensor(a.tip), torch.as_tensor(b.tip))

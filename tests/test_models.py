@@ -1,0 +1,107 @@
+import json
+import pickle
+
+import numpy as np
+import pytest
+import torch
+from harness_plugins.models.nets import FMANN, FMLSTM, IDANN, IDLSTM, IKANN, block_split, load_any
+from harness_testplugin import LagArm
+
+from harness import UserError, datasets, modeling
+
+FAST = {"epochs": 150, "patience": 20, "batch_size": 128}
+
+
+@pytest.fixture(scope="module")
+def dyn(tmp_path_factory):
+    d = tmp_path_factory.mktemp("dyn")
+    return datasets.load(datasets.collect(LagArm(noise_mm=0.05), "dynamic", 3000, d / "d.mcap", seed=0, progress=False))
+
+
+@pytest.fixture(scope="module")
+def fresh(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fresh")
+    return datasets.load(datasets.collect(LagArm(noise_mm=0.05), "dynamic", 1000, d / "d.mcap", seed=9, progress=False))
+
+
+def test_splits_are_contiguous_blocks_in_the_thesis_proportions():
+    chain = np.repeat(np.arange(4), 500)
+    labels = block_split(chain, (0.75, 0.10, 0.15), seed=0, block=50)
+    counts = np.bincount(labels) / len(labels)
+    np.testing.assert_allclose(counts, [0.75, 0.10, 0.15], atol=0.03)
+    assert np.count_nonzero(np.diff(labels)) <= 40  # changes only at block edges
+
+
+@pytest.mark.parametrize("cls", [FMANN, FMLSTM])
+def test_forward_models_learn_the_dynamics_and_generalise_to_fresh_data(cls, dyn, fresh, tmp_path):
+    m = cls(horizon=2, **FAST).fit(dyn, progress=False)
+    test = m.meta["test"]
+    # noise is 0.05 mm per axis on both x_t and x_t+1, so ~0.1 mm is the floor
+    assert test["tip_mean_mm"] < 0.5
+    m.save(tmp_path / "m")
+    again = cls.load(tmp_path / "m")
+    fresh_err = again.evaluate(fresh)
+    assert fresh_err["tip_mean_mm"] < 0.5
+    assert abs(fresh_err["tip_mean_mm"] - test["tip_mean_mm"]) < 0.2
+    meta = json.loads((tmp_path / "m" / "meta.json").read_text())
+    assert meta["model"] == cls.kind and meta["horizon"] == 2 and meta["dataset_sha256"] == dyn.sha256()
+    assert meta["scalers"]["x"]["kind"] == "standard" and meta["robot_spec"]["name"] == "test-arm"
+
+
+def test_save_load_gives_identical_predictions(dyn, tmp_path):
+    m = FMLSTM(horizon=1, epochs=3).fit(dyn, progress=False)
+    m.save(tmp_path / "m")
+    hx, hu = torch.randn(5, 2, 3) * 0.01 + torch.tensor([0, 0, -0.2]), torch.rand(5, 2, 3) * 100
+    assert torch.equal(m.predict((hx, hu)), load_any(tmp_path / "m").predict((hx, hu)))
+
+
+def test_a_tampered_artifact_is_refused(dyn, tmp_path):
+    m = FMANN(horizon=1, epochs=2).fit(dyn, progress=False)
+    m.save(tmp_path / "m")
+    w = tmp_path / "m" / "weights.pt"
+    w.write_bytes(pickle.dumps({"x": 1}, protocol=2))
+    with pytest.raises(UserError, match="does not match the hash"):
+        FMANN.load(tmp_path / "m")
+    meta = json.loads((tmp_path / "m" / "meta.json").read_text())
+    meta["weights_sha256"] = __import__("hashlib").sha256(w.read_bytes()).hexdigest()
+    (tmp_path / "m" / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(UserError, match="not a safe tensor file|does not hold"):
+        FMANN.load(tmp_path / "m")
+
+
+def test_an_artifact_for_another_robot_is_refused(dyn, tmp_path):
+    from dataclasses import replace
+
+    m = FMANN(horizon=1, epochs=2).fit(dyn, progress=False)
+    m.save(tmp_path / "m")
+    other = replace(dyn.spec, name="other-arm")
+    with pytest.raises(UserError, match="trained for robot test-arm"):
+        FMANN.load(tmp_path / "m", other)
+    with pytest.raises(UserError, match="holds a fm-ann model, not fm-lstm"):
+        FMLSTM.load(tmp_path / "m")
+
+
+def test_ik_learns_the_static_map(tmp_path):
+    ds = datasets.load(datasets.collect(LagArm(), "static", 1000, tmp_path / "s.mcap", chains=2, progress=False))
+    ik = IKANN(epochs=200, patience=30).fit(ds, progress=False)
+    assert ik.meta["test"]["act_mean_pct"] < 2.0
+    assert ik.meta["n_train"] > 0.8 * len(ds)  # the training split got its mid-points
+    assert sum(p.numel() for p in ik.net.parameters()) == 3 * 64 + 64 + 64 * 3 + 3
+
+
+@pytest.mark.parametrize("cls", [IDANN, IDLSTM])
+def test_inverse_dynamics_hold_out_whole_trajectories(cls, dyn):
+    m = cls(horizon=1, test_chains=2, **FAST).fit(dyn, progress=False)
+    assert m.meta["n_test"] > 0
+    # the test arm's inverse dynamics are exact from x_t+1 and x_t: the error is the noise's
+    assert m.meta["test"]["act_mean_pct"] < 3.0
+
+
+def test_fit_cli_and_sweep_tables(dyn, tmp_path):
+    path = datasets.collect(LagArm(noise_mm=0.05), "dynamic", 1000, tmp_path / "d.mcap", progress=False)
+    rows = modeling.sweep(["fm-ann", "fm-lstm"], path, [0, 1], {"epochs": 3}, progress=False, echo=lambda s: None)
+    assert [(r["model"], r["horizon"]) for r in rows] == [("fm-ann", 0), ("fm-ann", 1), ("fm-lstm", 0), ("fm-lstm", 1)]
+    table = modeling.sweep_table(rows)
+    assert "Tip mean [mm]" in table and "fm-lstm" in table
+    modeling.write_csv(rows, tmp_path / "t.csv")
+    assert (tmp_path / "t.csv").read_text().startswith("model,horizon,tip_mean_mm")
