@@ -17,6 +17,32 @@ from harness.spec import MM_PER_M, NOMINAL, SCENARIO_FAMILIES, RobotSpec, Scenar
 
 __version__ = "0.1.0"
 
+# Public modules, imported on first use so that ``import harness`` stays light.
+_PUBLIC_MODULES = (
+    "artifacts",
+    "datasets",
+    "metrics",
+    "modeling",
+    "plugins",
+    "progress",
+    "recording",
+    "results",
+    "runner",
+    "suite",
+    "testing",
+    "training",
+    "trajectories",
+)
+
+
+def __getattr__(name: str):  # PEP 562
+    if name in _PUBLIC_MODULES:
+        import importlib
+
+        return importlib.import_module(f"harness.{name}")
+    raise AttributeError(f"module 'harness' has no attribute {name!r}")
+
+
 __all__ = [
     "MM_PER_M",
     "NOMINAL",

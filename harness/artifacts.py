@@ -139,6 +139,22 @@ class Cache:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
 
+    def workdir(self, key: str) -> Path:
+        """A persistent scratch folder for building entry ``key``; it survives a crash so
+        that a resumable pipeline can pick up its finished steps."""
+        p = self.root / ".work" / key
+        p.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def commit(self, key: str, folder: Path, meta: dict[str, Any]) -> Path:
+        """Write ``meta`` into ``folder`` and make it entry ``key`` in one rename."""
+        write_meta(folder, {**meta, "key": key})
+        final = self.path(key)
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(folder, final)
+        return final
+
     def entries(self) -> list[dict[str, Any]]:
         """Metadata of every complete entry, with its ``path`` and ``size_bytes``."""
         if not self.root.is_dir():

@@ -94,6 +94,15 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE")
     rd.add_argument("--json", action="store_true")
 
+    tr = sub.add_parser("train", help="train a controller's pipeline for a robot (cached; resumable)")
+    tr.add_argument("--controller", required=True)
+    tr.add_argument("--robot", required=True)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting")
+    tr.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
+    tr.add_argument("--train", action="store_true", help="allow training on a hardware robot")
+    tr.add_argument("--quiet", action="store_true")
+
     co = sub.add_parser("collect", help="record a babbling dataset (Alg. 1 static, Alg. 2 dynamic) to MCAP")
     co.add_argument("algorithm", choices=("static", "dynamic"))
     co.add_argument("--robot", required=True)
@@ -175,11 +184,11 @@ def _cmd_suites(args: argparse.Namespace) -> int:
     return 0
 
 
-def _finish(run_dir: Path, results: list[Any], plots: bool = True) -> int:
+def _finish(run_dir: Path, results: list[Any], plots: bool = True, quiet: bool = False) -> int:
     from harness.results import text_table
 
     if plots:
-        _write_plots(run_dir)
+        _write_plots(run_dir, quiet)
     print(text_table(results))
     print(f"\nrun directory: {run_dir}")
     failed = [r for r in results if not r.ok]
@@ -227,10 +236,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         suite_obj = suite.from_dict(data, "command line", suite._known_trajectories())
     request = _request_from_args(args, suite_obj)
     run_dir, results = runner.run(request, args.out, progress=not args.quiet)
-    return _finish(run_dir, results, plots=not args.no_plots)
+    return _finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
 
 
-def _write_plots(run_dir: Path) -> None:
+def _write_plots(run_dir: Path, quiet: bool) -> None:
     """Figures for a finished run (``harness.plots``); a run without them is still complete."""
     import importlib
 
@@ -240,7 +249,7 @@ def _write_plots(run_dir: Path) -> None:
         if exc.name != "harness.plots":
             raise
         return
-    plots.write_run_plots(run_dir)
+    plots.write_run_plots(run_dir, progress=False if quiet else None)
 
 
 def _cmd_rerun(args: argparse.Namespace) -> int:
@@ -270,7 +279,7 @@ def _cmd_rerun(args: argparse.Namespace) -> int:
         train_on_hardware=bool(run.get("train_on_hardware", False)),
     )
     run_dir, results = runner.run(request, args.out, progress=not args.quiet)
-    return _finish(run_dir, results, plots=not args.no_plots)
+    return _finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
 
 
 def _cmd_cache(args: argparse.Namespace) -> int:
@@ -316,6 +325,41 @@ def _cmd_robots(args: argparse.Namespace) -> int:
             print(f"{k}: {v}")
     for k, v in info.get("calibration", {}).items():
         print(f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}")
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from harness import training
+    from harness.artifacts import read_meta
+    from harness.runner import check_compatible, make_controller, make_robot
+
+    config = _parse_sets(args.sets, "--set")
+    robot, factory = make_robot(args.robot, _parse_sets(args.robot_sets, "--robot-set"))
+    spec = robot.spec
+    robot.close()
+    controller = make_controller(args.controller, config)
+    check_compatible(args.controller, controller, args.robot)
+    if not training.is_trainable(controller):
+        raise UserError(f"controller {args.controller} has nothing to train")
+    path = training.ensure(
+        controller,
+        args.controller,
+        config,
+        spec,
+        factory,
+        seed=args.seed,
+        allow_hardware=args.train,
+        progress=not args.quiet,
+    )
+    assert path is not None
+    meta = read_meta(path)
+    print(f"{args.controller} for {args.robot} (seed {args.seed}): {path}")
+    for k, v in meta.items():
+        if k.endswith("_test") and isinstance(v, dict):
+            print(f"  {k}: " + ", ".join(f"{m} {x:.3f}" for m, x in v.items() if m != "n"))
+    curve = path / "learning_curve.csv"
+    if curve.is_file():
+        print(f"  learning curve: {curve}")
     return 0
 
 
@@ -385,6 +429,7 @@ def main(argv: list[str] | None = None) -> int:
         "cache": _cmd_cache,
         "robots": _cmd_robots,
         "collect": _cmd_collect,
+        "train": _cmd_train,
         "fit": _cmd_fit,
         "models": _cmd_models,
         **args._extra_handlers,

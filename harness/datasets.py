@@ -3,7 +3,9 @@
 A dataset is one MCAP file. Each control step writes one JSON message per channel,
 holding every chain of the batch: ``/actuation`` (device units, ``(B, k)``), ``/tip``
 and, for robots that track it, ``/mid`` (metres, ``(B, 3)``), and ``/time`` (seconds
-since the start of the chain). Metadata record ``dataset``: robot spec, algorithm and
+since the start of the chain). A message may name its rows' chains (``"chain": [..]``,
+default ``0..B-1``), which lets chains of different lengths (played trajectories)
+share the format. Metadata record ``dataset``: robot spec, algorithm and
 its parameters, seed, number of chains, versions.
 
 Alignment follows the thesis: sample ``t`` of a chain pairs the actuation ``tau_t``
@@ -336,9 +338,12 @@ def load(path: str | Path, *, recover: bool = False, expand: bool = False) -> Da
             raise UserError(f"{path} is an MCAP file but not a harness dataset (no 'dataset' metadata)")
         meta = json.loads(md["dataset"]["json"])
     by_step: dict[str, dict[int, Any]] = {"/actuation": {}, "/tip": {}, "/mid": {}, "/time": {}}
+    chain_of: dict[int, list[int]] = {}
     for topic, _, msg in read_messages(path, recover=recover):
         if topic in by_step:
             by_step[topic][int(msg["step"])] = msg["value"]
+            if topic == "/actuation" and "chain" in msg:
+                chain_of[int(msg["step"])] = [int(c) for c in msg["chain"]]
     if meta is None:
         meta = _recover_meta(path)
     if meta.get("format") != FORMAT:
@@ -347,27 +352,33 @@ def load(path: str | Path, *, recover: bool = False, expand: bool = False) -> Da
     has_mid = "mid" in meta["robot_spec"]["tracked_points"]
     if has_mid:
         steps = [s for s in steps if s in by_step["/mid"]]
-    if steps != list(range(len(steps))):
-        steps = steps[: next((i for i, s in enumerate(steps) if s != i), len(steps))]
+    # keep the complete prefix: a torn tail may have lost one channel's last messages
+    steps = steps[: next((i for i, s in enumerate(steps) if s != i), len(steps))]
     if not steps:
         raise UserError(f"{path} holds no complete sample")
-    act = np.asarray([by_step["/actuation"][s] for s in steps], dtype=np.float64)  # (S, B, k)
-    tip = np.asarray([by_step["/tip"][s] for s in steps], dtype=np.float64)
-    tim = np.asarray([by_step["/time"][s] for s in steps], dtype=np.float64)
-    b = act.shape[1]
-
-    def chain_major(x: np.ndarray) -> np.ndarray:
-        return np.swapaxes(x, 0, 1).reshape(b * len(steps), *x.shape[2:])
-
-    mid = None
-    if has_mid:
-        mid = chain_major(np.asarray([by_step["/mid"][s] for s in steps], dtype=np.float64))
+    # Each message holds one row per chain (``chain`` lists them; default 0..B-1); samples
+    # are regrouped chain by chain, each chain in step order.
+    per_chain: dict[int, list[tuple[Any, ...]]] = {}
+    for s in steps:
+        rows = by_step["/actuation"][s]
+        ids = chain_of.get(s, list(range(len(rows))))
+        for j, c in enumerate(ids):
+            per_chain.setdefault(c, []).append(
+                (
+                    rows[j],
+                    by_step["/tip"][s][j],
+                    by_step["/mid"][s][j] if has_mid else None,
+                    by_step["/time"][s][j],
+                )
+            )
+    order = sorted(per_chain)
+    flat = [row for c in order for row in per_chain[c]]
     ds = Dataset(
-        actuation=chain_major(act),
-        tip=chain_major(tip),
-        mid=mid,
-        time=chain_major(tim),
-        chain=np.repeat(np.arange(b), len(steps)),
+        actuation=np.asarray([r[0] for r in flat], dtype=np.float64),
+        tip=np.asarray([r[1] for r in flat], dtype=np.float64),
+        mid=np.asarray([r[2] for r in flat], dtype=np.float64) if has_mid else None,
+        time=np.asarray([r[3] for r in flat], dtype=np.float64),
+        chain=np.concatenate([np.full(len(per_chain[c]), i) for i, c in enumerate(order)]),
         meta=meta,
     )
     return ds.expanded() if expand else ds

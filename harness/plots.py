@@ -199,6 +199,11 @@ def plot_case_3d(log: CaseLog, out_png: Path) -> Path:
     ax.plot(tp[:, 0], tp[:, 1], tp[:, 2], "-", color=_TIP, lw=1.2, label="tip")
     if len(tp):
         ax.scatter(*tp[0], color=_TIP, s=15, marker="o")
+    pts = [tg, tp]
+    if log.mid is not None and len(log.t):  # robots that track a mid-section (AM-I-Support)
+        md = log.mid * MM_PER_M
+        ax.plot(md[:, 0], md[:, 1], md[:, 2], "-", color=_MID, lw=0.8, label="mid")
+        pts.append(md)
     rest = log.spec.get("rest_position")
     if rest is not None and len(rest) == 3:
         r = np.asarray(rest, dtype=float) * MM_PER_M
@@ -206,7 +211,7 @@ def plot_case_3d(log: CaseLog, out_png: Path) -> Path:
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
     ax.set_zlabel("z [mm]")
-    pts = np.concatenate([tg, tp]) if len(tg) else np.zeros((1, 3))
+    pts = np.concatenate(pts) if len(tg) else np.zeros((1, 3))
     # Equal scale on every axis so a circle looks round, with a floor so a flat shape
     # still gets some height (matplotlib's set_aspect('equal') squashes it otherwise).
     span = np.ptp(pts, axis=0)

@@ -41,6 +41,7 @@ class Progress:
         self.info = ""
         self._t0 = time.monotonic()
         self._last = -1e9
+        self._emitted_n = -1  # n at the last printed line, so close() never repeats it
         self._closed = False
 
     def update(self, n: int = 1, info: str | None = None) -> None:
@@ -69,6 +70,9 @@ class Progress:
     def _emit(self, final: bool) -> None:
         if not self.enabled:
             return
+        if final and not self.tty and self._emitted_n == self.n:
+            return  # the last update already printed this line
+        self._emitted_n = self.n
         if self.tty:
             self.stream.write("\r" + self.line() + "\x1b[K" + ("\n" if final else ""))
         else:

@@ -93,6 +93,7 @@ _TOPIC_SCHEMA = {
         "mid": {"type": "array", "items": {"type": "number"}, "description": "mid-section position, m"},
         "actuation": {"type": "array", "items": {"type": "number"}, "description": "device units, after clipping"},
         "error_mm": {"type": "number", "description": "Euclidean tip error, mm"},
+        "error_xyz_mm": {"type": "array", "items": {"type": "number"}, "description": "tip - target per axis, mm"},
     },
 }
 
@@ -179,6 +180,7 @@ def run_case(
                 "tip": tip.tolist(),
                 "actuation": _to_numpy(a)[0].tolist(),
                 "error_mm": float(np.linalg.norm(tip - target) * MM_PER_M),
+                "error_xyz_mm": ((tip - target) * MM_PER_M).tolist(),
             }
             if mid_index is not None:
                 msg["mid"] = o[0, mid_index].tolist()
@@ -322,7 +324,7 @@ def run(
 
         from harness import training
 
-        training.ensure(
+        artifact = training.ensure(
             controller,
             request.controller,
             request.controller_config,
@@ -332,12 +334,16 @@ def run(
             allow_train=request.train,
             allow_hardware=request.train_on_hardware,
             log=echo,
+            progress=progress,
         )
 
         run_dir = out_dir or default_run_dir(suite.name, request.controller, request.robot)
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "cases").mkdir(exist_ok=True)
-        _atomic.write_text(run_dir / "config.toml", tomlw.dumps(request.to_config()))
+        config = request.to_config()
+        if artifact is not None:
+            config["run"]["artifact"] = str(artifact)  # the trained controller used (learning curves live there)
+        _atomic.write_text(run_dir / "config.toml", tomlw.dumps(config))
         _atomic.write_text(run_dir / "env.json", json.dumps(environment(), indent=2) + "\n")
         writer = ResultsWriter(run_dir, f"{suite.name}: {request.controller} on {request.robot}")
 

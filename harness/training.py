@@ -1,9 +1,14 @@
 """Fitting a trainable controller's pipeline for a robot, through the artifact cache.
 
-A controller is trainable when it has ``fit(robot_factory, config, progress, workdir)``
-(which writes its artifact into ``workdir`` and returns metadata) and
+A controller is trainable when it has ``fit(robot_factory, config, *, seed, workdir,
+progress)``
+(which writes its artifact into ``workdir`` and returns JSON metadata) and
 ``load(artifact_dir)``. ``ensure`` loads a cached artifact or runs ``fit`` once and
 caches it, keyed by (controller, config, robot spec, seed, versions).
+
+``workdir`` survives an interruption (it lives in the cache under ``.work/``), so a
+pipeline that skips the steps whose outputs are already there resumes where it
+stopped; once ``fit`` returns, the folder is committed as the cache entry in one rename.
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ def ensure(
     allow_hardware: bool = False,
     cache: Cache | None = None,
     log: Callable[[str], None] = print,
+    progress: bool = True,
 ) -> Path | None:
     """Load ``controller``'s artifact from the cache, training it first if needed.
 
@@ -71,11 +77,19 @@ def ensure(
             )
         if not allow_train:
             raise UserError(f"no trained {name} artifact for {spec.name} in the cache and --no-train was given")
-        log(f"training {name} for {spec.name} (seed {seed}); the artifact goes to {cache.path(key)}")
-
-        def build(workdir: Path) -> dict[str, Any]:
-            meta = controller.fit(robot_factory, config, seed=seed, workdir=workdir)  # type: ignore[attr-defined]
-            return {
+        work = cache.workdir(key)
+        resumed = any(work.iterdir())
+        log(
+            f"{'resuming' if resumed else 'training'} {name} for {spec.name} (seed {seed}); "
+            f"the artifact goes to {cache.path(key)}"
+        )
+        meta = controller.fit(  # type: ignore[attr-defined]
+            robot_factory, config, seed=seed, workdir=work, progress=progress
+        )
+        hit = cache.commit(
+            key,
+            work,
+            {
                 "kind": "controller",
                 "name": name,
                 "config": config,
@@ -83,8 +97,7 @@ def ensure(
                 "seed": seed,
                 "versions": versions(),
                 **(meta or {}),
-            }
-
-        hit = cache.build(key, build)
+            },
+        )
     controller.load(hit)  # type: ignore[attr-defined]
     return hit

@@ -1,0 +1,255 @@
+"""Open-loop controllers of thesis chapter 5: ``ik`` (IK ANN) and ``id`` (ID LSTM).
+
+The training pipeline (Fig. 5.1), each step skipped when its output is already in the
+work folder, so an interrupted training resumes:
+
+1. static babbling, Alg. 1 (``static_samples``, 4000), settle simulated on twins;
+2. ``ik-ann`` fitted on it, the training split mid-point expanded (§5.3);
+3. ``id`` only: ``trajectories`` random splines (240: half of 60 points, half of 90,
+   §5.4) through 5 reachable task-space points and the rest position, mapped to
+   actuations by the IK network, played on the robot at the control rate, the
+   positions recorded (an MCAP dataset, one chain per trajectory);
+4. ``id`` only: ``id-lstm`` (horizon T = 2, Table 5.1's best) fitted with the recorded
+   positions as inputs and the played actuations as targets, 15 trajectories held out.
+
+At run time (Fig. 5.3) both plan in ``reset`` and ignore feedback. ``id`` feeds the
+network the targets in place of positions: ``tau_t = ID(x_tar[t+1], x_tar[t], ..,
+x_tar[t-T])``, the targets before the start taken as the rest position (the arm
+starts there). In the harness's loop the target passed with step t is the position
+the tip should reach after it, so ``x_tar[t+1]`` is the runner's ``target[t]``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import harness
+from harness import datasets
+from harness import trajectories as trajs
+from harness.artifacts import check_spec
+from harness.recording import McapWriter
+
+# Trajectory seeds of the ID training set start here; suites use small seeds, so the
+# benchmark's random trajectories are never ones the ID network was trained on.
+TRAIN_SEED_BASE = 1_000_000
+
+
+def _write_curve(curve: list[dict[str, Any]], path: Path) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["step", "loss", "val_loss"])
+        w.writeheader()
+        for row in curve:
+            w.writerow({"step": row["epoch"], "loss": row["loss"], "val_loss": row["val_loss"]})
+
+
+def play_trajectories(
+    robot: harness.Robot, targets: list[np.ndarray], plans: list[np.ndarray], out: Path, *, seed: int, meta: dict
+) -> Path:
+    """Play each actuation plan open loop from rest (trajectories of equal length as one
+    batch) and record a dataset: chain i holds (tau_t, x_t) of trajectory i."""
+    spec = robot.spec
+    tmp = out.with_name(out.name + ".part")
+    w = McapWriter(tmp, atomic=False, metadata={"dataset": {"json": json.dumps(meta)}})
+    for topic in ("/actuation", "/tip", "/time", *(["/mid"] if "mid" in spec.tracked_points else [])):
+        w.add_channel(topic, f"harness.dataset{topic.replace('/', '.')}", {"type": "object"})
+    # One message per (trajectory, t), naming its chain: trajectories differ in length.
+    by_len: dict[int, list[int]] = {}
+    for i, p in enumerate(plans):
+        by_len.setdefault(len(p), []).append(i)
+    samples: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
+    for n, idx in sorted(by_len.items()):
+        obs = robot.reset(seed=seed + n, batch_size=len(idx)).numpy().astype(np.float64)
+        acts = np.stack([plans[i] for i in idx], axis=1)  # (n, B, k)
+        tips = np.empty((n, len(idx), 3))
+        mids = np.empty((n, len(idx), 3)) if "mid" in spec.tracked_points else None
+        for t in range(n):
+            tips[t] = obs[:, 0]
+            if mids is not None:
+                mids[t] = obs[:, spec.tracked_points.index("mid")]
+            obs = robot.step(torch.as_tensor(acts[t])).numpy().astype(np.float64)
+        for j, i in enumerate(idx):
+            samples[i] = (acts[:, j], tips[:, j], None if mids is None else mids[:, j])
+    dt = 1.0 / spec.control_rate_hz
+    step = 0
+    for i in range(len(plans)):
+        a, x, m = samples[i]
+        for t in range(len(a)):
+            w.write("/actuation", step, {"step": step, "chain": [i], "value": [a[t].tolist()]})
+            w.write("/tip", step, {"step": step, "value": [x[t].tolist()]})
+            if m is not None:
+                w.write("/mid", step, {"step": step, "value": [m[t].tolist()]})
+            w.write("/time", step, {"step": step, "value": [t * dt]})
+            step += 1
+    w.close()
+    tmp.replace(out)
+    return out
+
+
+class OpenLoop(harness.Controller):
+    """Shared pipeline and planning of ``ik`` and ``id``."""
+
+    needs_id = False
+
+    def __init__(
+        self,
+        static_samples: int = 4000,
+        trajectories: int = 240,
+        horizon: int = 2,
+        ik_epochs: int = 500,
+        id_epochs: int = 300,
+        chains: int = 20,
+        test_trajectories: int = 15,
+    ) -> None:
+        self.cfg = dict(
+            static_samples=static_samples,
+            trajectories=trajectories,
+            horizon=horizon,
+            ik_epochs=ik_epochs,
+            id_epochs=id_epochs,
+            chains=chains,
+            test_trajectories=test_trajectories,
+        )
+        self.progress = True
+        self.ik: Any = None
+        self.idm: Any = None
+        self._plan: torch.Tensor | None = None
+        self._t = 0
+
+    # ------------------------------------------------------------------ training
+    def fit(
+        self,
+        robot_factory: Callable[[], harness.Robot],
+        config: dict[str, Any],
+        *,
+        seed: int,
+        workdir: Path,
+        progress: bool = True,
+    ) -> dict[str, Any]:
+        """Run the chapter-5 pipeline into ``workdir`` (resumable step by step)."""
+        from harness_plugins.models.nets import IDLSTM, IKANN
+
+        self.progress = progress
+        c = self.cfg
+        static = workdir / "static.mcap"
+        if not (workdir / "static.done").exists():
+            datasets.collect(
+                robot_factory(),
+                "static",
+                c["static_samples"],
+                static,
+                seed=seed,
+                chains=c["chains"],
+                resume=static.exists(),
+                progress=self.progress,
+            )
+            (workdir / "static.done").touch()
+        if not (workdir / "ik" / "meta.json").exists():
+            ik = IKANN(epochs=c["ik_epochs"], seed=seed, expand=True).fit(datasets.load(static), progress=self.progress)
+            ik.save(workdir / "ik")
+            _write_curve(ik.meta["learning_curve"], workdir / "ik" / "learning_curve.csv")
+        ik = IKANN.load(workdir / "ik")
+        out: dict[str, Any] = {"ik_test": ik.meta["test"]}
+        if not self.needs_id:
+            _write_curve(ik.meta["learning_curve"], workdir / "learning_curve.csv")
+            return out
+
+        played = workdir / "trajectories.mcap"
+        if not played.exists():
+            robot = robot_factory()
+            try:
+                spec = robot.spec
+                sampler = getattr(robot, "sample_reachable", None)
+                n = c["trajectories"]
+                targets = [
+                    trajs.random_spline(
+                        spec,
+                        seed=TRAIN_SEED_BASE + seed * 10_000 + i,
+                        n_points=60 if i < n // 2 else 90,
+                        sampler=sampler,
+                    )
+                    for i in range(n)
+                ]
+                lo, hi = np.asarray(spec.actuation_low), np.asarray(spec.actuation_high)
+                plans = [np.clip(ik.predict(torch.as_tensor(p)).double().numpy(), lo, hi) for p in targets]
+                meta = {
+                    "format": datasets.FORMAT,
+                    "algorithm": "ik-trajectories",
+                    "params": {"trajectories": n, "n_points": [60, 90], "n_chains": n},
+                    "seed": seed,
+                    "robot_spec": spec.to_dict(),
+                    "versions": datasets._versions(),
+                }
+                play_trajectories(robot, targets, plans, played, seed=seed, meta=meta)
+            finally:
+                robot.close()
+        if not (workdir / "id" / "meta.json").exists():
+            idm = IDLSTM(
+                horizon=c["horizon"],
+                epochs=c["id_epochs"],
+                test_chains=c["test_trajectories"],
+                batch_size=128,
+                seed=seed,
+            )
+            idm.fit(datasets.load(played), progress=self.progress)
+            idm.save(workdir / "id")
+            _write_curve(idm.meta["learning_curve"], workdir / "id" / "learning_curve.csv")
+        idm = IDLSTM.load(workdir / "id")
+        _write_curve(idm.meta["learning_curve"], workdir / "learning_curve.csv")
+        out["id_test"] = idm.meta["test"]
+        return out
+
+    def load(self, artifact_dir: Path) -> None:
+        """Load the fitted networks of a cached artifact."""
+        from harness_plugins.models.nets import IDLSTM, IKANN
+
+        d = Path(artifact_dir)
+        self.ik = IKANN.load(d / "ik")
+        self.idm = IDLSTM.load(d / "id") if self.needs_id else None
+
+    # ------------------------------------------------------------------ control
+    def _check(self, spec: harness.RobotSpec) -> None:
+        model = self.idm if self.needs_id else self.ik
+        if model is None:
+            raise RuntimeError(f"{type(self).__name__}: not trained (the harness trains it before a run)")
+        check_spec(model.meta, spec.to_dict(), "this controller's artifact")
+
+    def act(self, obs: Any, target_next: Any) -> torch.Tensor:
+        """The planned actuation of this step; feedback is ignored (open loop)."""
+        if self._plan is None:
+            raise RuntimeError("act() before reset()")
+        t = min(self._t, len(self._plan) - 1)
+        self._t += 1
+        return self._plan[t].unsqueeze(0).expand(obs.shape[0], -1).clone()
+
+
+class IKController(OpenLoop):
+    """``ik``: tau_t = IK(x_tar[t+1]) (§5.3)."""
+
+    def reset(self, spec: harness.RobotSpec, trajectory: np.ndarray, seed: int = 0) -> None:
+        self._check(spec)
+        self._plan = self.ik.predict(torch.as_tensor(trajectory)).double()
+        self._t = 0
+
+
+class IDController(OpenLoop):
+    """``id``: tau_t = ID(x_tar[t+1], x_tar[t], .., x_tar[t-T]) (§5.4, Fig. 5.3)."""
+
+    needs_id = True
+
+    def reset(self, spec: harness.RobotSpec, trajectory: np.ndarray, seed: int = 0) -> None:
+        self._check(spec)
+        T = self.idm.horizon
+        rest = np.asarray(spec.rest_position, dtype=np.float64)
+        padded = np.vstack([np.repeat(rest[None, :], T + 1, axis=0), np.asarray(trajectory, dtype=np.float64)])
+        n = len(trajectory)
+        # window for runner step t: padded rows t+T+1 (= target[t]) back to t
+        seq = np.stack([padded[np.arange(n) + T + 1 - j] for j in range(T + 2)], axis=1)
+        self._plan = self.idm.predict(torch.as_tensor(seq)).double()
+        self._t = 0

@@ -1,0 +1,290 @@
+"""``harness report`` and ``harness compare``, and the Foxglove layout against a real log."""
+
+from __future__ import annotations
+
+import base64
+import csv
+import io
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import cli_env
+
+from harness import plugins, report, runner, suite
+from harness.errors import UserError
+from harness.runner import RunRequest
+
+ROOT = Path(__file__).resolve().parent.parent
+HARNESS = [sys.executable, "-m", "harness.cli"]
+
+
+def sh(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([*HARNESS, *args], capture_output=True, text=True, env=cli_env(), cwd=cwd, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def base_run(tmp_path_factory) -> Path:
+    """One standard-suite run without figures (tests copy it before changing it)."""
+    mp = pytest.MonkeyPatch()
+    tmp = tmp_path_factory.mktemp("base")
+    mp.setenv("HARNESS_PLUGINS", "harness_testplugin")
+    mp.setenv("HARNESS_CACHE_DIR", str(tmp / "cache"))
+    plugins.reset_registry()
+    try:
+        run_dir, _ = runner.run(
+            RunRequest(suite=suite.load("standard"), controller="test-inverse", robot="test-arm"),
+            tmp / "run",
+            progress=False,
+        )
+        return run_dir
+    finally:
+        mp.undo()
+        plugins.reset_registry()
+
+
+@pytest.fixture(scope="module")
+def plotted_run(base_run, tmp_path_factory) -> Path:
+    """The base run with its figures written (a report then only embeds them: fast)."""
+    from harness import plots
+
+    run = Path(shutil.copytree(base_run, tmp_path_factory.mktemp("plotted") / "run"))
+    plots.write_run_plots(run, progress=False)
+    return run
+
+
+def _edit_csv(run: Path, edit) -> None:
+    """Rewrite ``run/results.csv`` row by row with ``edit(row)`` (what compare reads)."""
+    path = run / "results.csv"
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    fields = list(rows[0])
+    for row in rows:
+        edit(row)
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _scaled(base: Path, dest: Path, factors: dict[str, float]) -> Path:
+    new = Path(shutil.copytree(base, dest))
+
+    def edit(row):
+        f = factors.get(row["trajectory"], 1.0)
+        row["e_mean_mm"] = repr(float(row["e_mean_mm"]) * f)
+
+    _edit_csv(new, edit)
+    return new
+
+
+@pytest.fixture
+def pair(base_run, tmp_path) -> tuple[Path, Path]:
+    """(base, new): the circle twice as bad, the star half, the infinity unchanged."""
+    return base_run, _scaled(base_run, tmp_path / "new", {"circle-v1": 2.0, "star-v1": 0.5})
+
+
+def _table(markdown: str) -> dict[str, list[str]]:
+    """Rows of the compare table by case, cells stripped."""
+    rows = {}
+    for line in markdown.splitlines():
+        if line.startswith("|") and "(nominal, seed" in line:
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            rows[cells[4]] = cells
+    return rows
+
+
+# --------------------------------------------------------------------------- compare
+
+
+def test_compare_gives_the_ratio_and_marks_changes_like_asv(pair):
+    base, new = pair
+    text, comps = report.compare_markdown(base, new)
+    assert text.splitlines()[0] == "| Change | Before | After | Ratio | Case |"
+    rows = _table(text)
+    assert rows["circle-v1 (nominal, seed 0)"][0] == "+" and rows["circle-v1 (nominal, seed 0)"][3] == "2.00"
+    assert rows["star-v1 (nominal, seed 0)"][0] == "-" and rows["star-v1 (nominal, seed 0)"][3] == "0.50"
+    assert rows["infinity-v1 (nominal, seed 0)"][0] == "" and rows["infinity-v1 (nominal, seed 0)"][3] == "1.00"
+    before = report.load_results(base)[0]["e_mean_mm"]
+    assert rows["circle-v1 (nominal, seed 0)"][1].startswith(f"{before:.3f}")
+    assert [c.worse for c in comps] == [True, False, False]
+    assert "1 worse, 1 better, 1 unchanged" in text
+
+
+def test_the_threshold_decides_what_is_flagged(pair):
+    text, _ = report.compare_markdown(*pair, threshold=2.5)
+    assert all(cells[0] == "" for cells in _table(text).values())
+    text, shown = report.compare_markdown(*pair, threshold=1.1, only_changed=True)
+    assert len(shown) == 2 and "infinity-v1 (nominal, seed 0)" not in _table(text)
+    with pytest.raises(UserError, match="threshold"):
+        report.compare_markdown(*pair, threshold=0.9)
+
+
+def test_a_case_that_fails_now_is_a_regression_and_one_only_in_a_run_is_marked_x(base_run, tmp_path):
+    new = Path(shutil.copytree(base_run, tmp_path / "new"))
+
+    def edit(row):
+        if row["trajectory"] == "star-v1":
+            row.update(status="failed", error="boom", e_mean_mm="", e_std_mm="")
+        if row["trajectory"] == "infinity-v1":
+            row["seed"] = "7"
+
+    _edit_csv(new, edit)
+    text, comps = report.compare_markdown(base_run, new)
+    rows = _table(text)
+    assert rows["star-v1 (nominal, seed 0)"][:4] == ["!", rows["star-v1 (nominal, seed 0)"][1], "failed", "n/a"]
+    assert rows["infinity-v1 (nominal, seed 0)"][0] == "x" and rows["infinity-v1 (nominal, seed 7)"][0] == "x"
+    assert sum(c.worse for c in comps) == 1
+
+
+def test_compare_cli_prints_markdown_and_fails_on_regression_when_asked(pair):
+    base, new = map(str, pair)
+    out = sh("compare", base, new)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("| Change | Before | After | Ratio | Case |")
+    assert sh("compare", base, new, "--fail-on-regression").returncode == 1
+    assert sh("compare", new, base, "--fail-on-regression", "--threshold", "2.5").returncode == 0
+
+
+@pytest.mark.parametrize(
+    "damage, match",
+    [
+        (lambda run: shutil.rmtree(run), "does not exist"),
+        (lambda run: (run / "results.csv").unlink(), "no results.csv"),
+        (lambda run: (run / "results.csv").write_text("suite,trajectory\nstandard,circle-v1\n"), "missing column"),
+        (lambda run: _edit_csv(run, lambda r: r.update(e_mean_mm="abc")), "not a number"),
+        (lambda run: _edit_csv(run, lambda r: r.update(trajectory="circle-v1")), "appears twice"),
+        (lambda run: (run / "results.csv").write_bytes(b"\xff\xfe\x00bad"), "results.csv"),
+    ],
+)
+def test_bad_input_is_one_clear_user_error(base_run, tmp_path, damage, match):
+    bad = Path(shutil.copytree(base_run, tmp_path / "bad"))
+    damage(bad)
+    with pytest.raises(UserError, match=match):
+        report.load_results(bad)
+
+
+def test_bad_input_on_the_command_line_exits_2_with_one_line(base_run, tmp_path):
+    for args in (["compare", str(base_run), str(tmp_path / "nope")], ["report", str(tmp_path)]):
+        out = sh(*args)
+        assert out.returncode == 2
+        assert out.stderr.startswith("harness: error: ") and len(out.stderr.strip().splitlines()) == 1
+
+
+# --------------------------------------------------------------------------- report
+
+
+def _images(page: str) -> list[bytes]:
+    return [base64.b64decode(m) for m in re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)]
+
+
+def _check_png(png: bytes) -> None:
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(io.BytesIO(png))
+    assert img.shape[0] >= 200 and img[..., :3].std() > 0.02
+
+
+def test_report_embeds_every_figure_the_table_config_and_env(base_run, tmp_path):
+    run = Path(shutil.copytree(base_run, tmp_path / "run"))
+    path = report.write_report([run], progress=False)
+    assert path == run / "report.html"
+    page = path.read_text()
+    images = _images(page)
+    assert len(images) == 3 * 4 + 1  # four per case and the suite's bars
+    for png in images:
+        _check_png(png)
+    for name in ("circle-v1", "infinity-v1", "star-v1"):
+        assert f'<td class="l">{name}</td>' in page
+    assert "test-inverse" in page and "git_commit" in page and "[suite]" in page  # config.toml, env.json
+    assert "<script" not in page and not re.search(r'(src|href)="https?:', page)  # nothing from the network
+    assert not (run / "plots").exists(), "the report must not write into the run directory"
+
+
+def test_report_uses_the_figures_a_run_already_has(plotted_run, tmp_path):
+    run = plotted_run
+    marker = (run / "plots" / "suite-errors.png").read_bytes()
+    page = report.write_report([run], tmp_path / "r.html", progress=False).read_text()
+    assert base64.b64encode(marker).decode() in page
+
+
+def test_report_escapes_every_text(plotted_run, tmp_path):
+    run = Path(shutil.copytree(plotted_run, tmp_path / "run"))
+    evil = "<script>alert(1)</script>"
+
+    def edit(row):
+        if row["trajectory"] == "star-v1":
+            row.update(trajectory=evil, status="failed", error=f"{evil} & more", e_mean_mm="", e_std_mm="")
+
+    _edit_csv(run, edit)
+    (run / "config.toml").write_text((run / "config.toml").read_text() + f"# {evil}\n")
+    page = report.write_report([run], progress=False).read_text()
+    assert evil not in page and "&lt;script&gt;alert(1)&lt;/script&gt;" in page
+
+
+def test_report_of_several_runs_compares_them_side_by_side(plotted_run, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    base = plotted_run
+    new = _scaled(plotted_run, tmp_path / "new", {"circle-v1": 2.0, "star-v1": 0.5})
+    path = report.write_report([base, new], progress=False)
+    assert path == Path("report.html")
+    page = path.read_text()
+    assert "<h2>Comparison</h2>" in page
+    comparison = page.split("<h2>Comparison</h2>")[1].split("<section>")[0]
+    assert '<td class="worse">2.00</td>' in comparison and '<td class="better">0.50</td>' in comparison
+    assert len(_images(comparison)) == 1  # the overlaid error bars
+    assert len(_images(page)) == 1 + 2 * (3 * 4 + 1)
+
+
+def test_report_cli_writes_the_page_quietly_in_a_pipe(plotted_run, tmp_path):
+    out = sh("report", str(plotted_run), "--out", str(tmp_path / "out" / "r.html"))
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "out" / "r.html").is_file() and "r.html" in out.stdout
+    assert "\x1b" not in out.stderr and "\r" not in out.stderr
+
+
+# --------------------------------------------------------------------------- Foxglove
+
+
+def _value_at(message: dict, path: str):
+    """Resolve a Foxglove message path such as ``target[0]`` or ``error_mm``."""
+    value = message
+    for name, index in re.findall(r"([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?", path):
+        value = value[name]
+        if index:
+            value = value[int(index)]
+    return value
+
+
+def test_the_foxglove_layout_matches_what_a_run_log_holds(base_run):
+    from mcap.reader import make_reader
+
+    layout = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
+    with open(base_run / "cases" / "001-circle-v1-nominal-s0.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.chunk_indexes  # indexed: Foxglove can seek
+        channels = {ch.topic: (ch, summary.schemas[ch.schema_id]) for ch in summary.channels.values()}
+        first: dict[str, dict] = {}
+        for _schema, channel, message in reader.iter_messages():
+            first.setdefault(channel.topic, json.loads(message.data))
+    for topic, (channel, schema) in channels.items():
+        assert channel.message_encoding == "json" and schema.encoding == "jsonschema", topic
+    three_d = layout["configById"]["3D!harness"]
+    assert three_d["followTf"] == "base"
+    for topic in three_d["topics"]:
+        if topic == "/mid_pose":  # only robots that track a mid-section log it
+            continue
+        _channel, schema = channels[topic]
+        assert schema.name in ("foxglove.PoseInFrame", "foxglove.SceneUpdate"), topic
+    assert first["/tip_pose"]["frame_id"] == "base" and first["/path"]["entities"][0]["frame_id"] == "base"
+    for panel_id, panel in layout["configById"].items():
+        for p in panel.get("paths", []):
+            topic, _, field = p["value"].partition(".")
+            assert topic in channels, f"{panel_id}: {topic} is not in the log"
+            assert isinstance(_value_at(first[topic], field), float | int), p["value"]
+    assert isinstance(layout["layout"], dict)
