@@ -417,6 +417,14 @@ def _cmd_models(args: argparse.Namespace) -> int:
     return 0
 
 
+def _one_thread() -> None:
+    """Small networks and batch-1 robots: one thread is fastest, more only fight (and
+    listing commands never get here, so they stay free of torch)."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``harness`` console script."""
     parser = build_parser()
@@ -441,6 +449,8 @@ def main(argv: list[str] | None = None) -> int:
     ):
         parser.parse_args([*(argv if argv is not None else sys.argv[1:]), "--help"])
         return 2
+    if args.command not in ("plugins", "suites", "cache", "report", "compare"):
+        _one_thread()
     try:
         return handlers[args.command](args)
     except UserError as exc:

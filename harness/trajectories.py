@@ -156,9 +156,11 @@ def random_spline(
     n_knots: int = 5,
     sampler: Sampler | None = None,
     max_tries: int = 1000,
+    include_rest: bool = True,
 ) -> np.ndarray:
     """Rest position plus ``n_knots`` random task-space points through a cubic spline,
-    sampled at ``n_points`` equal arc-length steps (thesis §5.4, Alg. 3).
+    sampled at ``n_points`` equal arc-length steps (thesis §5.4; ``include_rest=False``
+    drops the rest position, as Alg. 3 draws its training episodes).
 
     The knots come from ``sampler(n, generator)`` (a robot's reachable set) when given,
     otherwise uniformly from the workspace box; a spline that leaves the box is redrawn.
@@ -172,7 +174,7 @@ def random_spline(
     rest = np.asarray(spec.rest_position, dtype=float)
     for _ in range(max_tries):
         knots = sampler(n_knots, rng) if sampler is not None else rng.uniform(lo, hi, size=(n_knots, 3))
-        pts = np.vstack([rest, np.asarray(knots, dtype=float)])
+        pts = np.vstack([rest, np.asarray(knots, dtype=float)]) if include_rest else np.asarray(knots, dtype=float)
         chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
         if np.any(np.diff(chord) <= 1e-9):
             continue

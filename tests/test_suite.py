@@ -62,7 +62,7 @@ def test_bad_files_name_the_problem(tmp_path, text, needle):
 
 
 def test_unknown_suite_name():
-    with pytest.raises(UserError, match="unknown suite 'nope'; known suites: standard"):
+    with pytest.raises(UserError, match="unknown suite 'nope'; known suites: .*standard"):
         suite.load("nope")
 
 

@@ -117,17 +117,31 @@ class LSTMSimulator(Robot):
         self._shift = torch.tensor([shift, 0.0, 0.0], dtype=torch.float32)
         return self.reset_history(self.rest.expand(batch_size, self.P), bridge=False)
 
-    def reset_history(self, positions: Tensor, bridge: bool = True) -> Tensor:
-        """Hold ``positions`` ``(B, P)`` as the whole position history with zero actuations;
-        with ``bridge`` the simple FM predicts the first T steps (Alg. 3)."""
-        b = positions.shape[0]
-        self.batch_size = b
-        self.hx = positions.to(torch.float32)[:, None, :].repeat(1, self.T + 1, 1).contiguous()
-        self.hu = torch.zeros(b, self.T + 1, self.spec.n_actuators)
-        self._bridge = self.T if (bridge and self.simple is not None) else 0
-        # projections of the window, oldest first (the model's time order)
-        self.proj = self._fast.project(torch.cat([self.hx, self.hu], dim=2).flip(1)).contiguous()
-        self._oldest = 0  # ring index of the oldest window element in self.proj
+    def reset_history(self, positions: Tensor, bridge: bool = True, mask: Tensor | None = None) -> Tensor:
+        """Start from a given past: ``positions`` is ``(B, P)`` (held still) or ``(B, T+1, P)``
+        (newest first), with zero actuations. With ``bridge`` the simple FM predicts the
+        first T steps, whose actuation history is unknown (Alg. 3). With ``mask`` ``(B,)``
+        only those batch elements restart (the others keep their state)."""
+        n = self.T + 1
+        hist = positions.to(torch.float32)
+        if hist.dim() == 2:
+            hist = hist[:, None, :].expand(-1, n, -1)
+        zeros = torch.zeros(hist.shape[0], n, self.spec.n_actuators)
+        steps = self.T if (bridge and self.simple is not None) else 0
+        window = self._fast.project(torch.cat([hist, zeros], dim=2).flip(1))  # oldest first
+        if mask is None:
+            self.batch_size = hist.shape[0]
+            self.hx, self.hu = hist.clone().contiguous(), zeros
+            self._bridge = torch.full((self.batch_size,), steps, dtype=torch.int64)
+            self.proj = window.contiguous()
+            self._oldest = 0  # ring index of the oldest window element in self.proj
+        else:
+            idx = mask.nonzero().squeeze(1)
+            self.hx[idx], self.hu[idx] = hist[idx], zeros[idx]
+            self._bridge[idx] = steps
+            # ring slot r holds window element (r - oldest) mod n
+            order = (torch.arange(n) - self._oldest) % n
+            self.proj[idx] = window[idx][:, order]
         return self._observe()
 
     def _observe(self) -> Tensor:
@@ -142,12 +156,12 @@ class LSTMSimulator(Robot):
         # the newest element replaces the oldest in the ring of projections
         self.proj[:, self._oldest] = self._fast.project(torch.cat([self.hx[:, 0], a], dim=1))
         self._oldest = (self._oldest + 1) % (self.T + 1)
-        if self._bridge > 0 and self.simple is not None:
+        nxt = self.hx[:, 0] + self._fast.run(self.proj, self._oldest)  # the model learns the step
+        if self.simple is not None and bool((self._bridge > 0).any()):
             Ts = self.simple.horizon
-            nxt = self.simple.predict((self.hx[:, : Ts + 1], self.hu[:, : Ts + 1]))
-            self._bridge -= 1
-        else:
-            nxt = self.hx[:, 0] + self._fast.run(self.proj, self._oldest)  # the model learns the step
+            bridged = self.simple.predict((self.hx[:, : Ts + 1], self.hu[:, : Ts + 1]))
+            nxt = torch.where((self._bridge > 0)[:, None], bridged, nxt)
+            self._bridge = (self._bridge - 1).clamp_min(0)
         if not bool(torch.isfinite(nxt).all()):
             raise RuntimeError("the forward model produced NaN or inf")
         self.hx = torch.cat([nxt[:, None, :], self.hx[:, :-1]], dim=1)

@@ -1,0 +1,36 @@
+"""First-party controllers.
+
+Nothing here imports torch; each controller's module is imported when it is used.
+"""
+
+from __future__ import annotations
+
+import harness
+
+
+@harness.hookimpl
+def harness_controllers() -> list[harness.ControllerRecord]:
+    """The first-party controllers."""
+    return [
+        harness.ControllerRecord(
+            name="static-inverse",
+            factory="harness_plugins.controllers.static_inverse:StaticInverse",
+            description="open loop: the twin's exact static inverse (perfect kinematic model baseline)",
+            version="1",
+            capabilities=(),
+        ),
+        harness.ControllerRecord(
+            name="ik",
+            factory="harness_plugins.controllers.openloop:IKController",
+            description="open loop: IK ANN from static babbling (thesis §5.3); trains on first use",
+            version="1",
+            capabilities=("trainable",),
+        ),
+        harness.ControllerRecord(
+            name="id",
+            factory="harness_plugins.controllers.openloop:IDController",
+            description="open loop: ID LSTM on IK-played random splines (thesis §5.4); trains on first use",
+            version="1",
+            capabilities=("trainable",),
+        ),
+    ]
