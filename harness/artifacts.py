@@ -96,12 +96,21 @@ def read_meta(directory: str | Path) -> dict[str, Any]:
         raise UserError(f"{p} is not valid JSON: {exc}") from None
 
 
+# Spec fields that do not change what a trained model means: a learned simulator plays
+# fewer scenarios than its source robot but is the same arm.
+_SPEC_IGNORED = ("scenarios",)
+
+
 def check_spec(meta: dict[str, Any], spec: dict[str, Any], what: str = "artifact") -> None:
     """Refuse an artifact trained for another robot spec."""
     theirs = meta.get("robot_spec")
     if theirs is None:
         raise UserError(f"{what} has no robot_spec in its metadata")
-    if _canonical(theirs) != _canonical(spec):
+
+    def core(d: dict[str, Any]) -> str:
+        return _canonical({k: v for k, v in d.items() if k not in _SPEC_IGNORED})
+
+    if core(theirs) != core(spec):
         raise UserError(
             f"{what} was trained for robot {theirs.get('name', '?')} with another spec than "
             f"{spec.get('name', '?')}; retrain it for this robot"

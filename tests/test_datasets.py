@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 import torch
-from harness_testplugin import GAIN, REST, LagArm
 
 from harness import UserError, datasets
+from harness_testplugin import GAIN, REST, LagArm
 
 
 def test_dynamic_babbling_follows_alg_2_and_aligns_tau_t_with_x_t(tmp_path):

@@ -1,12 +1,12 @@
 import numpy as np
 import pytest
 import torch
-from harness_testplugin import LagArm
 
 from harness import datasets
 from harness.testing import check_robot
 from harness_plugins.models.nets import FMANN, FMLSTM
 from harness_plugins.robots.lstm_sim import LSTMSimulator
+from harness_testplugin import LagArm
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def test_it_tracks_the_real_arm_it_learned(artifacts):
     g = torch.Generator().manual_seed(1)
     errs = []
     a = torch.zeros(1, 3, dtype=torch.float64)
-    for t in range(60):  # a random walk like the babbling it learned from (Alg. 2)
+    for _ in range(60):  # a random walk like the babbling it learned from (Alg. 2)
         a = (a + (torch.rand(1, 3, generator=g, dtype=torch.float64) * 20 - 10)).clamp(0, 100)
         errs.append(float((sim.step(a)[0, 0].double() - arm.step(a)[0, 0]).norm()) * 1000)
     assert np.mean(errs) < 2.0  # open-loop drift of a learned model over 6 s, in mm

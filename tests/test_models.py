@@ -4,10 +4,10 @@ import pickle
 import numpy as np
 import pytest
 import torch
-from harness_plugins.models.nets import FMANN, FMLSTM, IDANN, IDLSTM, IKANN, block_split, load_any
-from harness_testplugin import LagArm
 
 from harness import UserError, datasets, modeling
+from harness_plugins.models.nets import FMANN, FMLSTM, IDANN, IDLSTM, IKANN, block_split, load_any
+from harness_testplugin import LagArm
 
 FAST = {"epochs": 150, "patience": 20, "batch_size": 128}
 

@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+
 from harness_plugins.robots.pcc import PCCArm, arc_angle_and_length, arc_inverse
 from harness_plugins.robots.twins import AM_MODULE, I_SUPPORT_MODULE, _am_module
 

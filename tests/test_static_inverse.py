@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from harness_plugins.controllers.static_inverse import StaticInverse
-from harness_plugins.robots.twins import AMISupport, ISupport
 
 import harness
 from harness import plugins, trajectories
 from harness.testing import check_controller
+from harness_plugins.controllers.static_inverse import StaticInverse
+from harness_plugins.robots.twins import AMISupport, ISupport
 
 F64 = torch.float64
 

@@ -1,8 +1,8 @@
 import pytest
 import torch
-from harness_testplugin import InverseController, LagArm, NanController
 
 from harness.testing import ConformanceError, check_controller, check_robot
+from harness_testplugin import InverseController, LagArm, NanController
 
 
 def test_the_kit_passes_a_conforming_robot_and_controller():

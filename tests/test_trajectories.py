@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
-from harness_testplugin import arm_spec
 
 from harness import UserError
 from harness import trajectories as T
+from harness_testplugin import arm_spec
 
 SPEC = arm_spec()
 

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 import torch
-from harness_plugins.robots.twins import AMISupport, ISupport
 
 import harness
 from harness import plugins
 from harness.testing import check_robot
+from harness_plugins.robots.twins import AMISupport, ISupport
 
 F64 = torch.float64
 S = harness.Scenario.parse

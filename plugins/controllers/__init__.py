@@ -33,4 +33,11 @@ def harness_controllers() -> list[harness.ControllerRecord]:
             version="1",
             capabilities=("trainable",),
         ),
+        harness.ControllerRecord(
+            name="trpo",
+            factory="harness_plugins.controllers.trpo:TRPOController",
+            description="closed loop: TRPO policy trained in the LSTM simulator (thesis ch. 6); trains on first use",
+            version="1",
+            capabilities=("trainable",),
+        ),
     ]

@@ -48,9 +48,9 @@ from typing import Any
 
 import numpy as np
 import torch
-from harness_plugins.robots.pcc import G0, Module, PCCArm, arc_angle_and_length, arc_inverse
 
 import harness
+from harness_plugins.robots.pcc import G0, Module, PCCArm, arc_angle_and_length, arc_inverse
 
 Tensor = torch.Tensor
 BAR = 1.0e5  # Pa

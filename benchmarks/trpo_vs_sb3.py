@@ -1,0 +1,165 @@
+"""Our TRPO against sb3-contrib's TRPO on the same tracking task and simulator.
+
+Both train on the registered gymnasium environment ``harness/LSTMSimTracking-v0`` (an
+LSTM simulator fitted on the I-Support twin, thesis §6.3) with the same
+hyperparameters (Table 6.6 and stable-baselines' TRPO defaults: 1024 steps per batch,
+gamma 0.99, lambda 0.98, max KL 0.005, 10 CG iterations, damping 1e-2, halving line
+search up to 10 times, 2 x 64 tanh policy and critic, log-std -1, rewards x 0.1, critic
+Adam 1e-3 for 5 epochs of 128), the same number of steps and the same seed. Ours runs
+twice: on that gymnasium env through torchrl's ``GymWrapper`` (8 copies in a
+``SerialEnv``, like sb3's 8 in a ``DummyVecEnv``), and on the native batched torchrl env
+(64 simulators in one tensor). Each trained policy is then evaluated deterministically
+on the same 20 episodes. Prints steps/s and the evaluation error in mm.
+
+    pip install -e '.[bench]'
+    python benchmarks/trpo_vs_sb3.py [--steps 200000] [--workdir DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+import harness_plugins.gym_envs  # noqa: F401  (registers the environments)
+from harness import datasets, plugins
+from harness_plugins.controllers.trpo import TRPOConfig, TRPOController, make_agent, train
+from harness_plugins.controllers.trpo_env import make_torchrl_env
+from harness_plugins.models.nets import FMANN, FMLSTM
+
+ENV_ID = "harness/LSTMSimTracking-v0"
+
+
+def build_simulator(work: Path) -> dict[str, str]:
+    """Dynamic babbling on the I-Support twin and the two forward models (cached in work)."""
+    data = work / "dynamic.mcap"
+    if not data.exists():
+        datasets.collect(plugins.instantiate(plugins.get_robot("i-support")), "dynamic", 10000, data, progress=False)
+    ds = None
+    for cls, name in ((FMANN, "fm-ann"), (FMLSTM, "fm-lstm")):
+        if not (work / name / "meta.json").exists():
+            ds = ds or datasets.load(data)
+            cls(horizon=3).fit(ds, progress=False).save(work / name)
+    return {"model": str(work / "fm-lstm"), "simple": str(work / "fm-ann"), "data": str(data)}
+
+
+def evaluate(policy, kwargs: dict, episodes: int = 20, seed: int = 123) -> float:
+    """Mean episode tracking error (mm) of a deterministic policy ``obs -> action``."""
+    env = gym.make(ENV_ID, **kwargs, seed=seed)
+    errs = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(policy(obs))
+            done = term or trunc
+        errs.append(info["episode_error_mm"])
+    return float(np.mean(errs))
+
+
+def run_sb3(kwargs: dict, steps: int, seed: int) -> tuple[float, float]:
+    from sb3_contrib import TRPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env(
+        lambda: gym.wrappers.TransformReward(gym.make(ENV_ID, **kwargs, seed=seed), lambda r: 0.1 * r),
+        n_envs=8,
+        seed=seed,
+    )
+    model = TRPO(
+        "MlpPolicy",
+        venv,
+        learning_rate=1e-3,
+        n_steps=128,
+        batch_size=128,
+        gamma=0.99,
+        gae_lambda=0.98,
+        target_kl=0.005,
+        cg_max_steps=10,
+        cg_damping=1e-2,
+        line_search_shrinking_factor=0.5,
+        line_search_max_iter=10,
+        n_critic_updates=5,
+        normalize_advantage=True,
+        seed=seed,
+        device="cpu",
+        policy_kwargs={"net_arch": [64, 64], "activation_fn": nn.Tanh, "log_std_init": -1.0},
+    )
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    rate = steps / (time.perf_counter() - t0)
+    err = evaluate(lambda o: model.predict(o, deterministic=True)[0], kwargs)
+    return rate, err
+
+
+def _policy_fn(pnet):
+    def act(obs):
+        with torch.no_grad():
+            return pnet(torch.as_tensor(obs, dtype=torch.float32)[None])[0][0].numpy()
+
+    return act
+
+
+def run_ours_gym(kwargs: dict, steps: int, seed: int) -> tuple[float, float]:
+    from torchrl.envs import GymWrapper, SerialEnv
+    from torchrl.envs.gym_like import default_info_dict_reader
+
+    def make():
+        e = GymWrapper(gym.make(ENV_ID, **kwargs, seed=seed).unwrapped)
+        e.set_info_dict_reader(default_info_dict_reader(["episode_error_mm"]))
+        return e
+
+    env = SerialEnv(8, make)
+    cfg = TRPOConfig(steps=steps, n_envs=8, init_log_std=-1.0, seed=seed)
+    t0 = time.perf_counter()
+    pnet, _ = train(env, cfg, progress=False)
+    rate = steps / (time.perf_counter() - t0)
+    return rate, evaluate(_policy_fn(pnet), kwargs)
+
+
+def run_ours_native(kwargs: dict, steps: int, seed: int, work: Path) -> tuple[float, float]:
+    from harness_plugins.robots.lstm_sim import LSTMSimulator
+
+    ctl = TRPOController(init_log_std=-1.0)
+    cfg = TRPOConfig(steps=steps, n_envs=64, init_log_std=-1.0, seed=seed)
+    core = ctl._core(
+        LSTMSimulator(kwargs["model"], kwargs["simple"]), Path(kwargs["data"]), cfg, LSTMSimulator(kwargs["model"]).spec
+    )
+    t0 = time.perf_counter()
+    pnet, _ = train(make_torchrl_env(core), cfg, progress=False)
+    rate = steps / (time.perf_counter() - t0)
+    return rate, evaluate(_policy_fn(pnet), kwargs)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=200_000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workdir", type=Path, help="reuse the simulator built there")
+    ap.add_argument("--skip", nargs="*", default=[], choices=["sb3", "ours-gym", "ours-native"])
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    work = args.workdir or Path(tempfile.mkdtemp())
+    work.mkdir(parents=True, exist_ok=True)
+    kwargs = build_simulator(work)
+    _ = make_agent  # the same agent definition serves both of ours
+    print(f"{args.steps} steps, seed {args.seed}, one thread; eval: 20 deterministic episodes")
+    rows = []
+    if "ours-native" not in args.skip:
+        rows.append(("ours, native batched env (64)", *run_ours_native(kwargs, args.steps, args.seed, work)))
+    if "ours-gym" not in args.skip:
+        rows.append(("ours, gymnasium env x 8", *run_ours_gym(kwargs, args.steps, args.seed)))
+    if "sb3" not in args.skip:
+        rows.append(("sb3-contrib TRPO, gymnasium env x 8", *run_sb3(kwargs, args.steps, args.seed)))
+    for name, rate, err in rows:
+        print(f"{name:<38} {rate:>10,.0f} steps/s   eval error {err:6.2f} mm")
+
+
+if __name__ == "__main__":
+    main()

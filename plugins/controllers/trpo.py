@@ -1,0 +1,514 @@
+"""``trpo``: Trust Region Policy Optimization in the LSTM simulator (thesis ch. 6).
+
+Read top to bottom, like a single-file RL script:
+
+1. ``TRPOConfig``: every hyperparameter with its meaning (Tables 6.5 and 6.6; the rest
+   are stable-baselines' TRPO defaults, which the thesis most likely ran).
+2. ``make_agent``: the policy, a Gaussian whose mean is a 2 x 64 tanh network with a
+   linear output and whose log-std is a free parameter, and the critic (2 x 64 tanh),
+   as torchrl's ``ProbabilisticActor`` and ``ValueOperator``.
+3. ``train``: torchrl's ``Collector`` gathers ``steps_per_batch`` transitions from the
+   batched simulator; ``GAE`` computes advantages; ``trpo_update`` then
+   - forms the surrogate advantage L(theta) = mean(pi_theta(a|s) / pi_old(a|s) * A),
+   - solves F x = g for the natural gradient with ``cg_iters`` conjugate-gradient steps,
+     F v by Fisher-vector products (the Hessian of the mean KL, plus damping),
+   - scales the step to the trust-region boundary KL = ``max_kl`` (0.5 s^T F s = max_kl),
+   - backtracks, halving the step up to ``line_search_steps`` times, and accepts only a
+     step that improves L with the KL inside ``max_kl`` (else keeps the old policy);
+   and the critic is fitted separately by Adam on the GAE returns.
+4. ``TRPOController``: the harness controller, whose ``fit`` runs the pipeline of the
+   thesis (dynamic babbling -> fm-ann + fm-lstm -> TRPO in the LSTM simulator), resumable
+   from its checkpoints, and whose ``act`` plays the deterministic policy (its mean).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+import harness
+from harness import datasets
+from harness.artifacts import check_spec, load_tensors, save_tensors
+from harness.progress import Progress
+from harness_plugins.controllers.trpo_env import Task, TaskConfig, TrackingCore, make_torchrl_env, trajectory_bank
+
+# ---------------------------------------------------------------------------- 1. config
+
+
+@dataclass
+class TRPOConfig:
+    """TRPO hyperparameters."""
+
+    steps: int = 0
+    """Total environment steps; 0 picks the thesis's: 750 000 (I-Support), 3 000 000 (AM)."""
+    steps_per_batch: int = 1024
+    """Timesteps per policy update (Table 6.6)."""
+    n_envs: int = 64
+    """Simulators stepped side by side; steps_per_batch / n_envs steps each per batch."""
+    gamma: float = 0.99
+    """Discount (Table 6.6)."""
+    lam: float = 0.98
+    """GAE lambda (Table 6.6)."""
+    max_kl: float = 0.005
+    """Trust-region radius on the mean KL (Table 6.6)."""
+    cg_iters: int = 10
+    """Conjugate-gradient iterations for the natural gradient."""
+    cg_damping: float = 1e-2
+    """Damping added to the Fisher-vector product."""
+    line_search_steps: int = 10
+    """Halvings of the step tried before giving up on an update."""
+    hidden: int = 64
+    """Units per hidden layer of the policy and critic (2 layers, tanh; Table 6.5)."""
+    init_log_std: float = -0.5
+    """Initial log standard deviation of the actions (actions span [-1, 1])."""
+    vf_lr: float = 1e-3
+    """Critic learning rate (Adam)."""
+    vf_epochs: int = 5
+    """Critic epochs over each batch."""
+    vf_batch: int = 128
+    """Critic minibatch size."""
+    reward_scale: float = 0.1
+    """Rewards are multiplied by this for the critic and advantages (mm -> cm)."""
+    seed: int = 0
+    """Seed of the policy initialisation, the simulators and the trajectories."""
+
+
+# ---------------------------------------------------------------------------- 2. agent
+
+
+class GaussianPolicyNet(nn.Module):
+    """obs -> (mean, std): 2 x ``hidden`` tanh, linear mean, state-independent log-std."""
+
+    def __init__(self, n_obs: int, n_act: int, hidden: int, init_log_std: float) -> None:
+        super().__init__()
+        self.mean = nn.Sequential(
+            nn.Linear(n_obs, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(), nn.Linear(hidden, n_act)
+        )
+        self.log_std = nn.Parameter(torch.full((n_act,), init_log_std))
+        # small last layer: the first actions sit near the middle of the range
+        with torch.no_grad():
+            self.mean[-1].weight.mul_(0.01)
+            self.mean[-1].bias.zero_()
+
+    def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        loc = self.mean(obs)
+        return loc, self.log_std.exp().expand_as(loc)
+
+
+def make_value_net(n_obs: int, hidden: int) -> nn.Module:
+    """The critic: obs -> V(obs), 2 x ``hidden`` tanh."""
+    return nn.Sequential(
+        nn.Linear(n_obs, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(), nn.Linear(hidden, 1)
+    )
+
+
+def make_agent(n_obs: int, n_act: int, cfg: TRPOConfig) -> tuple[Any, Any, GaussianPolicyNet, nn.Module]:
+    """The torchrl actor and critic, and their plain networks."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
+
+    torch.manual_seed(cfg.seed)
+    pnet = GaussianPolicyNet(n_obs, n_act, cfg.hidden, cfg.init_log_std)
+    actor = ProbabilisticActor(
+        TensorDictModule(pnet, in_keys=["observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        distribution_class=IndependentNormal,
+        return_log_prob=True,
+    )
+    vnet = make_value_net(n_obs, cfg.hidden)
+    critic = ValueOperator(vnet, in_keys=["observation"])
+    return actor, critic, pnet, vnet
+
+
+# ---------------------------------------------------------------------------- 3. TRPO
+
+
+def _flat_grad(y: Tensor, params: list[Tensor], **kw: Any) -> Tensor:
+    return torch.cat([g.reshape(-1) for g in torch.autograd.grad(y, params, **kw)])
+
+
+def _set_flat(params: list[Tensor], flat: Tensor) -> None:
+    i = 0
+    for p in params:
+        n = p.numel()
+        p.data.copy_(flat[i : i + n].view_as(p))
+        i += n
+
+
+def conjugate_gradient(fvp: Callable[[Tensor], Tensor], b: Tensor, iters: int) -> Tensor:
+    """Approximately solve F x = b with ``iters`` conjugate-gradient steps."""
+    x = torch.zeros_like(b)
+    r, p = b.clone(), b.clone()
+    rr = r @ r
+    for _ in range(iters):
+        fp = fvp(p)
+        alpha = rr / (p @ fp + 1e-10)
+        x += alpha * p
+        r -= alpha * fp
+        rr_new = r @ r
+        if rr_new < 1e-12:
+            break
+        p = r + (rr_new / rr) * p
+        rr = rr_new
+    return x
+
+
+def gaussian_kl(loc0: Tensor, std0: Tensor, loc1: Tensor, std1: Tensor) -> Tensor:
+    """KL(N0 || N1) of diagonal Gaussians, summed over action dimensions."""
+    return (torch.log(std1 / std0) + (std0**2 + (loc0 - loc1) ** 2) / (2 * std1**2) - 0.5).sum(-1)
+
+
+def gaussian_log_prob(loc: Tensor, std: Tensor, a: Tensor) -> Tensor:
+    return (-((a - loc) ** 2) / (2 * std**2) - std.log() - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+
+def fisher_vector_product(pnet: GaussianPolicyNet, obs: Tensor, damping: float) -> Callable[[Tensor], Tensor]:
+    """v -> (F + damping I) v at the current policy, F the Hessian of the mean KL from it
+    (the Fisher information); one first-order graph serves every product."""
+    params = list(pnet.parameters())
+    loc, std = pnet(obs)
+    kl = gaussian_kl(loc.detach(), std.detach(), loc, std).mean()
+    grad_kl = _flat_grad(kl, params, create_graph=True)
+
+    def fvp(v: Tensor) -> Tensor:
+        return _flat_grad(grad_kl @ v, params, retain_graph=True) + damping * v
+
+    return fvp
+
+
+def trpo_update(pnet: GaussianPolicyNet, obs: Tensor, act: Tensor, adv: Tensor, cfg: TRPOConfig) -> dict[str, float]:
+    """One natural-gradient step with line search inside the KL trust region."""
+    params = [p for p in pnet.parameters()]
+    with torch.no_grad():
+        loc_old, std_old = pnet(obs)
+        logp_old = gaussian_log_prob(loc_old, std_old, act)
+
+    def surrogate() -> Tensor:
+        loc, std = pnet(obs)
+        return (torch.exp(gaussian_log_prob(loc, std, act) - logp_old) * adv).mean()
+
+    def mean_kl() -> Tensor:
+        loc, std = pnet(obs)
+        return gaussian_kl(loc_old, std_old, loc, std).mean()
+
+    loss = surrogate()
+    g = _flat_grad(loss, params)
+    fvp = fisher_vector_product(pnet, obs, cfg.cg_damping)
+    step_dir = conjugate_gradient(fvp, g, cfg.cg_iters)
+    shs = 0.5 * (step_dir @ fvp(step_dir))
+    if not torch.isfinite(shs) or shs <= 0:
+        return {"kl": 0.0, "improve": 0.0, "accepted": 0.0, "step_frac": 0.0}
+    full_step = step_dir * torch.sqrt(cfg.max_kl / shs)  # to the trust-region boundary
+
+    theta_old = torch.cat([p.data.reshape(-1) for p in params])
+    old_loss = float(loss.detach())
+    frac = 1.0
+    with torch.no_grad():
+        for _ in range(cfg.line_search_steps):
+            _set_flat(params, theta_old + frac * full_step)
+            new_loss, kl = float(surrogate()), float(mean_kl())
+            if math.isfinite(new_loss) and kl <= cfg.max_kl and new_loss > old_loss:
+                return {"kl": kl, "improve": new_loss - old_loss, "accepted": 1.0, "step_frac": frac}
+            frac *= 0.5
+        _set_flat(params, theta_old)  # no acceptable step: keep the old policy
+    return {"kl": 0.0, "improve": 0.0, "accepted": 0.0, "step_frac": 0.0}
+
+
+def fit_critic(
+    vnet: nn.Module, opt: torch.optim.Optimizer, obs: Tensor, ret: Tensor, cfg: TRPOConfig, gen: Any
+) -> float:
+    """Adam on the squared error to the GAE returns, ``vf_epochs`` passes of minibatches."""
+    total = 0.0
+    for _ in range(cfg.vf_epochs):
+        perm = torch.randperm(len(obs), generator=gen)
+        for i in range(0, len(obs), cfg.vf_batch):
+            idx = perm[i : i + cfg.vf_batch]
+            loss = ((vnet(obs[idx]).squeeze(-1) - ret[idx]) ** 2).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total = loss.item()
+    return total
+
+
+def train(
+    env: Any,
+    cfg: TRPOConfig,
+    *,
+    checkpoint: Path | None = None,
+    curve_path: Path | None = None,
+    progress: bool = True,
+    checkpoint_every: int = 50,
+) -> tuple[GaussianPolicyNet, list[dict[str, float]]]:
+    """Train a policy on ``env`` (batched torchrl env) for ``cfg.steps`` steps.
+
+    With ``checkpoint`` the state is saved every ``checkpoint_every`` updates and a run
+    that finds one continues from it (same curve, remaining steps).
+    """
+    from torchrl.collectors import Collector
+    from torchrl.objectives.value import GAE
+
+    torch.set_num_threads(1)
+    n_obs = env.observation_spec["observation"].shape[-1]
+    n_act = env.action_spec.shape[-1]
+    actor, critic, pnet, vnet = make_agent(n_obs, n_act, cfg)
+    vopt = torch.optim.Adam(vnet.parameters(), lr=cfg.vf_lr)
+    curve: list[dict[str, float]] = []
+    done_steps = 0
+    if checkpoint is not None and checkpoint.is_file():
+        state = torch.load(checkpoint, weights_only=True)
+        pnet.load_state_dict(state["policy"])
+        vnet.load_state_dict(state["critic"])
+        vopt.load_state_dict(state["critic_opt"])
+        done_steps = int(state["steps"])
+        curve = json.loads(bytes(state["curve"].tolist()).decode())
+        env.set_seed(cfg.seed + done_steps)
+    else:
+        env.set_seed(cfg.seed)
+    remaining = cfg.steps - done_steps
+    if remaining <= 0:
+        return pnet, curve
+    gae = GAE(gamma=cfg.gamma, lmbda=cfg.lam, value_network=critic, average_gae=False)
+    n_batches = math.ceil(remaining / cfg.steps_per_batch)
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=cfg.steps_per_batch,
+        total_frames=n_batches * cfg.steps_per_batch,
+        auto_register_policy_transforms=False,  # the policy is stateless: it needs no InitTracker
+    )
+    gen = torch.Generator().manual_seed(cfg.seed + done_steps)
+    bar = Progress(cfg.steps, "train trpo", enabled=progress)
+    bar.update(done_steps)
+    ep_err = float("nan")
+    t0 = time.perf_counter()
+    for i, batch in enumerate(collector):
+        batch = batch.reshape(-1)
+        batch["next", "reward"] = batch["next", "reward"] * cfg.reward_scale
+        with torch.no_grad():
+            gae(batch)
+        adv = batch["advantage"].squeeze(-1)
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        obs, act = batch["observation"], batch["action"]
+        stats = trpo_update(pnet, obs, act, adv, cfg)
+        vloss = fit_critic(vnet, vopt, obs, batch["value_target"].squeeze(-1), cfg, gen)
+        done_steps += batch.numel()
+        finished = batch["next", "done"].squeeze(-1)
+        if finished.any() and ("next", "episode_error_mm") in batch.keys(include_nested=True):
+            ep_err = float(batch["next", "episode_error_mm"][finished].mean())
+        row = {
+            "step": done_steps,
+            "mean_episode_error_mm": ep_err,
+            "mean_reward": float(batch["next", "reward"].mean() / cfg.reward_scale),
+            "kl": stats["kl"],
+            "accepted": stats["accepted"],
+            "value_loss": vloss,
+            "action_std": float(pnet.log_std.detach().exp().mean()),
+            "wall_s": time.perf_counter() - t0,
+        }
+        curve.append(row)
+        bar.update(batch.numel(), info=f"episode error {ep_err:.2f} mm")
+        if checkpoint is not None and (i + 1) % checkpoint_every == 0:
+            _save_checkpoint(checkpoint, pnet, vnet, vopt, done_steps, curve)
+            if curve_path is not None:
+                write_curve(curve, curve_path)
+    bar.close()
+    collector.shutdown()
+    if checkpoint is not None:
+        _save_checkpoint(checkpoint, pnet, vnet, vopt, done_steps, curve)
+    if curve_path is not None:
+        write_curve(curve, curve_path)
+    return pnet, curve
+
+
+def _save_checkpoint(path: Path, pnet: nn.Module, vnet: nn.Module, vopt: Any, steps: int, curve: list) -> None:
+    import io
+
+    from harness._atomic import write_bytes
+
+    buf = io.BytesIO()
+    blob = torch.tensor(list(json.dumps(curve).encode()), dtype=torch.uint8)
+    torch.save(
+        {
+            "policy": pnet.state_dict(),
+            "critic": vnet.state_dict(),
+            "critic_opt": vopt.state_dict(),
+            "steps": steps,
+            "curve": blob,
+        },
+        buf,
+    )
+    write_bytes(path, buf.getvalue())
+
+
+def write_curve(curve: list[dict[str, float]], path: Path) -> None:
+    """The learning curve as CSV (``step`` first), atomically."""
+    import io
+
+    from harness._atomic import write_text
+
+    if not curve:
+        return
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(curve[0]))
+    w.writeheader()
+    w.writerows(curve)
+    write_text(path, buf.getvalue())
+
+
+# ---------------------------------------------------------------------------- 4. controller
+
+
+class TRPOController(harness.Controller):
+    """Closed loop: a TRPO policy trained in the LSTM simulator, played deterministically.
+
+    Settings (``--set``): every ``TRPOConfig`` field, every ``TaskConfig`` field
+    (``observation=model1..4``, ``reward=eq6.8..eq6.11``), ``samples`` (dynamic babbling,
+    10 000), ``delta`` (Alg. 2 step, 0.1), ``horizon`` (FM horizon T, 3), ``fm_epochs``,
+    ``n_min``/``n_max`` (episode lengths; default by robot), ``bank`` (trajectories drawn).
+    """
+
+    def __init__(self, **settings: Any) -> None:
+        trpo_keys = {f.name for f in fields(TRPOConfig)}
+        task_keys = {f.name for f in fields(TaskConfig)}
+        own = {"samples": 10000, "delta": 0.1, "horizon": 3, "fm_epochs": 300, "n_min": 0, "n_max": 0, "bank": 1024}
+        unknown = sorted(set(settings) - trpo_keys - task_keys - set(own))
+        if unknown:
+            known = ", ".join(sorted(trpo_keys | task_keys | set(own)))
+            raise harness.UserError(f"trpo has no setting {', '.join(unknown)}; known: {known}")
+        self.trpo = TRPOConfig(**{k: v for k, v in settings.items() if k in trpo_keys})
+        self.task_cfg = TaskConfig(**{k: v for k, v in settings.items() if k in task_keys})
+        self.own = {**own, **{k: v for k, v in settings.items() if k in own}}
+        self.pnet: GaussianPolicyNet | None = None
+        self.task: Task | None = None
+        self.meta: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ pipeline
+    def fit(
+        self,
+        robot_factory: Callable[[], harness.Robot],
+        config: dict[str, Any],
+        *,
+        seed: int,
+        workdir: Path,
+        progress: bool = True,
+    ) -> dict[str, Any]:
+        """Dynamic babbling -> fm-ann + fm-lstm -> TRPO in the LSTM simulator (resumable)."""
+        from harness_plugins.models.nets import FMANN, FMLSTM
+        from harness_plugins.robots.lstm_sim import LSTMSimulator
+
+        o = self.own
+        data = workdir / "dynamic.mcap"
+        if not (workdir / "dynamic.done").exists():
+            datasets.collect(
+                robot_factory(),
+                "dynamic",
+                o["samples"],
+                data,
+                seed=seed,
+                delta=o["delta"],
+                resume=data.exists(),
+                progress=progress,
+            )
+            (workdir / "dynamic.done").touch()
+        ds = None
+        for cls, name in ((FMANN, "fm-ann"), (FMLSTM, "fm-lstm")):
+            if not (workdir / name / "meta.json").exists():
+                ds = ds or datasets.load(data)
+                cls(horizon=o["horizon"], epochs=o["fm_epochs"], seed=seed).fit(ds, progress=progress).save(
+                    workdir / name
+                )
+        sim = LSTMSimulator(str(workdir / "fm-lstm"), simple=str(workdir / "fm-ann"))
+        spec = sim.spec
+        cfg = TRPOConfig(**{**asdict(self.trpo), "seed": seed + self.trpo.seed})
+        if cfg.steps <= 0:
+            cfg.steps = 3_000_000 if "mid" in spec.tracked_points else 750_000
+        core = self._core(sim, data, cfg, spec)
+        pnet, curve = train(
+            make_torchrl_env(core),
+            cfg,
+            checkpoint=workdir / "checkpoint.pt",
+            curve_path=workdir / "learning_curve.csv",
+            progress=progress,
+        )
+        save_tensors(workdir / "policy.pt", {f"policy.{k}": v for k, v in pnet.state_dict().items()})
+        self.meta = {
+            "trpo": asdict(cfg),
+            "task": asdict(self.task_cfg),
+            "obs_mean": core.task.mean.tolist(),
+            "obs_std": core.task.std.tolist(),
+            "n_obs": core.task.obs_dim,
+            "robot_spec": spec.to_dict(),
+            "fm_lstm_test": json.loads((workdir / "fm-lstm" / "meta.json").read_text())["test"],
+            "fm_ann_test": json.loads((workdir / "fm-ann" / "meta.json").read_text())["test"],
+            "final_episode_error_mm": curve[-1]["mean_episode_error_mm"] if curve else None,
+            "train_wall_s": curve[-1]["wall_s"] if curve else None,
+        }
+        (workdir / "policy.json").write_text(json.dumps(self.meta, indent=2))
+        return {k: v for k, v in self.meta.items() if k.endswith("_test") or k.startswith(("final", "train"))}
+
+    def _core(self, sim: Any, data: Path, cfg: TRPOConfig, spec: harness.RobotSpec) -> TrackingCore:
+        ds = datasets.load(data)
+        pos = torch.as_tensor(ds.positions, dtype=torch.float32)
+        task = Task(spec, pos.mean(0), pos.std(0), self.task_cfg)
+        am = "mid" in spec.tracked_points
+        n_min = self.own["n_min"] or (120 if am else 60)
+        n_max = self.own["n_max"] or (240 if am else 120)
+        bank = trajectory_bank(spec, ds.tip, n_min, n_max, self.own["bank"], cfg.seed, include_rest=False)
+        sim.reset(cfg.seed, batch_size=cfg.n_envs)
+        return TrackingCore(sim, task, bank, cfg.n_envs, seed=cfg.seed)
+
+    def load(self, artifact_dir: Path) -> None:
+        """Load the trained policy and its observation scaling."""
+        d = Path(artifact_dir)
+        self.meta = json.loads((d / "policy.json").read_text())
+        spec = harness.RobotSpec.from_dict(self.meta["robot_spec"])
+        self.task = Task(
+            spec,
+            torch.tensor(self.meta["obs_mean"]),
+            torch.tensor(self.meta["obs_std"]),
+            TaskConfig(**self.meta["task"]),
+        )
+        cfg = TRPOConfig(**self.meta["trpo"])
+        self.pnet = GaussianPolicyNet(self.meta["n_obs"], spec.n_actuators, cfg.hidden, cfg.init_log_std)
+        tensors = load_tensors(d / "policy.pt")
+        self.pnet.load_state_dict({k[len("policy.") :]: v for k, v in tensors.items()})
+        self.pnet.eval()
+
+    # ------------------------------------------------------------------ control
+    def reset(self, spec: harness.RobotSpec, trajectory: np.ndarray, seed: int = 0) -> None:
+        if self.pnet is None or self.task is None:
+            raise RuntimeError("trpo: not trained (the harness trains it before a run)")
+        check_spec(self.meta, spec.to_dict(), "this trpo policy")
+        self._hist: Tensor | None = None
+        self._target_now: Tensor | None = None
+        self._tau_prev = torch.zeros(1, spec.n_actuators)
+
+    def act(self, obs: Any, target_next: Any) -> Tensor:
+        """The policy's mean action for the observed state and the next target."""
+        assert self.pnet is not None and self.task is not None
+        b = obs.shape[0]
+        x = torch.as_tensor(obs, dtype=torch.float32).reshape(b, -1)
+        if self._hist is None:
+            self._hist = x[:, None].expand(-1, 4, -1).clone()
+            self._target_now = x[:, :3].clone()  # at rest: no error yet
+            self._tau_prev = self._tau_prev.expand(b, -1).clone()
+        else:
+            self._hist = torch.cat([x[:, None], self._hist[:, :-1]], dim=1)
+        tgt = torch.as_tensor(target_next, dtype=torch.float32)
+        o = self.task.observe(tgt, self._hist, self._target_now, self._tau_prev)
+        with torch.no_grad():
+            loc, _ = self.pnet(o)
+        tau = self.task.actuation(loc)
+        self._target_now, self._tau_prev = tgt, tau
+        return tau.double()

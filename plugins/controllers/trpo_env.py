@@ -1,0 +1,291 @@
+"""The tracking task of thesis §6.3 (Alg. 3) as a batched torchrl environment and a
+gymnasium environment, over the LSTM simulator or over any harness robot.
+
+**Episode** (Alg. 3): a random cubic spline of N points (N uniform in ``[n_min, n_max]``:
+I-Support 60-120, AM-I-Support 120-240) through 5 task-space points drawn from the
+babbling dataset. In the simulator the position history is the trajectory's first
+T + 1 points and the actuation history zeros; the simple FM (``fm-ann``) predicts the
+first T steps, the LSTM the rest. On a robot (the twin) the episode starts at rest and
+the spline starts at the rest position, since a real arm cannot be placed on a path.
+For the AM-I-Support the mid-section is in the state (its history starts at rest in
+the simulator) and there are 6 actuations; the target and the reward are the tip's.
+
+**Observation** (Table 6.4), positions standardised with the babbling data's per-axis
+mean and std, errors divided by the tip's std:
+
+- ``model1``: [x_tar(t+1), x(t)]
+- ``model2``: [x_tar(t+1), x(t), x(t-1), x(t-2), x(t-3)]
+- ``model3``: [x_tar(t+1), x(t), e(t)] with e(t) = x_tar(t) - x_tip(t) (Alg. 3; default)
+- ``model4``: model3 and tau(t-1) (scaled to [-1, 1])
+
+where x is the tip (I-Support) or tip and mid-section (AM-I-Support).
+
+**Action**: a in R^k (the Gaussian policy's sample), mapped to device units as
+``tau = low + (high - low) * clip((a + 1) / 2, 0, 1)``.
+
+**Reward**: Eq. 6.8 ``-||x_tar(t+1) - x_tip(t+1)||`` in mm (default); Eq. 6.9 adds 0.25
+within 3-10 mm and 1 within 3 mm; Eq. 6.10 gives -1 whenever the error did not
+shrink; Eq. 6.11 ``-(q ||dx||^2 + r ||dtau||^2)`` with dx in mm and dtau in % of range.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from harness import RobotSpec, UserError
+from harness import trajectories as trajs
+
+OBSERVATIONS = ("model1", "model2", "model3", "model4")
+REWARDS = ("eq6.8", "eq6.9", "eq6.10", "eq6.11")
+
+
+@dataclass
+class TaskConfig:
+    """Settings of the tracking task (each also a ``--set`` key of the trpo controller)."""
+
+    observation: str = "model3"
+    """Controller inputs, Table 6.4."""
+    reward: str = "eq6.8"
+    """Reward function, Eqs. 6.8-6.11."""
+    q: float = 1.0
+    """Eq. 6.11 weight on the squared tracking error (mm^2)."""
+    r: float = 0.0
+    """Eq. 6.11 weight on the squared actuation change (% of range)^2."""
+
+    def __post_init__(self) -> None:
+        if self.observation not in OBSERVATIONS:
+            raise UserError(f"unknown observation {self.observation!r}; use one of {', '.join(OBSERVATIONS)}")
+        if self.reward not in REWARDS:
+            raise UserError(f"unknown reward {self.reward!r}; use one of {', '.join(REWARDS)}")
+
+
+class Task:
+    """Observation, action and reward of the tracking task for one robot spec."""
+
+    def __init__(self, spec: RobotSpec, pos_mean: Tensor, pos_std: Tensor, config: TaskConfig) -> None:
+        self.spec, self.config = spec, config
+        self.P = 3 * spec.n_points
+        self.k = spec.n_actuators
+        self.mean = pos_mean.to(torch.float32).reshape(self.P)
+        self.std = pos_std.to(torch.float32).reshape(self.P).clamp_min(1e-6)
+        self.low = torch.tensor(spec.actuation_low, dtype=torch.float32)
+        self.high = torch.tensor(spec.actuation_high, dtype=torch.float32)
+        sizes = {"model1": 3 + self.P, "model2": 3 + 4 * self.P, "model3": 6 + self.P, "model4": 6 + self.P + self.k}
+        self.obs_dim = sizes[config.observation]
+
+    def actuation(self, action: Tensor) -> Tensor:
+        """Device units from the policy's action."""
+        return self.low + (self.high - self.low) * ((action.to(torch.float32) + 1) / 2).clamp(0, 1)
+
+    def observe(self, target_next: Tensor, hist: Tensor, target_now: Tensor, tau_prev: Tensor) -> Tensor:
+        """Observation from the next target ``(B, 3)``, the observed history ``(B, 4, P)``
+        (newest first), the current target ``(B, 3)`` and the last actuation ``(B, k)``."""
+        tip_mean, tip_std = self.mean[:3], self.std[:3]
+        parts = [(target_next - tip_mean) / tip_std, (hist[:, 0] - self.mean) / self.std]
+        obs = self.config.observation
+        if obs == "model2":
+            parts += [(hist[:, j] - self.mean) / self.std for j in (1, 2, 3)]
+        if obs in ("model3", "model4"):
+            parts.append((target_now - hist[:, 0, :3]) / tip_std)
+        if obs == "model4":
+            parts.append(2 * (tau_prev - self.low) / (self.high - self.low) - 1)
+        return torch.cat(parts, dim=1)
+
+    def reward(self, err_mm: Tensor, prev_err_mm: Tensor, dtau: Tensor) -> Tensor:
+        """Reward per batch element from this and the previous tracking error (mm)."""
+        kind = self.config.reward
+        if kind == "eq6.8":
+            return -err_mm
+        if kind == "eq6.9":
+            bonus = torch.where(err_mm < 3.0, 1.0, torch.where(err_mm < 10.0, 0.25, 0.0))
+            return -err_mm + bonus
+        if kind == "eq6.10":
+            return torch.where(err_mm < prev_err_mm, -err_mm, torch.full_like(err_mm, -1.0))
+        pct = dtau / (self.high - self.low) * 100.0
+        return -(self.config.q * err_mm**2 + self.config.r * (pct**2).sum(1))
+
+
+def trajectory_bank(
+    spec: RobotSpec,
+    knots: np.ndarray,
+    n_min: int,
+    n_max: int,
+    size: int,
+    seed: int,
+    include_rest: bool,
+) -> tuple[Tensor, Tensor]:
+    """``size`` random splines (Alg. 3) with knots drawn from ``knots`` ``(M, 3)``: padded
+    points ``(size, n_max, 3)`` and lengths ``(size,)``. Drawn once, so episodes cost no
+    Python work per environment."""
+    rng = np.random.default_rng(seed)
+
+    def sampler(n: int, g: np.random.Generator) -> np.ndarray:
+        return knots[g.integers(0, len(knots), size=n)]
+
+    pts = np.zeros((size, n_max, 3), dtype=np.float32)
+    lengths = rng.integers(n_min, n_max + 1, size=size)
+    for i, n in enumerate(lengths):
+        p = trajs.random_spline(
+            spec, seed=int(rng.integers(2**31)), n_points=int(n), sampler=sampler, include_rest=include_rest
+        )
+        pts[i, :n] = p
+        pts[i, n:] = p[-1]
+    return torch.from_numpy(pts), torch.from_numpy(lengths)
+
+
+class TrackingCore:
+    """The batched episode logic shared by the torchrl and gymnasium environments.
+
+    ``backend`` is an LSTM simulator (anything with ``reset_history``: partial resets,
+    Alg. 3 starts) or another harness robot (full resets from rest).
+    """
+
+    def __init__(self, backend: Any, task: Task, bank: tuple[Tensor, Tensor], batch_size: int, seed: int = 0) -> None:
+        self.backend, self.task = backend, task
+        self.points, self.lengths = bank
+        self.B = batch_size
+        self.learned = hasattr(backend, "reset_history")
+        if not self.learned and batch_size != 1:
+            raise UserError("a tracking task on a robot (not the simulator) runs one episode at a time")
+        self.T = backend.T if self.learned else 0
+        self.gen = torch.Generator().manual_seed(seed)
+        self.seed = seed
+        P, k = task.P, task.k
+        self.traj = torch.zeros(batch_size, self.points.shape[1], 3)
+        self.n = torch.zeros(batch_size, dtype=torch.int64)
+        self.t = torch.zeros(batch_size, dtype=torch.int64)
+        self.hist = torch.zeros(batch_size, 4, P)
+        self.tau_prev = torch.zeros(batch_size, k)
+        self.err_prev = torch.zeros(batch_size)
+        self.ep_err_sum = torch.zeros(batch_size)
+        self.ep_steps = torch.zeros(batch_size)
+        self.rows = torch.arange(batch_size)
+        if self.learned:
+            self.backend.reset(seed, batch_size=batch_size)
+            self.rest = self.backend.rest.reshape(P)
+
+    def _target(self, offset: int = 0) -> Tensor:
+        idx = (self.t + offset).clamp(max=self.points.shape[1] - 1)
+        return self.traj[self.rows, idx]
+
+    def reset(self, mask: Tensor | None = None) -> Tensor:
+        """Start new episodes where ``mask`` (all when None); return every observation."""
+        if mask is None:
+            mask = torch.ones(self.B, dtype=torch.bool)
+        idx = mask.nonzero().squeeze(1)
+        pick = torch.randint(0, len(self.lengths), (len(idx),), generator=self.gen)
+        self.traj[idx] = self.points[pick]
+        self.n[idx] = self.lengths[pick]
+        P = self.task.P
+        if self.learned:
+            T = self.T
+            start = self.rest.expand(len(idx), T + 1, P).clone()
+            start[:, :, :3] = self.traj[idx, : T + 1].flip(1)  # newest first (Alg. 3)
+            full = self.backend.hx.clone()
+            full[idx] = start
+            self.backend.reset_history(full, bridge=True, mask=mask)
+            self.t[idx] = T
+            hist = torch.cat([start, start[:, -1:].expand(-1, max(0, 4 - (T + 1)), -1)], dim=1)[:, :4]
+            self.hist[idx] = hist
+        else:
+            obs = self.backend.reset(seed=int(torch.randint(0, 2**31, (1,), generator=self.gen)), batch_size=1)
+            x = obs.reshape(1, P).to(torch.float32)
+            self.t[idx] = 0
+            self.hist[idx] = x[:, None].expand(-1, 4, -1)
+        self.tau_prev[idx] = 0.0
+        self.err_prev[idx] = 0.0
+        self.ep_err_sum[idx] = 0.0
+        self.ep_steps[idx] = 0.0
+        return self.observation()
+
+    def observation(self) -> Tensor:
+        return self.task.observe(self._target(1), self.hist, self._target(0), self.tau_prev)
+
+    def step(self, action: Tensor) -> tuple[Tensor, Tensor, Tensor, dict[str, Tensor]]:
+        """Apply ``action`` ``(B, k)``; return (observation, reward, done, info)."""
+        tau = self.task.actuation(action)
+        x = self.backend.step(tau if self.learned else tau.double()).reshape(self.B, self.task.P).to(torch.float32)
+        target = self._target(1)
+        err_mm = (x[:, :3] - target).norm(dim=1) * 1000.0
+        reward = self.task.reward(err_mm, self.err_prev, tau - self.tau_prev)
+        self.hist = torch.cat([x[:, None], self.hist[:, :-1]], dim=1)
+        self.tau_prev, self.err_prev = tau, err_mm
+        self.t = self.t + 1
+        self.ep_err_sum += err_mm
+        self.ep_steps += 1
+        done = self.t >= self.n - 1
+        info = {"error_mm": err_mm, "episode_error_mm": self.ep_err_sum / self.ep_steps}
+        return self.observation(), reward, done, info
+
+
+# ---------------------------------------------------------------------------- torchrl
+
+
+def make_torchrl_env(core: TrackingCore) -> Any:
+    """A batched torchrl ``EnvBase`` over ``core`` (batch size ``[B]``)."""
+    from tensordict import TensorDict
+    from torchrl.data import Categorical, Composite, Unbounded
+    from torchrl.envs import EnvBase
+
+    class TrackingEnv(EnvBase):
+        """Alg. 3 as a torchrl environment; public reset/step come from EnvBase."""
+
+        def __init__(self) -> None:
+            super().__init__(batch_size=torch.Size([core.B]))
+            B = core.B
+            self.core = core
+            self.observation_spec = Composite(
+                observation=Unbounded((B, core.task.obs_dim)),
+                episode_error_mm=Unbounded((B,)),
+                shape=(B,),
+            )
+            self.action_spec = Unbounded((B, core.task.k))
+            self.reward_spec = Unbounded((B, 1))
+            flag = Categorical(2, (B, 1), dtype=torch.bool)
+            self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=(B,))
+
+        def _reset(self, tensordict: Any = None, **kwargs: Any) -> Any:
+            mask = None
+            if tensordict is not None and "_reset" in tensordict.keys():
+                mask = tensordict["_reset"].reshape(core.B)
+            obs = core.reset(mask)
+            done = torch.zeros(core.B, 1, dtype=torch.bool)
+            return TensorDict(
+                {
+                    "observation": obs,
+                    "episode_error_mm": torch.zeros(core.B),
+                    "done": done,
+                    "terminated": done.clone(),
+                    "truncated": done.clone(),
+                },
+                batch_size=self.batch_size,
+            )
+
+        def _step(self, tensordict: Any) -> Any:
+            obs, reward, done, info = core.step(tensordict["action"])
+            d = done[:, None]
+            return TensorDict(
+                {
+                    "observation": obs,
+                    "episode_error_mm": info["episode_error_mm"],
+                    "reward": reward[:, None],
+                    "done": d,
+                    # the end of a path is a time limit, not a terminal state: tracking
+                    # would go on, so GAE bootstraps from the critic there (the critic
+                    # cannot see how many steps an episode has left)
+                    "terminated": torch.zeros_like(d),
+                    "truncated": d.clone(),
+                },
+                batch_size=self.batch_size,
+            )
+
+        def _set_seed(self, seed: int | None) -> None:
+            if seed is not None:
+                core.gen.manual_seed(seed)
+
+    return TrackingEnv()

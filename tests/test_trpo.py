@@ -1,0 +1,198 @@
+import gymnasium
+import numpy as np
+import pytest
+import torch
+
+from harness import datasets, suite
+from harness.runner import RunRequest, run
+from harness_plugins.controllers.trpo import (
+    GaussianPolicyNet,
+    TRPOConfig,
+    conjugate_gradient,
+    fisher_vector_product,
+    gaussian_kl,
+    train,
+    trpo_update,
+)
+from harness_plugins.controllers.trpo_env import Task, TaskConfig, TrackingCore, make_torchrl_env, trajectory_bank
+from harness_plugins.models.nets import FMANN, FMLSTM
+from harness_plugins.robots.lstm_sim import LSTMSimulator
+from harness_testplugin import LagArm
+
+
+def test_conjugate_gradient_solves_spd_systems():
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(8, 8, generator=g, dtype=torch.float64)
+    A = a @ a.T + 8 * torch.eye(8, dtype=torch.float64)
+    b = torch.randn(8, generator=g, dtype=torch.float64)
+    x = conjugate_gradient(lambda v: A @ v, b, iters=20)
+    torch.testing.assert_close(x, torch.linalg.solve(A, b))
+
+
+def test_gaussian_kl_matches_torch_distributions():
+    from torch.distributions import Independent, Normal, kl_divergence
+
+    l0, s0, l1, s1 = torch.randn(5, 3), torch.rand(5, 3) + 0.1, torch.randn(5, 3), torch.rand(5, 3) + 0.1
+    ref = kl_divergence(Independent(Normal(l0, s0), 1), Independent(Normal(l1, s1), 1))
+    torch.testing.assert_close(gaussian_kl(l0, s0, l1, s1), ref)
+
+
+def test_fisher_vector_product_is_the_fisher_information():
+    """For a Gaussian policy, F = E[J_mu^T diag(1/s^2) J_mu] + the log-std block 2 I."""
+    torch.manual_seed(0)
+    net = GaussianPolicyNet(4, 2, hidden=5, init_log_std=-0.3)
+    obs = torch.randn(16, 4)
+    params = list(net.parameters())
+    n = sum(p.numel() for p in params)
+    fvp = fisher_vector_product(net, obs, damping=0.0)
+    F = torch.stack([fvp(e) for e in torch.eye(n)])
+
+    # explicit: Jacobian of the mean wrt parameters, per sample
+    def mean_flat(theta):
+        i, out = 0, {}
+        for name, p in net.named_parameters():
+            out[name] = theta[i : i + p.numel()].view_as(p)
+            i += p.numel()
+        return torch.func.functional_call(net, out, (obs,))[0]
+
+    theta = torch.cat([p.detach().reshape(-1) for p in params])
+    J = torch.autograd.functional.jacobian(mean_flat, theta)  # (16, 2, n)
+    std = net.log_std.detach().exp()
+    F_mu = torch.einsum("bki,k,bkj->ij", J, 1 / std**2, J) / len(obs)
+    expected = F_mu.clone()
+    ls = slice(n - 2, n)  # log_std is the last parameter
+    names = [name for name, _ in net.named_parameters()]
+    assert names[-1] == "log_std" or names[0] == "log_std"
+    if names[0] == "log_std":
+        ls = slice(0, 2)
+    expected[ls, ls] += 2 * torch.eye(2)
+    torch.testing.assert_close(F, expected, atol=1e-5, rtol=1e-4)
+
+
+def test_an_update_improves_the_surrogate_inside_the_trust_region():
+    torch.manual_seed(1)
+    net = GaussianPolicyNet(3, 2, hidden=16, init_log_std=-0.5)
+    obs = torch.randn(512, 3)
+    with torch.no_grad():
+        loc, std = net(obs)
+    act = loc + std * torch.randn_like(loc)
+    adv = (act[:, 0] - loc[:, 0]) - 0.5 * (act[:, 1] - loc[:, 1])  # a learnable preference
+    adv = (adv - adv.mean()) / adv.std()
+    cfg = TRPOConfig(max_kl=0.01)
+    before = [p.detach().clone() for p in net.parameters()]
+    stats = trpo_update(net, obs, act, adv, cfg)
+    assert stats["accepted"] == 1.0
+    assert 0 < stats["kl"] <= cfg.max_kl
+    assert stats["improve"] > 0
+    with torch.no_grad():
+        loc1, std1 = net(obs)
+    assert float(gaussian_kl(loc, std, loc1, std1).mean()) == pytest.approx(stats["kl"], rel=1e-4)
+    assert any(not torch.equal(a, b) for a, b in zip(before, net.parameters(), strict=True))
+
+
+@pytest.fixture(scope="module")
+def sim_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("trpo")
+    ds = datasets.load(datasets.collect(LagArm(), "dynamic", 3000, d / "dynamic.mcap", progress=False))
+    FMLSTM(horizon=2, epochs=40, batch_size=128).fit(ds, progress=False).save(d / "fm-lstm")
+    FMANN(horizon=2, epochs=40, batch_size=128).fit(ds, progress=False).save(d / "fm-ann")
+    return d
+
+
+def _core(sim_dir, n_envs=16, observation="model3", seed=0):
+    sim = LSTMSimulator(str(sim_dir / "fm-lstm"), simple=str(sim_dir / "fm-ann"))
+    ds = datasets.load(sim_dir / "dynamic.mcap")
+    pos = torch.as_tensor(ds.positions, dtype=torch.float32)
+    task = Task(sim.spec, pos.mean(0), pos.std(0), TaskConfig(observation=observation))
+    bank = trajectory_bank(sim.spec, ds.tip, 30, 60, 64, seed, include_rest=False)
+    sim.reset(0, batch_size=n_envs)
+    return TrackingCore(sim, task, bank, n_envs, seed=seed)
+
+
+@pytest.mark.parametrize("observation,size", [("model1", 6), ("model2", 15), ("model3", 9), ("model4", 12)])
+def test_the_env_follows_torchrl_specs_for_every_observation_model(sim_dir, observation, size):
+    from torchrl.envs.utils import check_env_specs
+
+    env = make_torchrl_env(_core(sim_dir, 4, observation))
+    check_env_specs(env)
+    assert env.observation_spec["observation"].shape == (4, size)
+
+
+def test_episodes_start_on_their_trajectory_as_alg_3(sim_dir):
+    core = _core(sim_dir, 2)
+    core.reset()
+    T = core.T
+    # the position history is the trajectory's first T + 1 points, newest first
+    torch.testing.assert_close(core.backend.hx[:, 0], core.traj[:, T])
+    torch.testing.assert_close(core.backend.hx[:, T], core.traj[:, 0])
+    assert core.backend._bridge.tolist() == [T, T]
+    _, reward, done, info = core.step(torch.zeros(2, 3))
+    torch.testing.assert_close(-reward, info["error_mm"])  # Eq. 6.8
+
+
+def test_training_reduces_the_tracking_error_and_is_seeded(sim_dir):
+    # a wider trust region than Table 6.6's so that 32 updates show the trend
+    cfg = TRPOConfig(steps=32 * 1024, n_envs=16, init_log_std=-1.0, max_kl=0.05)
+    _, curve = train(make_torchrl_env(_core(sim_dir)), cfg, progress=False)
+    first = np.nanmean([r["mean_episode_error_mm"] for r in curve[:4]])
+    last = np.nanmean([r["mean_episode_error_mm"] for r in curve[-4:]])
+    assert last < 0.8 * first, (first, last)
+    assert all(r["kl"] <= cfg.max_kl for r in curve)
+    short = TRPOConfig(steps=2048, n_envs=16)
+    a, _ = train(make_torchrl_env(_core(sim_dir)), short, progress=False)
+    b, _ = train(make_torchrl_env(_core(sim_dir)), short, progress=False)
+    assert all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters(), strict=True))
+
+
+def test_a_checkpoint_resumes_training(sim_dir, tmp_path):
+    cfg = TRPOConfig(steps=4096, n_envs=16)
+    ckpt = tmp_path / "ckpt.pt"
+    _, curve = train(make_torchrl_env(_core(sim_dir)), cfg, checkpoint=ckpt, progress=False, checkpoint_every=1)
+    assert len(curve) == 4
+    more = TRPOConfig(steps=6144, n_envs=16)
+    _, curve2 = train(make_torchrl_env(_core(sim_dir)), more, checkpoint=ckpt, progress=False)
+    assert len(curve2) == 6 and curve2[:4] == curve
+
+
+def test_trpo_trains_through_the_harness_and_runs_a_suite(tmp_path):
+    settings = {"samples": 2000, "fm_epochs": 20, "steps": 4096, "n_envs": 16, "bank": 32, "n_min": 30, "n_max": 60}
+    req = RunRequest(suite=suite.load("standard"), controller="trpo", robot="test-arm", controller_config=settings)
+    run_dir, results = run(req, tmp_path / "run", progress=False)
+    assert [r.status for r in results] == ["ok"] * 3
+    cfg = (run_dir / "config.toml").read_text()
+    assert "artifact = " in cfg
+    # the cached artifact is reused: the second run trains nothing
+    from harness.artifacts import Cache
+
+    assert len(Cache().entries()) == 1
+    run(req, tmp_path / "run2", progress=False)
+    assert len(Cache().entries()) == 1
+
+
+def test_the_gymnasium_envs(sim_dir):
+    from gymnasium.utils.env_checker import check_env
+
+    import harness_plugins.gym_envs  # noqa: F401
+
+    env = gymnasium.make(
+        "harness/LSTMSimTracking-v0",
+        model=str(sim_dir / "fm-lstm"),
+        simple=str(sim_dir / "fm-ann"),
+        data=str(sim_dir / "dynamic.mcap"),
+        bank=8,
+        n_min=20,
+        n_max=30,
+    )
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    steps = 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        steps += 1
+        assert not terminated and reward == pytest.approx(-info["error_mm"], rel=1e-5)
+        if truncated:
+            break
+    assert 15 <= steps <= 30
+    twin = gymnasium.make("harness/ISupportTracking-v0", bank=2)
+    obs, _ = twin.reset(seed=0)
+    assert obs.shape == twin.observation_space.shape
