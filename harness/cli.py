@@ -400,6 +400,12 @@ def _cmd_models(args: argparse.Namespace) -> int:
     from harness import datasets, modeling
     from harness.runner import make_robot
 
+    inverse = [m for m in args.models if not m.startswith("fm-")]
+    if args.data is None and inverse:
+        raise UserError(
+            f"{', '.join(inverse)} need a dataset of IK-played trajectories: run 'harness train --controller id "
+            f"--robot {args.robot}' and pass --data <its artifact>/trajectories.mcap (see 'harness cache list')"
+        )
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data
         if data is None:
