@@ -5,7 +5,7 @@ LSTM simulator fitted on the I-Support twin, thesis §6.3) with the same
 hyperparameters (Table 6.6 and stable-baselines' TRPO defaults: 1024 steps per batch,
 gamma 0.99, lambda 0.98, max KL 0.005, 10 CG iterations, damping 1e-2, halving line
 search up to 10 times, 2 x 64 tanh policy and critic, log-std -1, rewards x 0.1, critic
-Adam 1e-3 for 5 epochs of 128), the same number of steps and the same seed. Ours runs
+Adam 1e-3 for 5 epochs of 256), the same number of steps and the same seed. Ours runs
 twice: on that gymnasium env through torchrl's ``GymWrapper`` (8 copies in a
 ``SerialEnv``, like sb3's 8 in a ``DummyVecEnv``), and on the native batched torchrl env
 (64 simulators in one tensor). Each trained policy is then evaluated deterministically
@@ -123,11 +123,11 @@ def run_ours_gym(kwargs: dict, steps: int, seed: int) -> tuple[float, float]:
     return rate, evaluate(_policy_fn(pnet), kwargs)
 
 
-def run_ours_native(kwargs: dict, steps: int, seed: int, work: Path) -> tuple[float, float]:
+def run_ours_native(kwargs: dict, steps: int, seed: int, work: Path, n_envs: int) -> tuple[float, float]:
     from harness_plugins.robots.lstm_sim import LSTMSimulator
 
     ctl = TRPOController(init_log_std=-1.0)
-    cfg = TRPOConfig(steps=steps, n_envs=64, init_log_std=-1.0, seed=seed)
+    cfg = TRPOConfig(steps=steps, n_envs=n_envs, init_log_std=-1.0, seed=seed)
     core = ctl._core(
         LSTMSimulator(kwargs["model"], kwargs["simple"]), Path(kwargs["data"]), cfg, LSTMSimulator(kwargs["model"]).spec
     )
@@ -142,6 +142,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=200_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workdir", type=Path, help="reuse the simulator built there")
+    ap.add_argument("--n-envs", type=int, default=TRPOConfig.n_envs, help="simulators in our native env")
     ap.add_argument("--skip", nargs="*", default=[], choices=["sb3", "ours-gym", "ours-native"])
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -152,7 +153,8 @@ def main() -> None:
     print(f"{args.steps} steps, seed {args.seed}, one thread; eval: 20 deterministic episodes")
     rows = []
     if "ours-native" not in args.skip:
-        rows.append(("ours, native batched env (64)", *run_ours_native(kwargs, args.steps, args.seed, work)))
+        name = f"ours, native batched env ({args.n_envs})"
+        rows.append((name, *run_ours_native(kwargs, args.steps, args.seed, work, args.n_envs)))
     if "ours-gym" not in args.skip:
         rows.append(("ours, gymnasium env x 8", *run_ours_gym(kwargs, args.steps, args.seed)))
     if "sb3" not in args.skip:

@@ -137,13 +137,7 @@ class Cache:
         self.root.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(dir=self.root, prefix=f".{key}.", suffix=".tmp"))
         try:
-            meta = fn(tmp)
-            write_meta(tmp, {**meta, "key": key})
-            final = self.path(key)
-            if final.exists():
-                shutil.rmtree(final)
-            os.replace(tmp, final)
-            return final
+            return self.commit(key, tmp, fn(tmp))
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise

@@ -53,8 +53,9 @@ class TRPOConfig:
     """Total environment steps; 0 picks the thesis's: 750 000 (I-Support), 3 000 000 (AM)."""
     steps_per_batch: int = 1024
     """Timesteps per policy update (Table 6.6)."""
-    n_envs: int = 64
-    """Simulators stepped side by side; steps_per_batch / n_envs steps each per batch."""
+    n_envs: int = 32
+    """Simulators stepped side by side; steps_per_batch / n_envs steps each per batch
+    (more is faster; fewer gives longer rollouts, so GAE leans less on the critic)."""
     gamma: float = 0.99
     """Discount (Table 6.6)."""
     lam: float = 0.98
@@ -65,6 +66,8 @@ class TRPOConfig:
     """Conjugate-gradient iterations for the natural gradient."""
     cg_damping: float = 1e-2
     """Damping added to the Fisher-vector product."""
+    fvp_subsample: int = 5
+    """Fisher-vector products use every n-th sample of the batch (stable-baselines: 5)."""
     line_search_steps: int = 10
     """Halvings of the step tried before giving up on an update."""
     hidden: int = 64
@@ -75,7 +78,7 @@ class TRPOConfig:
     """Critic learning rate (Adam)."""
     vf_epochs: int = 5
     """Critic epochs over each batch."""
-    vf_batch: int = 128
+    vf_batch: int = 256
     """Critic minibatch size."""
     reward_scale: float = 0.1
     """Rewards are multiplied by this for the critic and advantages (mm -> cm)."""
@@ -173,15 +176,52 @@ def gaussian_log_prob(loc: Tensor, std: Tensor, a: Tensor) -> Tensor:
 
 
 def fisher_vector_product(pnet: GaussianPolicyNet, obs: Tensor, damping: float) -> Callable[[Tensor], Tensor]:
-    """v -> (F + damping I) v at the current policy, F the Hessian of the mean KL from it
-    (the Fisher information); one first-order graph serves every product."""
-    params = list(pnet.parameters())
-    loc, std = pnet(obs)
-    kl = gaussian_kl(loc.detach(), std.detach(), loc, std).mean()
-    grad_kl = _flat_grad(kl, params, create_graph=True)
+    """v -> (F + damping I) v at the current policy, F the Fisher information (the Hessian
+    of the mean KL from the current policy).
+
+    For a Gaussian with a state-independent log-std the Fisher is known in closed form,
+    F = mean_n J_n^T diag(1 / std^2) J_n for the mean network (J_n: the Jacobian of the
+    mean of sample n with respect to the weights) and 2 I for the log-std. For the
+    2-layer tanh network, J v (a forward-mode pass) and J^T w (a backward pass) are a
+    dozen matrix products, written out below: the CG loop runs them ten times per
+    update, and the autograd engine's per-call overhead would dominate otherwise.
+    ``tests/test_trpo.py`` checks the result against the Fisher built from autograd.
+    """
+    (l1, _, l2, _, l3) = pnet.mean
+    with torch.no_grad():
+        W1, b1, W2, b2, W3 = l1.weight, l1.bias, l2.weight, l2.bias, l3.weight
+        h1 = torch.tanh(torch.addmm(b1, obs, W1.T))
+        h2 = torch.tanh(torch.addmm(b2, h1, W2.T))
+        d1, d2 = 1 - h1**2, 1 - h2**2  # tanh'
+        inv_var_n = pnet.log_std.exp().pow(-2) / len(obs)
+    # where each parameter sits in the flat vector of pnet.parameters() (the update's order)
+    slices, i = {}, 0
+    for name, prm in pnet.named_parameters():
+        slices[name] = slice(i, i + prm.numel())
+        i += prm.numel()
+    s = [slices[f"mean.{j}.{w}"] for j in (0, 2, 4) for w in ("weight", "bias")]
 
     def fvp(v: Tensor) -> Tensor:
-        return _flat_grad(grad_kl @ v, params, retain_graph=True) + damping * v
+        dW1, db1 = v[s[0]].view_as(W1), v[s[1]]
+        dW2, db2 = v[s[2]].view_as(W2), v[s[3]]
+        dW3, db3 = v[s[4]].view_as(W3), v[s[5]]
+        # J v: the change of the mean along v
+        dh1 = d1 * torch.addmm(db1, obs, dW1.T)
+        dh2 = d2 * (torch.addmm(db2, h1, dW2.T) + dh1 @ W2.T)
+        dmu = torch.addmm(db3, h2, dW3.T) + dh2 @ W3.T
+        # J^T w with w = diag(1/std^2) J v / N
+        w = dmu * inv_var_n
+        g2 = (w @ W3) * d2
+        g1 = (g2 @ W2) * d1
+        out = torch.empty_like(v)
+        out[s[4]] = (w.T @ h2).reshape(-1)
+        out[s[5]] = w.sum(0)
+        out[s[2]] = (g2.T @ h1).reshape(-1)
+        out[s[3]] = g2.sum(0)
+        out[s[0]] = (g1.T @ obs).reshape(-1)
+        out[s[1]] = g1.sum(0)
+        out[slices["log_std"]] = 2.0 * v[slices["log_std"]]
+        return out + damping * v
 
     return fvp
 
@@ -203,7 +243,7 @@ def trpo_update(pnet: GaussianPolicyNet, obs: Tensor, act: Tensor, adv: Tensor, 
 
     loss = surrogate()
     g = _flat_grad(loss, params)
-    fvp = fisher_vector_product(pnet, obs, cfg.cg_damping)
+    fvp = fisher_vector_product(pnet, obs[:: cfg.fvp_subsample], cfg.cg_damping)
     step_dir = conjugate_gradient(fvp, g, cfg.cg_iters)
     shs = 0.5 * (step_dir @ fvp(step_dir))
     if not torch.isfinite(shs) or shs <= 0:
@@ -259,6 +299,8 @@ def train(
     from torchrl.objectives.value import GAE
 
     torch.set_num_threads(1)
+    # argument validation of torch.distributions costs more than the policy itself here
+    torch.distributions.Distribution.set_default_validate_args(False)
     n_obs = env.observation_spec["observation"].shape[-1]
     n_act = env.action_spec.shape[-1]
     actor, critic, pnet, vnet = make_agent(n_obs, n_act, cfg)

@@ -208,8 +208,14 @@ class TrackingCore:
 
     def step(self, action: Tensor) -> tuple[Tensor, Tensor, Tensor, dict[str, Tensor]]:
         """Apply ``action`` ``(B, k)``; return (observation, reward, done, info)."""
-        tau = self.task.actuation(action)
-        x = self.backend.step(tau if self.learned else tau.double()).reshape(self.B, self.task.P).to(torch.float32)
+        tau = self.task.actuation(action)  # finite and inside the bounds by construction
+        if self.learned:
+            # the simulator's own step, without the public wrapper's per-call checks: this
+            # is the training hot loop and the action mapping above already bounds tau
+            x = self.backend._step(tau)
+        else:
+            x = self.backend.step(tau.double())
+        x = x.reshape(self.B, self.task.P).to(torch.float32)
         target = self._target(1)
         err_mm = (x[:, :3] - target).norm(dim=1) * 1000.0
         reward = self.task.reward(err_mm, self.err_prev, tau - self.tau_prev)
