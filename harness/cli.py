@@ -359,7 +359,16 @@ def _cmd_train(args: argparse.Namespace) -> int:
             print(f"  {k}: " + ", ".join(f"{m} {x:.3f}" for m, x in v.items() if m != "n"))
     curve = path / "learning_curve.csv"
     if curve.is_file():
-        print(f"  learning curve: {curve}")
+        import importlib
+
+        try:
+            plots = importlib.import_module("harness.plots")
+            png = plots.plot_learning_curve(curve, path / "learning-curve.png")
+            print(f"  learning curve: {curve} ({png})")
+        except ModuleNotFoundError as exc:
+            if exc.name != "harness.plots":
+                raise
+            print(f"  learning curve: {curve}")
     return 0
 
 

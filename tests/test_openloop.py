@@ -1,0 +1,100 @@
+"""The chapter-5 pipeline (ik, id) end to end on the test arm, small settings."""
+
+import subprocess
+import sys
+
+import numpy as np
+from conftest import cli_env
+
+from harness import datasets, suite
+from harness.artifacts import Cache
+from harness.runner import RunRequest, run
+
+SMALL = {"static_samples": 400, "trajectories": 40, "ik_epochs": 60, "id_epochs": 40, "test_trajectories": 5}
+
+
+def test_id_trains_through_the_harness_and_beats_ik(tmp_path):
+    results = {}
+    for name in ("ik", "id"):
+        req = RunRequest(suite=suite.load("standard"), controller=name, robot="test-arm", controller_config=SMALL)
+        _, res = run(req, tmp_path / name, progress=False)
+        assert [r.status for r in res] == ["ok"] * 3
+        results[name] = np.mean([r.metrics["e_mean_mm"] for r in res])
+    # the test arm lags (alpha 0.6): a static map misses, the inverse dynamics do not
+    assert results["id"] < 0.5 * results["ik"], results
+    entries = {e["name"]: e for e in Cache().entries()}
+    art = entries["id"]["path"]
+    played = datasets.load(f"{art}/trajectories.mcap")
+    assert int(played.chain.max()) + 1 == 40
+    lengths = np.bincount(played.chain.astype(int))
+    assert sorted(set(lengths)) == [60, 90]  # half 60, half 90 points (§5.4)
+    assert (tmp_path / "id" / "config.toml").read_text().count("artifact = ") == 1
+
+
+def test_an_interrupted_training_resumes_from_its_finished_steps(tmp_path, monkeypatch):
+    from harness_plugins.controllers import openloop
+
+    calls = []
+    real = openloop.play_trajectories
+
+    def dies(*a, **k):
+        calls.append(1)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(openloop, "play_trajectories", dies)
+    req = RunRequest(suite=suite.load("standard"), controller="id", robot="test-arm", controller_config=SMALL)
+    try:
+        run(req, tmp_path / "a", progress=False)
+    except KeyboardInterrupt:
+        pass
+    work = next((Cache().root / ".work").iterdir())
+    assert (work / "static.done").exists() and (work / "ik" / "meta.json").exists()
+    ik_mtime = (work / "ik" / "meta.json").stat().st_mtime
+    monkeypatch.setattr(openloop, "play_trajectories", real)
+    run(req, tmp_path / "b", progress=False)
+    assert Cache().entries() and not (Cache().root / ".work" / work.name).exists()
+    assert calls == [1]
+    entry = Cache().entries()[0]["path"]
+    assert abs(__import__("os").stat(f"{entry}/ik/meta.json").st_mtime - ik_mtime) < 1e-6  # not refitted
+
+
+def test_collect_fit_sweep_and_train_from_the_command_line(tmp_path):
+    env = cli_env(HARNESS_CACHE_DIR=str(tmp_path / "cache"))
+
+    def sh(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "harness.cli", *args], capture_output=True, text=True, env=env, timeout=600
+        )
+
+    out = sh("collect", "dynamic", "--robot", "test-arm", "--samples", "1000", "--out", str(tmp_path / "d.mcap"))
+    assert out.returncode == 0, out.stderr
+    assert "1000 dynamic samples" in out.stdout
+    again = sh("collect", "dynamic", "--robot", "test-arm", "--samples", "1000", "--out", str(tmp_path / "d.mcap"))
+    assert again.returncode == 2 and "--resume" in again.stderr
+    out = sh("fit", "fm-lstm", "--data", str(tmp_path / "d.mcap"), "--out", str(tmp_path / "m"), "--set", "epochs=3")
+    assert out.returncode == 0 and "tip_mean_mm" in out.stdout, out.stderr
+    out = sh(
+        "models",
+        "sweep",
+        "fm-ann",
+        "--data",
+        str(tmp_path / "d.mcap"),
+        "--horizons",
+        "1",
+        "2",
+        "--set",
+        "epochs=3",
+        "--out",
+        str(tmp_path / "t.csv"),
+    )
+    assert out.returncode == 0 and "Tip mean [mm]" in out.stdout, out.stderr
+    out = sh("models", "sweep", "id-lstm", "--robot", "test-arm")
+    assert out.returncode == 2 and "trajectories.mcap" in out.stderr
+    out = sh("fit", "fm-lstm", "--data", str(tmp_path / "nope.mcap"), "--out", str(tmp_path / "m2"))
+    assert out.returncode == 2 and "does not exist" in out.stderr
+    args = [f"--set={k}={v}" for k, v in SMALL.items()]
+    out = sh("train", "--controller", "ik", "--robot", "test-arm", *args)
+    assert out.returncode == 0, out.stderr
+    assert "ik_test" in out.stdout and "learning curve" in out.stdout
+    out = sh("train", "--controller", "static-inverse", "--robot", "test-arm")
+    assert out.returncode == 2 and "nothing to train" in out.stderr
