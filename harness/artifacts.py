@@ -35,6 +35,11 @@ def cache_root() -> Path:
     return base / "harness"
 
 
+# Spec fields that do not change what a trained model means: a learned simulator plays
+# fewer scenarios than its source robot but is the same arm.
+_SPEC_IGNORED = ("scenarios",)
+
+
 def _canonical(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
 
@@ -94,11 +99,6 @@ def read_meta(directory: str | Path) -> dict[str, Any]:
         return json.loads(p.read_text())
     except json.JSONDecodeError as exc:
         raise UserError(f"{p} is not valid JSON: {exc}") from None
-
-
-# Spec fields that do not change what a trained model means: a learned simulator plays
-# fewer scenarios than its source robot but is the same arm.
-_SPEC_IGNORED = ("scenarios",)
 
 
 def check_spec(meta: dict[str, Any], spec: dict[str, Any], what: str = "artifact") -> None:

@@ -331,7 +331,7 @@ def _cmd_robots(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     from harness import training
     from harness.artifacts import read_meta
-    from harness.runner import check_compatible, make_controller, make_robot
+    from harness.runner import check_compatible, make_controller, make_robot, training_factory
 
     config = _parse_sets(args.sets, "--set")
     robot, factory = make_robot(args.robot, _parse_sets(args.robot_sets, "--robot-set"))

@@ -264,6 +264,24 @@ def make_robot(name: str, config: dict[str, Any]) -> tuple[Robot, Callable[[], R
     return factory(), factory
 
 
+def training_factory(
+    robot_name: str, spec: RobotSpec, factory: Callable[[], Robot], echo: Callable[[str], None] = print
+) -> Callable[[], Robot]:
+    """The robots a controller trains on: the robot itself, except for a learned simulator
+    (capability ``learned``), whose controllers learn from the arm it imitates (its spec
+    names it), as the thesis trains on data of the real robot and tests in silico."""
+    record = plugins.get_robot(robot_name)
+    if "learned" not in record.capabilities or spec.name == robot_name:
+        return factory
+    source = plugins.get_robot(spec.name)
+
+    def source_factory() -> Robot:
+        return plugins.instantiate(source, {})
+
+    echo(f"{robot_name} is learned from {spec.name}: controllers train on {spec.name}")
+    return source_factory
+
+
 def make_controller(name: str, config: dict[str, Any]) -> Controller:
     """Instantiate controller ``name``."""
     controller = plugins.instantiate(plugins.get_controller(name), config)
@@ -329,7 +347,7 @@ def run(
             request.controller,
             request.controller_config,
             spec,
-            robot_factory,
+            training_factory(request.robot, spec, robot_factory, echo),
             seed=seeds[0],
             allow_train=request.train,
             allow_hardware=request.train_on_hardware,

@@ -65,3 +65,12 @@ def test_partial_resets_and_the_alg_3_bridge(artifacts):
     solo.reset(0, batch_size=1)
     solo.reset_history(start[1:2])
     torch.testing.assert_close(out[1], solo.step(a[1:2])[0], atol=1e-6, rtol=0)
+
+
+def test_controllers_for_the_simulator_train_on_the_arm_it_imitates(artifacts):
+    from harness.runner import training_factory
+
+    sim = LSTMSimulator(str(artifacts / "lstm"))
+    made = training_factory("lstm-sim", sim.spec, lambda: sim, echo=lambda s: None)()
+    assert isinstance(made, LagArm)
+    assert training_factory("test-arm", made.spec, lambda: made)() is made
