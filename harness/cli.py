@@ -346,7 +346,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         args.controller,
         config,
         spec,
-        factory,
+        training_factory(args.robot, spec, factory),
         seed=args.seed,
         allow_hardware=args.train,
         progress=not args.quiet,
