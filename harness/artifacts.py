@@ -14,8 +14,6 @@ import hashlib
 import json
 import os
 import shutil
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +45,10 @@ def _canonical(obj: Any) -> str:
 def cache_key(
     kind: str, name: str, config: dict[str, Any], spec: dict[str, Any], seed: int, versions: dict[str, str]
 ) -> str:
-    """A stable key for a trained thing: the same inputs give the same key."""
+    """A stable key for a trained thing: the same inputs give the same key. Spec fields
+    that do not change the arm (``_SPEC_IGNORED``) are left out, so a learned simulator
+    finds what was trained for the robot it imitates."""
+    spec = {k: v for k, v in spec.items() if k not in _SPEC_IGNORED}
     blob = _canonical({"kind": kind, "name": name, "config": config, "spec": spec, "seed": seed, "versions": versions})
     digest = hashlib.sha256(blob.encode()).hexdigest()[:16]
     return f"{kind}-{name}-{digest}"
@@ -118,7 +119,7 @@ def check_spec(meta: dict[str, Any], spec: dict[str, Any], what: str = "artifact
 
 
 class Cache:
-    """The artifact cache: ``get(key)``, ``build(key, fn)``, ``entries()``, ``clear()``."""
+    """The artifact cache: ``get(key)``, ``workdir(key)`` + ``commit(key, ...)``, ``entries()``, ``clear()``."""
 
     def __init__(self, root: str | Path | None = None) -> None:
         self.root = Path(root) if root is not None else cache_root()
@@ -132,16 +133,6 @@ class Cache:
         p = self.path(key)
         return p if (p / META).is_file() else None
 
-    def build(self, key: str, fn: Callable[[Path], dict[str, Any]]) -> Path:
-        """Run ``fn(tmpdir) -> meta`` and commit the folder as entry ``key`` atomically."""
-        self.root.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=self.root, prefix=f".{key}.", suffix=".tmp"))
-        try:
-            return self.commit(key, tmp, fn(tmp))
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-
     def workdir(self, key: str) -> Path:
         """A persistent scratch folder for building entry ``key``; it survives a crash so
         that a resumable pipeline can pick up its finished steps."""
@@ -153,9 +144,14 @@ class Cache:
         """Write ``meta`` into ``folder`` and make it entry ``key`` in one rename."""
         write_meta(folder, {**meta, "key": key})
         final = self.path(key)
-        if final.exists():
-            shutil.rmtree(final)
+        old = None
+        if final.exists():  # move the old entry aside first: there is always one complete entry
+            old = final.with_name(f".{key}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(final, old)
         os.replace(folder, final)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
         return final
 
     def entries(self) -> list[dict[str, Any]]:

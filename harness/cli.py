@@ -36,10 +36,21 @@ def _parse_sets(items: list[str] | None, flag: str) -> dict[str, Any]:
     return out
 
 
+def _seed(text: str) -> int:
+    """A seed: a non-negative integer (numpy's generators take no negative seed)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seed must be a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"seed must be a non-negative integer, got {value}")
+    return value
+
+
 def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", required=True, help="controller name (see 'harness plugins')")
     p.add_argument("--robot", required=True, help="robot name (see 'harness plugins')")
-    p.add_argument("--seed", type=int, action="append", dest="seeds", help="seed (repeatable; default: the suite's)")
+    p.add_argument("--seed", type=_seed, action="append", dest="seeds", help="seed (repeatable; default: the suite's)")
     p.add_argument("--scenario", action="append", dest="scenarios", help="scenario, e.g. payload-25g (repeatable)")
     p.add_argument("--out", type=Path, help="run directory (default runs/<suite>/<controller>--<robot>/<time>)")
     p.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting (repeatable)")
@@ -97,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train a controller's pipeline for a robot (cached; resumable)")
     tr.add_argument("--controller", required=True)
     tr.add_argument("--robot", required=True)
-    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--seed", type=_seed, default=0)
     tr.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting")
     tr.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
     tr.add_argument("--train", action="store_true", help="allow training on a hardware robot")
@@ -108,7 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--robot", required=True)
     co.add_argument("--samples", type=int, required=True, help="number of samples (rounded up to a multiple of chains)")
     co.add_argument("--out", type=Path, required=True, help="dataset file (.mcap)")
-    co.add_argument("--seed", type=int, default=0)
+    co.add_argument("--seed", type=_seed, default=0)
     co.add_argument("--resume", action="store_true", help="continue an interrupted collection in --out")
     co.add_argument("--chains", type=int, help="independent chains on a batched robot (default 20 static, 10 dynamic)")
     co.add_argument("--delta", type=float, default=0.1, help="step size as a fraction of the range (Alg. 1/2: 0.1)")
@@ -132,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--data", type=Path, help="dataset file")
     src.add_argument("--robot", help="collect a fresh dynamic dataset on this robot (forward models)")
     sw.add_argument("--samples", type=int, default=10000, help="with --robot: dynamic samples to collect")
-    sw.add_argument("--seed", type=int, default=0)
+    sw.add_argument("--seed", type=_seed, default=0)
     sw.add_argument("--out", type=Path, help="CSV file for the table (default: sweep-<robot or data>.csv)")
     sw.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE")
     sw.add_argument("--quiet", action="store_true")
@@ -377,18 +388,19 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from harness.runner import make_robot
 
     robot, _ = make_robot(args.robot, _parse_sets(args.robot_sets, "--robot-set"))
-    out = datasets.collect(
-        robot,
-        args.algorithm,
-        args.samples,
-        args.out,
-        seed=args.seed,
-        chains=args.chains,
-        delta=args.delta,
-        settle_s=args.settle,
-        resume=args.resume,
-        progress=not args.quiet,
-    )
+    with robot:  # closed (left safe) whatever happens
+        out = datasets.collect(
+            robot,
+            args.algorithm,
+            args.samples,
+            args.out,
+            seed=args.seed,
+            chains=args.chains,
+            delta=args.delta,
+            settle_s=args.settle,
+            resume=args.resume,
+            progress=not args.quiet,
+        )
     ds = datasets.load(out)
     print(f"{out}: {len(ds)} {args.algorithm} samples from {args.robot} in {int(ds.chain.max()) + 1} chain(s)")
     return 0
@@ -410,6 +422,8 @@ def _cmd_models(args: argparse.Namespace) -> int:
     from harness.runner import make_robot
 
     inverse = [m for m in args.models if not m.startswith("fm-")]
+    if inverse and len(inverse) != len(args.models):
+        raise UserError("sweep forward models (fm-*) and inverse models separately: their errors have different units")
     if args.data is None and inverse:
         raise UserError(
             f"{', '.join(inverse)} need a dataset of IK-played trajectories: run 'harness train --controller id "
@@ -419,9 +433,10 @@ def _cmd_models(args: argparse.Namespace) -> int:
         data = args.data
         if data is None:
             robot, _ = make_robot(args.robot, {})
-            data = datasets.collect(
-                robot, "dynamic", args.samples, Path(tmp) / "dynamic.mcap", seed=args.seed, progress=not args.quiet
-            )
+            with robot:
+                data = datasets.collect(
+                    robot, "dynamic", args.samples, Path(tmp) / "dynamic.mcap", seed=args.seed, progress=not args.quiet
+                )
         rows = modeling.sweep(
             args.models, data, args.horizons, _parse_sets(args.sets, "--set"), progress=not args.quiet
         )
@@ -472,7 +487,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"harness: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("harness: interrupted; every finished case is in the run directory", file=sys.stderr)
+        done = {
+            "run": "every finished case is in the run directory",
+            "rerun": "every finished case is in the run directory",
+            "collect": "the samples so far are in the dataset; --resume continues it",
+            "train": "finished steps are kept in the cache; the same command resumes",
+        }.get(args.command, "nothing was lost that had been written")
+        print(f"harness: interrupted; {done}", file=sys.stderr)
         return 130
 
 

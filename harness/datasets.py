@@ -16,10 +16,13 @@ settle pause, so it is the equilibrium reached under ``tau_t``.
 On a batched (simulated) robot, B independent chains of the same algorithm run side by
 side (``n_chains`` in the metadata); on hardware there is one chain. The file is
 flushed every ``flush_every`` steps, so an interrupted collection keeps what it wrote,
-and ``resume=True`` continues it: the samples already on disk are copied into a new
-file and each chain goes on from its last actuation, with a random stream derived from
-(seed, samples done). A resumed dataset is valid babbling but not bit-identical to an
-uninterrupted one (the robot restarts from rest, and its settle covers the jump).
+and ``resume=True`` continues it: the complete steps on disk are copied into a new file
+and the babbling goes on, with a random stream derived from (seed, steps done). The
+robot restarts at rest, so the resumed part is recorded as new chains (new chain ids):
+no sample pairs a pre-interruption state with a post-restart one. Dynamic chains restart
+from zero actuation (Alg. 2's start); static ones from their last actuation (every
+reading follows a settle). A resumed dataset is valid babbling, not bit-identical to an
+uninterrupted one.
 
 Alg. 2 writes delta = 10 % of the range while the text of §6.1 says 20 %; ``delta``
 is a parameter defaulting to Alg. 2's 10 %.
@@ -43,6 +46,7 @@ from harness.interfaces import Robot
 from harness.progress import Progress
 from harness.recording import McapWriter, read_messages
 from harness.spec import NOMINAL, RobotSpec
+from harness.training import versions
 
 FORMAT = "harness.dataset/1"
 ALGORITHMS = ("static", "dynamic")
@@ -171,12 +175,6 @@ class DynamicBabbler:
 # ---------------------------------------------------------------------------- collection
 
 
-def _versions() -> dict[str, str]:
-    from harness.training import versions
-
-    return versions()
-
-
 def collect(
     robot: Robot,
     algorithm: str,
@@ -235,10 +233,16 @@ def collect(
     elif resume:
         log(f"{out} does not exist yet; starting a new collection")
 
-    per_chain_done = 0
+    # Resuming: the complete steps on disk are copied as they are; the robot restarts at
+    # rest, so every chain goes on as a new chain (new ids) from zero actuation for dynamic
+    # babbling (Alg. 2 starts at tau = 0) and from its last actuation for static babbling
+    # (each reading follows a settle, so no transition crosses the restart).
+    copied: list[tuple[str, int, dict[str, Any]]] = []
+    steps_done, segment = 0, 0
     if done is not None and len(done):
-        counts = np.bincount(done.chain.astype(int), minlength=chains)
-        per_chain_done = int(counts.min())  # a torn last step is dropped for every chain
+        steps_done = len(done) // chains  # the loader keeps only complete steps
+        segment = int(done.chain.max()) // chains + 1
+        copied = [(tp, t, m) for tp, t, m in read_messages(out, recover=True) if int(m["step"]) < steps_done]
 
     meta = {
         "format": FORMAT,
@@ -246,11 +250,11 @@ def collect(
         "params": params,
         "seed": seed,
         "robot_spec": spec.to_dict(),
-        "versions": _versions(),
+        "versions": versions(),
     }
     low = np.asarray(spec.actuation_low, dtype=np.float64)
     high = np.asarray(spec.actuation_high, dtype=np.float64)
-    rng = np.random.default_rng([seed, per_chain_done])
+    rng = np.random.default_rng([seed, steps_done])
     babbler: StaticBabbler | DynamicBabbler
     if algorithm == "static":
         babbler = StaticBabbler(low, high, delta, reposition_every, rng)
@@ -264,44 +268,41 @@ def collect(
         writer.add_channel(topic, f"harness.dataset{topic.replace('/', '.')}", {"type": "object"})
     dt = 1.0 / spec.control_rate_hz
     t_ns_step = int(round(1e9 * dt * settle_steps))
+    chain_ids = [segment * chains + c for c in range(chains)]
 
-    def write_step(s: int, act: np.ndarray, obs: np.ndarray) -> None:
+    def write_step(s: int, act: np.ndarray, obs: np.ndarray, t_chain: float) -> None:
         t_ns = s * t_ns_step
-        writer.write("/actuation", t_ns, {"step": s, "value": act.tolist()})
+        writer.write("/actuation", t_ns, {"step": s, "chain": chain_ids, "value": act.tolist()})
         writer.write("/tip", t_ns, {"step": s, "value": obs[:, 0].tolist()})
         if "mid" in spec.tracked_points:
             writer.write("/mid", t_ns, {"step": s, "value": obs[:, spec.tracked_points.index("mid")].tolist()})
-        writer.write("/time", t_ns, {"step": s, "value": [s * dt * settle_steps] * chains})
+        writer.write("/time", t_ns, {"step": s, "value": [t_chain] * chains})
 
     import torch
 
     torch.set_num_threads(1)  # small batched steps: threads only add overhead
     prev = np.zeros((chains, spec.n_actuators))
+    if done is not None and steps_done and algorithm == "static":
+        last = [np.flatnonzero(done.chain == c)[-1] for c in sorted(set(done.chain.tolist()))][-chains:]
+        prev = done.actuation[last]
     try:
-        if done is not None and per_chain_done:
-            # copy what is on disk, step by step, then continue every chain
-            for s in range(per_chain_done):
-                idx = [np.flatnonzero(done.chain == c)[s] for c in range(chains)]
-                obs = np.zeros((chains, spec.n_points, 3))
-                obs[:, 0] = done.tip[idx]
-                if done.mid is not None:
-                    obs[:, 1] = done.mid[idx]
-                write_step(s, done.actuation[idx], obs)
-            prev = done.actuation[[np.flatnonzero(done.chain == c)[per_chain_done - 1] for c in range(chains)]]
-        obs_t = robot.reset(seed=seed + per_chain_done, scenario=NOMINAL, batch_size=chains)
+        for topic, t_ns, msg in copied:
+            writer.write(topic, t_ns, msg)
+        obs_t = robot.reset(seed=seed + steps_done, scenario=NOMINAL, batch_size=chains)
         obs = _np(obs_t)
         bar = Progress(steps_total * chains, f"collect {algorithm} on {spec.name}", enabled=progress)
-        bar.update(per_chain_done * chains)
-        for s in range(per_chain_done, steps_total):
+        bar.update(steps_done * chains)
+        for s in range(steps_done, steps_total):
             act = babbler.next(prev, np.full(chains, s))
             a_t = torch.as_tensor(act, dtype=torch.float64)
+            t_chain = (s - steps_done) * dt * settle_steps
             if algorithm == "static":
                 for _ in range(settle_steps):  # the 2 s pause of Alg. 1, simulated
                     obs_t = robot.step(a_t)
                 obs = _np(obs_t)
-                write_step(s, act, obs)
+                write_step(s, act, obs, t_chain)
             else:
-                write_step(s, act, obs)  # tau_t with the x_t it is applied at
+                write_step(s, act, obs, t_chain)  # tau_t with the x_t it is applied at
                 obs = _np(robot.step(a_t))
             prev = act
             if (s + 1) % flush_every == 0:
@@ -311,8 +312,8 @@ def collect(
     finally:
         writer.close()  # also on Ctrl-C: everything written so far stays readable
         robot.close()
-    if tmp != out:
-        os.replace(tmp, out)
+        if tmp != out:
+            os.replace(tmp, out)  # the copy holds the old samples and the new ones
     return out
 
 

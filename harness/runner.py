@@ -130,10 +130,14 @@ def run_case(
 
     try:
         obs = robot.reset(seed=seed, scenario=scenario, batch_size=1)
+    except UserError:
+        raise  # bad input (a scenario parameter the robot refuses): the run stops with it
     except Exception as exc:
         raise CaseFailure(f"robot reset failed: {type(exc).__name__}: {exc}") from exc
     try:
         controller.reset(spec, targets.copy(), seed)
+    except UserError:
+        raise
     except Exception as exc:
         raise CaseFailure(f"controller reset failed: {type(exc).__name__}: {exc}") from exc
 
@@ -155,9 +159,9 @@ def run_case(
             target = targets[t]
             try:
                 raw = controller.act(obs, torch.as_tensor(target[None, :], dtype=torch.float64))
+                a = torch.as_tensor(raw, dtype=torch.float64)
             except Exception as exc:
                 raise CaseFailure(f"controller failed at step {t}: {type(exc).__name__}: {exc}") from exc
-            a = torch.as_tensor(raw, dtype=torch.float64)
             if tuple(a.shape) != (1, k):
                 raise CaseFailure(f"controller returned shape {tuple(a.shape)} at step {t}, expected (1, {k})")
             if not bool(torch.isfinite(a).all()):
@@ -340,6 +344,10 @@ def run(
                 for scenario in scenarios:
                     plan.append((case, seed, scenario, traj))
 
+        run_dir = out_dir or default_run_dir(suite.name, request.controller, request.robot)
+        if (run_dir / "results.csv").exists():
+            raise UserError(f"{run_dir} already holds a run; choose another --out (nothing was overwritten)")
+
         from harness import training
 
         artifact = training.ensure(
@@ -355,7 +363,6 @@ def run(
             progress=progress,
         )
 
-        run_dir = out_dir or default_run_dir(suite.name, request.controller, request.robot)
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "cases").mkdir(exist_ok=True)
         config = request.to_config()

@@ -44,7 +44,7 @@ def _actuations(spec: RobotSpec, n: int, batch: int, seed: int) -> Any:
 
 
 def check_robot(robot: Robot, *, steps: int = 20, batch_size: int = 3, rest_tolerance_m: float = 0.005) -> None:
-    """Check a robot against the interface: spec, shapes, bounds, determinism, batching,
+    """Check a robot against the interface: spec, shapes, determinism, batching,
     rest position, workspace and refusal of bad actuations."""
     import torch
 

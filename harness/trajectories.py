@@ -272,7 +272,7 @@ def build(
         kwargs["sampler"] = sampler
     try:
         pts = np.asarray(factory(spec, seed=seed, **kwargs), dtype=float)
-    except TypeError as exc:
+    except (TypeError, ValueError) as exc:
         raise UserError(f"trajectory {name!r}: bad parameters {params}: {exc}") from None
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
         raise UserError(f"trajectory {name!r} produced shape {pts.shape}, expected (N, 3) with N >= 2")

@@ -36,19 +36,21 @@ def test_cache_key_depends_on_every_input():
         assert cache_key(**{**base, field: value}) != k
 
 
-def test_a_failed_build_leaves_no_entry(tmp_path):
+def test_entries_appear_only_when_committed(tmp_path):
     cache = Cache(tmp_path)
-
-    def boom(d):
-        (d / "half").write_text("x")
-        raise RuntimeError("interrupted")
-
-    with pytest.raises(RuntimeError):
-        cache.build("k1", boom)
-    assert cache.get("k1") is None and list(tmp_path.iterdir()) == []
-    path = cache.build("k1", lambda d: {"name": "ok"})
-    assert cache.get("k1") == path
+    work = cache.workdir("k1")
+    (work / "half").write_text("x")  # an interrupted build: not an entry, kept for resuming
+    assert cache.get("k1") is None and cache.entries() == []
+    assert cache.workdir("k1") == work and (work / "half").exists()
+    path = cache.commit("k1", work, {"name": "ok"})
+    assert cache.get("k1") == path and not work.exists()
     assert [e["key"] for e in cache.entries()] == ["k1"]
+    # replacing an entry keeps a complete one at every moment and leaves nothing behind
+    again = cache.workdir("k1")
+    (again / "new").write_text("y")
+    cache.commit("k1", again, {"name": "ok2"})
+    assert (path / "new").exists() and not (path / "half").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".work", "k1"]
     assert cache.clear() == 1 and cache.entries() == []
 
 

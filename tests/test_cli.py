@@ -138,6 +138,22 @@ def test_trajectory_outside_workspace_is_one_line_exit_2():
         (["run", "suite", "nosuch", "--controller", "test-inverse", "--robot", "test-arm"], "unknown suite 'nosuch'"),
         (["run", "suite", "--robot", "test-arm"], "--controller"),
         (["rerun", "/nonexistent/config.toml"], "does not exist"),
+        (["run", "suite", "--controller", "test-inverse", "--robot", "test-arm", "--seed", "-1"], "non-negative"),
+        (
+            [
+                "run",
+                "trajectory",
+                "circle-v1",
+                "--param",
+                "size=abc",
+                "--controller",
+                "test-inverse",
+                "--robot",
+                "test-arm",
+            ],
+            "bad parameters",
+        ),
+        (["models", "sweep", "fm-lstm", "id-lstm", "--data", "x.mcap"], "separately"),
     ],
 )
 def test_other_bad_inputs_are_one_line_exit_2(args, needle):
@@ -153,3 +169,11 @@ def test_cache_list_and_clear(tmp_path):
     out = sh("cache", "clear", env=env)
     assert "removed 1" in out.stdout
     assert "(empty)" in sh("cache", "list", env=env).stdout
+
+
+def test_a_run_never_overwrites_an_earlier_one(tmp_path):
+    args = ["run", "suite", "--controller", "test-inverse", "--robot", "test-arm", "--out", str(tmp_path / "r")]
+    assert sh(*args).returncode == 0
+    before = (tmp_path / "r" / "results.csv").read_text()
+    _one_line_error(sh(*args), "already holds a run")
+    assert (tmp_path / "r" / "results.csv").read_text() == before

@@ -62,8 +62,36 @@ def test_an_interrupted_collection_keeps_its_samples_and_resumes(tmp_path):
     datasets.collect(LagArm(), "dynamic", 1000, path, chains=2, resume=True, progress=False)
     full = datasets.load(path)
     assert len(full) == 1000
-    np.testing.assert_array_equal(full.actuation[:120], partial.actuation[:120])
-    assert np.abs(np.diff(full.actuation[:500], axis=0)).max() <= 10.0 + 1e-9  # the chain goes on smoothly
+    np.testing.assert_array_equal(full.actuation[:121], partial.actuation[:121])
+    # the restart is recorded as new chains: 2 before the interruption, 2 after
+    assert [sl.stop - sl.start for sl in full.chains()] == [121, 121, 379, 379]
+    for sl in full.chains():
+        assert np.abs(np.diff(full.actuation[sl], axis=0)).max() <= 10.0 + 1e-9  # Alg. 2 steps within a chain
+        np.testing.assert_allclose(full.tip[sl][0], REST)  # every chain starts at rest
+        assert full.actuation[sl][0].max() <= 10.0 + 1e-9  # from zero actuation
+
+
+def test_an_interrupted_resume_keeps_old_and_new_samples(tmp_path):
+    class DiesLater(LagArm):
+        calls = 0
+
+        def _step(self, actuation):
+            DiesLater.calls += 1
+            if DiesLater.calls > 50:
+                raise KeyboardInterrupt
+            return super()._step(actuation)
+
+    path = tmp_path / "d.mcap"
+    with pytest.raises(KeyboardInterrupt):
+        datasets.collect(DiesLater(), "dynamic", 1000, path, chains=2, flush_every=10, progress=False)
+    first = len(datasets.load(path))
+    DiesLater.calls = 0
+    with pytest.raises(KeyboardInterrupt):
+        datasets.collect(DiesLater(), "dynamic", 1000, path, chains=2, resume=True, flush_every=10, progress=False)
+    second = datasets.load(path)
+    assert len(second) > first  # what the resumed run collected before dying is on disk too
+    datasets.collect(LagArm(), "dynamic", 1000, path, chains=2, resume=True, progress=False)
+    assert len(datasets.load(path)) == 1000
 
 
 def test_a_truncated_file_is_recovered_and_a_foreign_one_refused(tmp_path):

@@ -12,8 +12,7 @@ def _write(path, n, close=True):
     if close:
         w.close()
     else:
-        w._writer.flush() if False else None  # noqa: B018 - leave it unfinished on purpose
-        w._stream.flush()
+        w._stream.flush()  # left unfinished on purpose
     return w
 
 

@@ -27,15 +27,20 @@ class _Wanders(LagArm):
 
 class _AcceptsNan(LagArm):
     def step(self, actuation):
-        return self._step(torch.as_tensor(actuation))
+        a = torch.as_tensor(actuation)
+        if tuple(a.shape) != (self.batch_size, 3):
+            raise ValueError("wrong shape")
+        return self._step(a)  # but lets NaN through
 
 
 @pytest.mark.parametrize(
     "robot,needle",
-    [(_WrongShape(), "shape"), (_Random(), "same seed"), (_Wanders(), "workspace"), (_AcceptsNan(), "wrong shape")],
+    [(_WrongShape(), "shape"), (_Random(), "same seed"), (_Wanders(), "workspace"), (_AcceptsNan(), "with NaN")],
 )
 def test_the_kit_catches_broken_robots(robot, needle):
-    with pytest.raises((ConformanceError, ValueError), match=needle):
+    # the base class itself refuses the wrong shape with a ValueError before the kit can
+    errors = (ConformanceError, ValueError) if isinstance(robot, _WrongShape) else ConformanceError
+    with pytest.raises(errors, match=needle):
         check_robot(robot)
 
 

@@ -184,7 +184,7 @@ class OpenLoop(harness.Controller):
                     "params": {"trajectories": n, "n_points": [60, 90], "n_chains": n},
                     "seed": seed,
                     "robot_spec": spec.to_dict(),
-                    "versions": datasets._versions(),
+                    "versions": harness.training.versions(),
                 }
                 play_trajectories(robot, targets, plans, played, seed=seed, meta=meta)
             finally:
