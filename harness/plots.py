@@ -411,6 +411,9 @@ def plot_error_bars(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_pn
     return _save(fig, out_png)
 
 
+LEARNING_CURVE_SKIP = ("wall_s", "accepted", "kl", "action_std")
+
+
 def plot_learning_curve(csv_path: Path, out_png: Path) -> Path:
     """Learning curves from a ``learning_curve.csv`` (thesis Fig. 6.12).
 
@@ -427,7 +430,8 @@ def plot_learning_curve(csv_path: Path, out_png: Path) -> Path:
         raise UserError(f"cannot read {csv_path}: {exc.strerror or exc}") from None
     if not rows or "step" not in rows[0]:
         raise UserError(f"{csv_path}: a learning curve needs a header with a 'step' column and at least one row")
-    columns = [c for c in rows[0] if c and c != "step"]
+    # bookkeeping columns (wall-clock time, accept flags) would squash the value panel
+    columns = [c for c in rows[0] if c and c != "step" and c not in LEARNING_CURVE_SKIP]
     if not columns:
         raise UserError(f"{csv_path}: no value columns next to 'step'")
     try:
