@@ -35,3 +35,19 @@ def cli_env(**extra: str) -> dict[str, str]:
     env["HARNESS_PLUGINS"] = "harness_testplugin"
     env.update(extra)
     return env
+
+
+@pytest.fixture(scope="module")
+def isup():
+    """A noise-free I-Support twin, shared by a test module."""
+    from harness_plugins.robots.twins import ISupport
+
+    return ISupport(noise_mm=0.0)
+
+
+@pytest.fixture(scope="module")
+def am():
+    """A noise-free AM-I-Support twin, shared by a test module."""
+    from harness_plugins.robots.twins import AMISupport
+
+    return AMISupport(noise_mm=0.0)

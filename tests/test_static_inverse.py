@@ -15,21 +15,6 @@ from harness_plugins.robots.twins import AMISupport, ISupport
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> None:
-    torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def isup() -> ISupport:
-    return ISupport(noise_mm=0.0)
-
-
-@pytest.fixture(scope="module")
-def am() -> AMISupport:
-    return AMISupport(noise_mm=0.0)
-
-
 def test_i_support_inverse_is_exact_and_unique(isup: ISupport) -> None:
     rng = np.random.default_rng(0)
     u = rng.uniform(0.0, 100.0, size=(200, 3))

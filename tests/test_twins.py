@@ -17,21 +17,6 @@ F64 = torch.float64
 S = harness.Scenario.parse
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> None:
-    torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def isup() -> ISupport:
-    return ISupport(noise_mm=0.0)
-
-
-@pytest.fixture(scope="module")
-def am() -> AMISupport:
-    return AMISupport(noise_mm=0.0)
-
-
 def _hold(robot: harness.Robot, u: list[list[float]], seconds: float = 5.0, scenario: str = "nominal") -> np.ndarray:
     """Hold each actuation row (a batch) for ``seconds``; the final observation."""
     ua = torch.tensor(u, dtype=F64)
