@@ -41,19 +41,24 @@ def test_static_babbling_follows_alg_1(tmp_path):
     assert len(ex) == 2 * len(ds) - 2
 
 
+class DiesAfter(LagArm):
+    """A test arm whose operator presses Ctrl-C after ``steps`` steps."""
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.left = steps
+
+    def _step(self, actuation):
+        self.left -= 1
+        if self.left < 0:
+            raise KeyboardInterrupt
+        return super()._step(actuation)
+
+
 def test_an_interrupted_collection_keeps_its_samples_and_resumes(tmp_path):
-    class Dies(LagArm):
-        calls = 0
-
-        def _step(self, actuation):
-            Dies.calls += 1
-            if Dies.calls > 120:
-                raise KeyboardInterrupt
-            return super()._step(actuation)
-
     path = tmp_path / "d.mcap"
     with pytest.raises(KeyboardInterrupt):
-        datasets.collect(Dies(), "dynamic", 1000, path, chains=2, flush_every=10, progress=False)
+        datasets.collect(DiesAfter(120), "dynamic", 1000, path, chains=2, flush_every=10, progress=False)
     partial = datasets.load(path)
     # steps 0..120 were written (tau_120 with the x_120 it was sent at) when step 121 died
     assert len(partial) == 2 * 121
@@ -72,22 +77,12 @@ def test_an_interrupted_collection_keeps_its_samples_and_resumes(tmp_path):
 
 
 def test_an_interrupted_resume_keeps_old_and_new_samples(tmp_path):
-    class DiesLater(LagArm):
-        calls = 0
-
-        def _step(self, actuation):
-            DiesLater.calls += 1
-            if DiesLater.calls > 50:
-                raise KeyboardInterrupt
-            return super()._step(actuation)
-
     path = tmp_path / "d.mcap"
     with pytest.raises(KeyboardInterrupt):
-        datasets.collect(DiesLater(), "dynamic", 1000, path, chains=2, flush_every=10, progress=False)
+        datasets.collect(DiesAfter(50), "dynamic", 1000, path, chains=2, flush_every=10, progress=False)
     first = len(datasets.load(path))
-    DiesLater.calls = 0
     with pytest.raises(KeyboardInterrupt):
-        datasets.collect(DiesLater(), "dynamic", 1000, path, chains=2, resume=True, flush_every=10, progress=False)
+        datasets.collect(DiesAfter(50), "dynamic", 1000, path, chains=2, resume=True, flush_every=10, progress=False)
     second = datasets.load(path)
     assert len(second) > first  # what the resumed run collected before dying is on disk too
     datasets.collect(LagArm(), "dynamic", 1000, path, chains=2, resume=True, progress=False)
