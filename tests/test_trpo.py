@@ -3,18 +3,26 @@ import numpy as np
 import pytest
 import torch
 
-from harness import datasets, suite
+from harness import UserError, datasets, suite
 from harness.runner import RunRequest, run
 from harness_plugins.controllers.trpo import (
     GaussianPolicyNet,
     TRPOConfig,
+    TRPOController,
     conjugate_gradient,
     fisher_vector_product,
     gaussian_kl,
     train,
     trpo_update,
 )
-from harness_plugins.controllers.trpo_env import Task, TaskConfig, TrackingCore, make_torchrl_env, trajectory_bank
+from harness_plugins.controllers.trpo_env import (
+    Task,
+    TaskConfig,
+    TrackingCore,
+    make_torchrl_env,
+    robot_defaults,
+    trajectory_bank,
+)
 from harness_plugins.models.nets import FMANN, FMLSTM
 from harness_plugins.robots.lstm_sim import LSTMSimulator
 from harness_testplugin import LagArm
@@ -88,6 +96,47 @@ def test_an_update_improves_the_surrogate_inside_the_trust_region():
         loc1, std1 = net(obs)
     assert float(gaussian_kl(loc, std, loc1, std1).mean()) == pytest.approx(stats["kl"], rel=1e-4)
     assert any(not torch.equal(a, b) for a, b in zip(before, net.parameters(), strict=True))
+
+
+def test_an_overshooting_step_is_retried_at_the_measured_kl_boundary():
+    # advantages that favour actions near the mean: the step shrinks the std, where the
+    # quadratic model underestimates the KL, so the full step lands outside the bound
+    torch.manual_seed(2)
+    obs = torch.randn(1024, 3)
+    results = {}
+    for rescale in (True, False):
+        net = GaussianPolicyNet(3, 2, hidden=16, init_log_std=-0.5)
+        with torch.no_grad():
+            loc, std = net(obs)
+        act = loc + std * torch.randn_like(loc)
+        adv = -((act - loc) ** 2).sum(1)
+        adv = (adv - adv.mean()) / adv.std()
+        results[rescale] = trpo_update(net, obs, act, adv, TRPOConfig(max_kl=0.01, rescale_to_boundary=rescale))
+    halved, rescaled = results[False], results[True]
+    assert halved["accepted"] == rescaled["accepted"] == 1.0
+    assert halved["step_frac"] == 0.5  # the full step overshot
+    assert 0.5 < rescaled["step_frac"] < 1.0
+    assert 0.9 * 0.01 < rescaled["kl"] <= 0.01  # just inside the trust region
+    assert rescaled["kl"] > 3 * halved["kl"]
+    assert rescaled["improve"] > halved["improve"]
+
+
+def test_the_observation_model_and_episode_lengths_default_by_robot(isup, am):
+    for robot, model, size in ((isup, "model3", 9), (am, "model4", 6 + 6 + 6)):
+        P = 3 * robot.spec.n_points
+        task = Task(robot.spec, torch.zeros(P), torch.ones(P), TaskConfig())
+        assert (task.config.observation, task.obs_dim) == (model, size)
+        assert robot_defaults(robot.spec)["n_min"] >= 1
+    chosen = Task(am.spec, torch.zeros(6), torch.ones(6), TaskConfig(observation="model3"))
+    assert chosen.config.observation == "model3"
+
+
+def test_trpo_settings_are_type_checked():
+    assert TRPOController(init_log_std=-1).trpo.init_log_std == -1.0  # an int for a float
+    with pytest.raises(UserError, match="steps must be int"):
+        TRPOController(steps=1.5)
+    with pytest.raises(UserError, match="must be bool"):
+        TRPOController(rescale_to_boundary=1)
 
 
 @pytest.fixture(scope="module")

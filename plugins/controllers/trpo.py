@@ -13,8 +13,10 @@ Read top to bottom, like a single-file RL script:
    - solves F x = g for the natural gradient with ``cg_iters`` conjugate-gradient steps,
      F v by Fisher-vector products (the Hessian of the mean KL, plus damping),
    - scales the step to the trust-region boundary KL = ``max_kl`` (0.5 s^T F s = max_kl),
-   - backtracks, halving the step up to ``line_search_steps`` times, and accepts only a
-     step that improves L with the KL inside ``max_kl`` (else keeps the old policy);
+   - backtracks up to ``line_search_steps`` times and accepts only a step that improves L
+     with the KL inside ``max_kl`` (else keeps the old policy): when the full step
+     overshoots the KL, the first retry is rescaled to the measured boundary, the others
+     halve the step;
    and the critic is fitted separately by Adam on the GAE returns.
 4. ``TRPOController``: the harness controller, whose ``fit`` runs the pipeline of the
    thesis (dynamic babbling -> fm-ann + fm-lstm -> TRPO in the LSTM simulator), resumable
@@ -40,7 +42,14 @@ import harness
 from harness import datasets
 from harness.artifacts import check_spec, load_tensors, save_tensors
 from harness.progress import Progress
-from harness_plugins.controllers.trpo_env import Task, TaskConfig, TrackingCore, make_torchrl_env, trajectory_bank
+from harness_plugins.controllers.trpo_env import (
+    Task,
+    TaskConfig,
+    TrackingCore,
+    make_torchrl_env,
+    robot_defaults,
+    trajectory_bank,
+)
 
 # ---------------------------------------------------------------------------- 1. config
 
@@ -69,7 +78,11 @@ class TRPOConfig:
     fvp_subsample: int = 5
     """Fisher-vector products use every n-th sample of the batch (stable-baselines: 5)."""
     line_search_steps: int = 10
-    """Halvings of the step tried before giving up on an update."""
+    """Steps the line search tries (the full step, then backtracks) before giving up."""
+    rescale_to_boundary: bool = True
+    """When the full step overshoots max_kl (by less than 4x), the first backtrack goes to
+    the boundary measured there (step x 0.99 sqrt(max_kl / KL)) instead of halving, which
+    would land at a quarter of the trust region."""
     hidden: int = 64
     """Units per hidden layer of the policy and critic (2 layers, tanh; Table 6.5)."""
     init_log_std: float = -0.5
@@ -254,12 +267,17 @@ def trpo_update(pnet: GaussianPolicyNet, obs: Tensor, act: Tensor, adv: Tensor, 
     old_loss = float(loss.detach())
     frac = 1.0
     with torch.no_grad():
-        for _ in range(cfg.line_search_steps):
+        for i in range(cfg.line_search_steps):
             _set_flat(params, theta_old + frac * full_step)
             new_loss, kl = float(surrogate()), float(mean_kl())
             if math.isfinite(new_loss) and kl <= cfg.max_kl and new_loss > old_loss:
                 return {"kl": kl, "improve": new_loss - old_loss, "accepted": 1.0, "step_frac": frac}
-            frac *= 0.5
+            if i == 0 and cfg.rescale_to_boundary and math.isfinite(kl) and cfg.max_kl < kl < 4 * cfg.max_kl:
+                # the quadratic model underestimated the KL (it does whenever the step
+                # shrinks the std): retry just inside the measured boundary, not at 1/4 of it
+                frac = 0.99 * math.sqrt(cfg.max_kl / kl)
+            else:
+                frac *= 0.5
         _set_flat(params, theta_old)  # no acceptable step: keep the old policy
     return {"kl": 0.0, "improve": 0.0, "accepted": 0.0, "step_frac": 0.0}
 
@@ -354,6 +372,7 @@ def train(
             "mean_reward": float(batch["next", "reward"].mean() / cfg.reward_scale),
             "kl": stats["kl"],
             "accepted": stats["accepted"],
+            "step_frac": stats["step_frac"],
             "value_loss": vloss,
             "action_std": float(pnet.log_std.detach().exp().mean()),
             "wall_s": time.perf_counter() - t0,
@@ -411,6 +430,23 @@ def write_curve(curve: list[dict[str, float]], path: Path) -> None:
 # ---------------------------------------------------------------------------- 4. controller
 
 
+def _typed(cls: type, settings: dict[str, Any]) -> dict[str, Any]:
+    """The settings that are fields of dataclass ``cls``, checked against the field types
+    (an int is accepted for a float: ``--set init_log_std=-1``)."""
+    kinds = {"float": float, "int": int, "bool": bool, "str": str}
+    out = {}
+    for f in fields(cls):
+        if f.name not in settings:
+            continue
+        v, want = settings[f.name], kinds[str(f.type)]
+        if want is float and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if not isinstance(v, want) or (want is not bool and isinstance(v, bool)):
+            raise harness.UserError(f"trpo setting {f.name} must be {f.type}, got {v!r}")
+        out[f.name] = v
+    return out
+
+
 class TRPOController(harness.Controller):
     """Closed loop: a TRPO policy trained in the LSTM simulator, played deterministically.
 
@@ -428,8 +464,8 @@ class TRPOController(harness.Controller):
         if unknown:
             known = ", ".join(sorted(trpo_keys | task_keys | set(own)))
             raise harness.UserError(f"trpo has no setting {', '.join(unknown)}; known: {known}")
-        self.trpo = TRPOConfig(**{k: v for k, v in settings.items() if k in trpo_keys})
-        self.task_cfg = TaskConfig(**{k: v for k, v in settings.items() if k in task_keys})
+        self.trpo = TRPOConfig(**_typed(TRPOConfig, settings))
+        self.task_cfg = TaskConfig(**_typed(TaskConfig, settings))
         self.own = {**own, **{k: v for k, v in settings.items() if k in own}}
         self.pnet: GaussianPolicyNet | None = None
         self.task: Task | None = None
@@ -486,7 +522,7 @@ class TRPOController(harness.Controller):
         save_tensors(workdir / "policy.pt", {f"policy.{k}": v for k, v in pnet.state_dict().items()})
         self.meta = {
             "trpo": asdict(cfg),
-            "task": asdict(self.task_cfg),
+            "task": asdict(core.task.config),  # with the robot's defaults filled in
             "obs_mean": core.task.mean.tolist(),
             "obs_std": core.task.std.tolist(),
             "n_obs": core.task.obs_dim,
@@ -503,9 +539,9 @@ class TRPOController(harness.Controller):
         ds = datasets.load(data)
         pos = torch.as_tensor(ds.positions, dtype=torch.float32)
         task = Task(spec, pos.mean(0), pos.std(0), self.task_cfg)
-        am = "mid" in spec.tracked_points
-        n_min = self.own["n_min"] or (120 if am else 60)
-        n_max = self.own["n_max"] or (240 if am else 120)
+        defaults = robot_defaults(spec)
+        n_min = self.own["n_min"] or defaults["n_min"]
+        n_max = self.own["n_max"] or defaults["n_max"]
         bank = trajectory_bank(spec, ds.tip, n_min, n_max, self.own["bank"], cfg.seed, include_rest=False)
         sim.reset(cfg.seed, batch_size=cfg.n_envs)
         return TrackingCore(sim, task, bank, cfg.n_envs, seed=cfg.seed)

@@ -1,9 +1,14 @@
 """The tracking task of thesis §6.3 (Alg. 3) as a batched torchrl environment and a
 gymnasium environment, over the LSTM simulator or over any harness robot.
 
-**Episode** (Alg. 3): a random cubic spline of N points (N uniform in ``[n_min, n_max]``:
-I-Support 60-120, AM-I-Support 120-240) through 5 task-space points drawn from the
-babbling dataset. In the simulator the position history is the trajectory's first
+**Episode** (Alg. 3): a random cubic spline of N points (N uniform in ``[n_min, n_max]``,
+60-120 for both arms) through 5 task-space points drawn from the babbling dataset.
+Alg. 3 gives the AM-I-Support 120-240 points (``--set n_min=120 n_max=240``), but in
+this twin's task space such episodes move at 4.2 cm/s (median; 99th percentile 10),
+slower than the standard suite's AM paths (9-11 cm/s), and a policy trained on them
+lags the faster benchmark by about one step; with 60-120 points the episodes cover
+those speeds (the I-Support's 60-120-point episodes, median 3.0 cm/s, already cover
+its 2.5-2.9 cm/s paths). In the simulator the position history is the trajectory's first
 T + 1 points and the actuation history zeros; the simple FM (``fm-ann``) predicts the
 first T steps, the LSTM the rest. On a robot (the twin) the episode starts at rest and
 the spline starts at the rest position, since a real arm cannot be placed on a path.
@@ -15,8 +20,10 @@ mean and std, errors divided by the tip's std:
 
 - ``model1``: [x_tar(t+1), x(t)]
 - ``model2``: [x_tar(t+1), x(t), x(t-1), x(t-2), x(t-3)]
-- ``model3``: [x_tar(t+1), x(t), e(t)] with e(t) = x_tar(t) - x_tip(t) (Alg. 3; default)
-- ``model4``: model3 and tau(t-1) (scaled to [-1, 1])
+- ``model3``: [x_tar(t+1), x(t), e(t)] with e(t) = x_tar(t) - x_tip(t) (Alg. 3; the
+  I-Support's default)
+- ``model4``: model3 and tau(t-1) (scaled to [-1, 1]; the AM-I-Support's default: its
+  pneumatics are slow, and tau(t-1) tells where the pressures are heading)
 
 where x is the tip (I-Support) or tip and mid-section (AM-I-Support).
 
@@ -30,7 +37,7 @@ shrink; Eq. 6.11 ``-(q ||dx||^2 + r ||dtau||^2)`` with dx in mm and dtau in % of
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -44,12 +51,20 @@ OBSERVATIONS = ("model1", "model2", "model3", "model4")
 REWARDS = ("eq6.8", "eq6.9", "eq6.10", "eq6.11")
 
 
+def robot_defaults(spec: RobotSpec) -> dict[str, Any]:
+    """The task settings that depend on the robot: the observation model and the episode
+    lengths N (uniform in [n_min, n_max])."""
+    if "mid" in spec.tracked_points:  # the AM-I-Support
+        return {"observation": "model4", "n_min": 60, "n_max": 120}
+    return {"observation": "model3", "n_min": 60, "n_max": 120}
+
+
 @dataclass
 class TaskConfig:
     """Settings of the tracking task (each also a ``--set`` key of the trpo controller)."""
 
-    observation: str = "model3"
-    """Controller inputs, Table 6.4."""
+    observation: str = ""
+    """Controller inputs, Table 6.4; empty picks the robot's default (``robot_defaults``)."""
     reward: str = "eq6.8"
     """Reward function, Eqs. 6.8-6.11."""
     q: float = 1.0
@@ -58,7 +73,7 @@ class TaskConfig:
     """Eq. 6.11 weight on the squared actuation change (% of range)^2."""
 
     def __post_init__(self) -> None:
-        if self.observation not in OBSERVATIONS:
+        if self.observation and self.observation not in OBSERVATIONS:
             raise UserError(f"unknown observation {self.observation!r}; use one of {', '.join(OBSERVATIONS)}")
         if self.reward not in REWARDS:
             raise UserError(f"unknown reward {self.reward!r}; use one of {', '.join(REWARDS)}")
@@ -68,6 +83,8 @@ class Task:
     """Observation, action and reward of the tracking task for one robot spec."""
 
     def __init__(self, spec: RobotSpec, pos_mean: Tensor, pos_std: Tensor, config: TaskConfig) -> None:
+        if not config.observation:
+            config = replace(config, observation=robot_defaults(spec)["observation"])
         self.spec, self.config = spec, config
         self.P = 3 * spec.n_points
         self.k = spec.n_actuators

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from harness import UserError, datasets, plugins
-from harness_plugins.controllers.trpo_env import Task, TaskConfig, TrackingCore, trajectory_bank
+from harness_plugins.controllers.trpo_env import Task, TaskConfig, TrackingCore, robot_defaults, trajectory_bank
 
 
 class TrackingGymEnv(gymnasium.Env):
@@ -24,8 +24,8 @@ class TrackingGymEnv(gymnasium.Env):
         robot: a harness robot (default ``i-support``), used unless ``model`` is given.
         model, simple, data: an ``fm-lstm`` artifact, an optional ``fm-ann`` for the
             first steps, and the babbling dataset they were fitted on (knots and scaling).
-        observation, reward: Table 6.4 model and Eq. 6.8-6.11 reward.
-        n_min, n_max: episode length range (default by robot, as Alg. 3).
+        observation, reward: Table 6.4 model (default by robot) and Eq. 6.8-6.11 reward.
+        n_min, n_max: episode length range (default by robot, see ``robot_defaults``).
         bank: how many random trajectories to draw at construction.
     """
 
@@ -37,7 +37,7 @@ class TrackingGymEnv(gymnasium.Env):
         model: str = "",
         simple: str = "",
         data: str = "",
-        observation: str = "model3",
+        observation: str = "",
         reward: str = "eq6.8",
         n_min: int = 0,
         n_max: int = 0,
@@ -71,9 +71,9 @@ class TrackingGymEnv(gymnasium.Env):
         spec = backend.spec
         pos = torch.as_tensor(positions, dtype=torch.float32)
         self.task = Task(spec, pos.mean(0), pos.std(0), TaskConfig(observation=observation, reward=reward))
-        am = "mid" in spec.tracked_points
-        n_min = n_min or (120 if am else 60)
-        n_max = n_max or (240 if am else 120)
+        defaults = robot_defaults(spec)
+        n_min = n_min or defaults["n_min"]
+        n_max = n_max or defaults["n_max"]
         traj_bank = trajectory_bank(spec, np.asarray(knots), n_min, n_max, bank, seed, include_rest=include_rest)
         self.core = TrackingCore(backend, self.task, traj_bank, batch_size=1, seed=seed)
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.obs_dim,), np.float32)
