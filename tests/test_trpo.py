@@ -101,10 +101,10 @@ def test_an_update_improves_the_surrogate_inside_the_trust_region():
 def test_an_overshooting_step_is_retried_at_the_measured_kl_boundary():
     # advantages that favour actions near the mean: the step shrinks the std, where the
     # quadratic model underestimates the KL, so the full step lands outside the bound
-    torch.manual_seed(2)
-    obs = torch.randn(1024, 3)
     results = {}
     for rescale in (True, False):
+        torch.manual_seed(2)  # the same policy and batch for both line searches
+        obs = torch.randn(1024, 3)
         net = GaussianPolicyNet(3, 2, hidden=16, init_log_std=-0.5)
         with torch.no_grad():
             loc, std = net(obs)
@@ -126,7 +126,7 @@ def test_the_observation_model_and_episode_lengths_default_by_robot(isup, am):
         P = 3 * robot.spec.n_points
         task = Task(robot.spec, torch.zeros(P), torch.ones(P), TaskConfig())
         assert (task.config.observation, task.obs_dim) == (model, size)
-        assert robot_defaults(robot.spec)["n_min"] >= 1
+        assert (robot_defaults(robot.spec)["n_min"], robot_defaults(robot.spec)["n_max"]) == (60, 120)
     chosen = Task(am.spec, torch.zeros(6), torch.ones(6), TaskConfig(observation="model3"))
     assert chosen.config.observation == "model3"
 

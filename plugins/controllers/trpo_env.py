@@ -54,9 +54,8 @@ REWARDS = ("eq6.8", "eq6.9", "eq6.10", "eq6.11")
 def robot_defaults(spec: RobotSpec) -> dict[str, Any]:
     """The task settings that depend on the robot: the observation model and the episode
     lengths N (uniform in [n_min, n_max])."""
-    if "mid" in spec.tracked_points:  # the AM-I-Support
-        return {"observation": "model4", "n_min": 60, "n_max": 120}
-    return {"observation": "model3", "n_min": 60, "n_max": 120}
+    am = "mid" in spec.tracked_points  # the AM-I-Support
+    return {"observation": "model4" if am else "model3", "n_min": 60, "n_max": 120}
 
 
 @dataclass
