@@ -3,16 +3,19 @@
 Both train on the registered gymnasium environment ``harness/LSTMSimTracking-v0`` (an
 LSTM simulator fitted on the I-Support twin, thesis §6.3) with the same
 hyperparameters (Table 6.6 and stable-baselines' TRPO defaults: 1024 steps per batch,
-gamma 0.99, lambda 0.98, max KL 0.005, 10 CG iterations, damping 1e-2, halving line
-search up to 10 times, 2 x 64 tanh policy and critic, log-std -1, rewards x 0.1, critic
-Adam 1e-3 for 5 epochs of 256), the same number of steps and the same seed. Ours runs
-twice: on that gymnasium env through torchrl's ``GymWrapper`` (8 copies in a
-``SerialEnv``, like sb3's 8 in a ``DummyVecEnv``), and on the native batched torchrl env
-(64 simulators in one tensor). Each trained policy is then evaluated deterministically
-on the same 20 episodes. Prints steps/s and the evaluation error in mm.
+gamma 0.99, lambda 0.98, max KL 0.005, 10 CG iterations, damping 1e-2, a line search
+of up to 10 tries, 2 x 64 tanh policy and critic, log-std -1, rewards x 0.1, critic
+Adam 1e-3 for 5 epochs of 256), the same number of steps and the same seed. The line
+searches differ in one point: sb3-contrib halves from the first retry, ours (by default)
+retries first at the KL boundary measured at the full step (``rescale_to_boundary``;
+``--halving`` turns that off). Ours runs twice: on that gymnasium env through torchrl's
+``GymWrapper`` (8 copies in a ``SerialEnv``, like sb3's 8 in a ``DummyVecEnv``), and on
+the native batched torchrl env (``--n-envs`` simulators in one tensor, 32 by default).
+Each trained policy is then evaluated deterministically on the same 20 episodes. Prints
+steps/s and the evaluation error in mm.
 
     pip install -e '.[bench]'
-    python benchmarks/trpo_vs_sb3.py [--steps 200000] [--workdir DIR]
+    python benchmarks/trpo_vs_sb3.py [--steps 200000] [--workdir DIR] [--halving]
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from torch import nn
 
 import harness_plugins.gym_envs  # noqa: F401  (registers the environments)
 from harness import datasets, plugins
-from harness_plugins.controllers.trpo import TRPOConfig, TRPOController, make_agent, train
+from harness_plugins.controllers.trpo import TRPOConfig, TRPOController, train
 from harness_plugins.controllers.trpo_env import make_torchrl_env
 from harness_plugins.models.nets import FMANN, FMLSTM
 
@@ -106,7 +109,7 @@ def _policy_fn(pnet):
     return act
 
 
-def run_ours_gym(kwargs: dict, steps: int, seed: int) -> tuple[float, float]:
+def run_ours_gym(kwargs: dict, steps: int, seed: int, rescale: bool) -> tuple[float, float]:
     from torchrl.envs import GymWrapper, SerialEnv
     from torchrl.envs.gym_like import default_info_dict_reader
 
@@ -116,18 +119,18 @@ def run_ours_gym(kwargs: dict, steps: int, seed: int) -> tuple[float, float]:
         return e
 
     env = SerialEnv(8, make)
-    cfg = TRPOConfig(steps=steps, n_envs=8, init_log_std=-1.0, seed=seed)
+    cfg = TRPOConfig(steps=steps, n_envs=8, init_log_std=-1.0, seed=seed, rescale_to_boundary=rescale)
     t0 = time.perf_counter()
     pnet, _ = train(env, cfg, progress=False)
     rate = steps / (time.perf_counter() - t0)
     return rate, evaluate(_policy_fn(pnet), kwargs)
 
 
-def run_ours_native(kwargs: dict, steps: int, seed: int, work: Path, n_envs: int) -> tuple[float, float]:
+def run_ours_native(kwargs: dict, steps: int, seed: int, n_envs: int, rescale: bool) -> tuple[float, float]:
     from harness_plugins.robots.lstm_sim import LSTMSimulator
 
     ctl = TRPOController(init_log_std=-1.0)
-    cfg = TRPOConfig(steps=steps, n_envs=n_envs, init_log_std=-1.0, seed=seed)
+    cfg = TRPOConfig(steps=steps, n_envs=n_envs, init_log_std=-1.0, seed=seed, rescale_to_boundary=rescale)
     core = ctl._core(
         LSTMSimulator(kwargs["model"], kwargs["simple"]), Path(kwargs["data"]), cfg, LSTMSimulator(kwargs["model"]).spec
     )
@@ -143,20 +146,20 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workdir", type=Path, help="reuse the simulator built there")
     ap.add_argument("--n-envs", type=int, default=TRPOConfig.n_envs, help="simulators in our native env")
+    ap.add_argument("--halving", action="store_true", help="our line search halves from the first retry, as sb3's")
     ap.add_argument("--skip", nargs="*", default=[], choices=["sb3", "ours-gym", "ours-native"])
     args = ap.parse_args()
     torch.set_num_threads(1)
     work = args.workdir or Path(tempfile.mkdtemp())
     work.mkdir(parents=True, exist_ok=True)
     kwargs = build_simulator(work)
-    _ = make_agent  # the same agent definition serves both of ours
     print(f"{args.steps} steps, seed {args.seed}, one thread; eval: 20 deterministic episodes")
     rows = []
     if "ours-native" not in args.skip:
         name = f"ours, native batched env ({args.n_envs})"
-        rows.append((name, *run_ours_native(kwargs, args.steps, args.seed, work, args.n_envs)))
+        rows.append((name, *run_ours_native(kwargs, args.steps, args.seed, args.n_envs, not args.halving)))
     if "ours-gym" not in args.skip:
-        rows.append(("ours, gymnasium env x 8", *run_ours_gym(kwargs, args.steps, args.seed)))
+        rows.append(("ours, gymnasium env x 8", *run_ours_gym(kwargs, args.steps, args.seed, not args.halving)))
     if "sb3" not in args.skip:
         rows.append(("sb3-contrib TRPO, gymnasium env x 8", *run_sb3(kwargs, args.steps, args.seed)))
     for name, rate, err in rows:

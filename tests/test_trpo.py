@@ -9,6 +9,7 @@ from harness_plugins.controllers.trpo import (
     GaussianPolicyNet,
     TRPOConfig,
     TRPOController,
+    advantages,
     conjugate_gradient,
     fisher_vector_product,
     gaussian_kl,
@@ -75,6 +76,43 @@ def test_fisher_vector_product_is_the_fisher_information():
         ls = slice(0, 2)
     expected[ls, ls] += 2 * torch.eye(2)
     torch.testing.assert_close(F, expected, atol=1e-5, rtol=1e-4)
+
+
+def test_advantages_run_along_each_envs_time_axis():
+    """GAE per env row, as a hand-written recursion: a batch boundary is no episode end,
+    so one env's last steps bootstrap from its critic, not from the next env's steps."""
+    from tensordict import TensorDict
+    from torchrl.modules import ValueOperator
+    from torchrl.objectives.value import GAE
+
+    torch.manual_seed(0)
+    B, T, gamma, lam = 3, 6, 0.9, 0.8
+    vnet = torch.nn.Linear(2, 1)
+    obs, nxt, rew = torch.randn(B, T, 2), torch.randn(B, T, 2), torch.randn(B, T, 1)
+    done = torch.zeros(B, T, 1, dtype=torch.bool)
+    done[1, 2] = True  # an episode ends (truncated) inside the batch
+    batch = TensorDict(
+        {
+            "observation": obs,
+            "next": {"observation": nxt, "reward": rew, "done": done, "terminated": torch.zeros_like(done),
+                     "truncated": done.clone()},
+        },
+        batch_size=[B, T],
+    )
+    gae = GAE(gamma=gamma, lmbda=lam, value_network=ValueOperator(vnet, in_keys=["observation"]), average_gae=False)
+    out = advantages(gae, batch, reward_scale=0.5)
+    assert out.shape == (B * T,)
+    with torch.no_grad():
+        v, v_next = vnet(obs).squeeze(-1), vnet(nxt).squeeze(-1)
+    expected = torch.zeros(B, T)
+    for b in range(B):
+        running = 0.0
+        for t in reversed(range(T)):
+            delta = 0.5 * rew[b, t, 0] + gamma * v_next[b, t] - v[b, t]
+            running = delta + gamma * lam * (0.0 if done[b, t, 0] else 1.0) * running
+            expected[b, t] = running
+    torch.testing.assert_close(out["advantage"].squeeze(-1), expected.reshape(-1))
+    torch.testing.assert_close(out["value_target"].squeeze(-1), (expected + v).reshape(-1))
 
 
 def test_an_update_improves_the_surrogate_inside_the_trust_region():
