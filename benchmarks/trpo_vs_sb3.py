@@ -9,8 +9,10 @@ Adam 1e-3 for 5 epochs of 256), the same number of steps and the same seed. The 
 searches differ in one point: sb3-contrib halves from the first retry, ours (by default)
 retries first at the KL boundary measured at the full step (``rescale_to_boundary``;
 ``--halving`` turns that off). Ours runs twice: on that gymnasium env through torchrl's
-``GymWrapper`` (8 copies in a ``SerialEnv``, like sb3's 8 in a ``DummyVecEnv``), and on
-the native batched torchrl env (``--n-envs`` simulators in one tensor, 32 by default).
+``GymWrapper`` (8 copies in gymnasium's ``SyncVectorEnv``, like sb3's 8 in a
+``DummyVecEnv``), and on the native batched torchrl env (``--n-envs`` simulators in one
+tensor, 32 by default). The last line is the vector env alone, stepped with no learner:
+no library can train on it faster than that.
 Each trained policy is then evaluated deterministically on the same 20 episodes. Prints
 steps/s and the evaluation error in mm.
 
@@ -21,6 +23,7 @@ steps/s and the evaluation error in mm.
 from __future__ import annotations
 
 import argparse
+import logging
 import tempfile
 import time
 from pathlib import Path
@@ -109,16 +112,32 @@ def _policy_fn(pnet):
     return act
 
 
+def vector_env(kwargs: dict, seed: int, n: int = 8) -> gym.vector.SyncVectorEnv:
+    """``n`` copies (seeds seed .. seed + n - 1) in gymnasium's ``SyncVectorEnv``, like
+    sb3's ``DummyVecEnv``; an episode's end resets in the same step, as torchrl's
+    ``GymWrapper`` requires."""
+    return gym.vector.SyncVectorEnv(
+        [lambda i=i: gym.make(ENV_ID, **kwargs, seed=seed + i) for i in range(n)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
+
+
+def env_alone(kwargs: dict, seed: int, steps: int = 16_000) -> float:
+    """Steps/s of the vector env with no learner (zero actions): the ceiling for any
+    library that trains on it."""
+    env = vector_env(kwargs, seed)
+    env.reset(seed=seed)
+    a = np.zeros((env.num_envs, *env.single_action_space.shape), dtype=np.float32)
+    t0 = time.perf_counter()
+    for _ in range(steps // env.num_envs):
+        env.step(a)
+    return steps / (time.perf_counter() - t0)
+
+
 def run_ours_gym(kwargs: dict, steps: int, seed: int, rescale: bool) -> tuple[float, float]:
-    from torchrl.envs import GymWrapper, SerialEnv
-    from torchrl.envs.gym_like import default_info_dict_reader
+    from torchrl.envs import GymWrapper
 
-    def make():
-        e = GymWrapper(gym.make(ENV_ID, **kwargs, seed=seed).unwrapped)
-        e.set_info_dict_reader(default_info_dict_reader(["episode_error_mm"]))
-        return e
-
-    env = SerialEnv(8, make)
+    env = GymWrapper(vector_env(kwargs, seed))
     cfg = TRPOConfig(steps=steps, n_envs=8, init_log_std=-1.0, seed=seed, rescale_to_boundary=rescale)
     t0 = time.perf_counter()
     pnet, _ = train(env, cfg, progress=False)
@@ -150,6 +169,9 @@ def main() -> None:
     ap.add_argument("--skip", nargs="*", default=[], choices=["sb3", "ours-gym", "ours-native"])
     args = ap.parse_args()
     torch.set_num_threads(1)
+    import torchrl  # noqa: F401  (sets up its logger, quieted next)
+
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # GymWrapper's spec notices
     work = args.workdir or Path(tempfile.mkdtemp())
     work.mkdir(parents=True, exist_ok=True)
     kwargs = build_simulator(work)
@@ -164,6 +186,7 @@ def main() -> None:
         rows.append(("sb3-contrib TRPO, gymnasium env x 8", *run_sb3(kwargs, args.steps, args.seed)))
     for name, rate, err in rows:
         print(f"{name:<38} {rate:>10,.0f} steps/s   eval error {err:6.2f} mm")
+    print(f"{'gymnasium env x 8 alone (no learner)':<38} {env_alone(kwargs, args.seed):>10,.0f} steps/s")
 
 
 if __name__ == "__main__":
