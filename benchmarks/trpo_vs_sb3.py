@@ -11,10 +11,9 @@ retries first at the KL boundary measured at the full step (``rescale_to_boundar
 ``--halving`` turns that off). Ours runs twice: on that gymnasium env through torchrl's
 ``GymWrapper`` (8 copies in gymnasium's ``SyncVectorEnv``, like sb3's 8 in a
 ``DummyVecEnv``), and on the native batched torchrl env (``--n-envs`` simulators in one
-tensor, 32 by default). The last line is the vector env alone, stepped with no learner:
-no library can train on it faster than that.
-Each trained policy is then evaluated deterministically on the same 20 episodes. Prints
-steps/s and the evaluation error in mm.
+tensor, 32 by default). Each trained policy is then evaluated deterministically on the
+same 20 episodes. Prints steps/s and the evaluation error in mm; the last line is the
+vector env alone, stepped with no learner: no library can train on it faster than that.
 
     pip install -e '.[bench]'
     python benchmarks/trpo_vs_sb3.py [--steps 200000] [--workdir DIR] [--halving]
