@@ -88,8 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument("--quiet", action="store_true", help="no progress lines")
     rr.add_argument("--no-plots", action="store_true", help="do not write PNG figures")
 
-    pl = sub.add_parser("plugins", help="list installed plugins")
-    pl.add_argument("--json", action="store_true", help="machine-readable output")
+    pl = sub.add_parser("plugins", help="list installed plugins (and their settings)")
+    pl.add_argument("--json", action="store_true", help="machine-readable output, settings included")
+    pl_sub = pl.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
+    ps = pl_sub.add_parser("show", help="one plugin: description, capabilities, settings with type, default and help")
+    ps.add_argument("name")
+    ps.add_argument("--json", action="store_true", help="machine-readable output")
     sub.add_parser("suites", help="list available suites")
 
     ca = sub.add_parser("cache", help="inspect or clear the artifact cache")
@@ -167,13 +171,11 @@ def build_parser() -> argparse.ArgumentParser:
 def _cmd_plugins(args: argparse.Namespace) -> int:
     from harness import plugins
 
+    if args.action == "show":
+        return _show_plugins([plugins.describe(r) for r in plugins.find(args.name)], args.json)
     rows = plugins.listing()
     if args.json:
-        print(
-            json.dumps(
-                [{k: r[k] for k in ("name", "kind", "version", "distribution", "description")} for r in rows], indent=2
-            )
-        )
+        print(json.dumps(rows, indent=2))
         return 0
     width = max((len(r["name"]) for r in rows), default=4)
     kind = ""
@@ -182,6 +184,25 @@ def _cmd_plugins(args: argparse.Namespace) -> int:
             kind = r["kind"]
             print(f"{kind.replace('trajectory', 'trajectorie')}s:")
         print(f"  {r['name'].ljust(width)}  {r['version']:>4}  [{r['distribution']}]  {r['description']}")
+    return 0
+
+
+def _show_plugins(rows: list[dict[str, Any]], as_json: bool) -> int:
+    if as_json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    for r in rows:
+        print(f"{r['kind']} {r['name']} {r['version']} [{r['distribution']}]: {r['description']}")
+        if r["capabilities"]:
+            print(f"  capabilities: {', '.join(r['capabilities'])}")
+        if r["settings"] is None:
+            print("  settings: not declared (the factory's keyword arguments)")
+            continue
+        print("  settings:" if r["settings"] else "  settings: none")
+        for s in r["settings"]:
+            allowed = ", ".join(s.get("choices", [])) or s.get("range", "")
+            detail = f"{s['type']}, default {s['default']!r}" + (f"; {allowed}" if allowed else "")
+            print(f"    {s['name']} ({detail}): {s['help']}")
     return 0
 
 

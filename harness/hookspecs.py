@@ -26,6 +26,10 @@ class Record:
     ``factory`` is a callable or an import path ``"package.module:attribute"``; the
     string form is preferred because it is imported only when the thing is used.
     ``capabilities`` are free-form tags (``"static_inverse"``, ``"hardware"``, ...).
+    ``settings`` is the plugin's :class:`harness.settings.Settings` dataclass (or its
+    import path, preferably in a module that imports nothing heavy): the harness then
+    validates ``--set`` against it and calls ``factory(settings)`` with the validated
+    object; without one, the factory is called with the settings as keyword arguments.
     """
 
     name: str
@@ -33,6 +37,7 @@ class Record:
     description: str = ""
     version: str = "0"
     capabilities: tuple[str, ...] = ()
+    settings: type | str | None = None
     # Filled in by the plugin manager: which installed distribution provided it.
     distribution: str = field(default="", compare=False)
 
@@ -40,13 +45,22 @@ class Record:
 
     def load(self) -> Callable[..., Any]:
         """The factory itself, importing its module if it was given as a path."""
-        if callable(self.factory):
-            return self.factory
-        module, _, attr = self.factory.partition(":")
-        obj: Any = importlib.import_module(module)
-        for part in attr.split(".") if attr else ():
-            obj = getattr(obj, part)
-        return obj
+        return _resolve(self.factory)
+
+    def load_settings(self) -> type | None:
+        """The settings dataclass, or None for a plugin that declares none."""
+        return None if self.settings is None else _resolve(self.settings)
+
+
+def _resolve(target: Any) -> Any:
+    """An object, or the object an import path ``"package.module:attribute"`` names."""
+    if not isinstance(target, str):
+        return target
+    module, _, attr = target.partition(":")
+    obj: Any = importlib.import_module(module)
+    for part in attr.split(".") if attr else ():
+        obj = getattr(obj, part)
+    return obj
 
 
 @dataclass(frozen=True)

@@ -174,27 +174,51 @@ def get_model(name: str) -> ModelRecord:
     return registry().get("model", name)  # type: ignore[return-value]
 
 
+def describe(record: Record) -> dict[str, Any]:
+    """One record as ``{name, kind, version, distribution, description, capabilities,
+    settings}``; the settings rows come from its settings dataclass (no torch)."""
+    schema = record.load_settings()
+    return {
+        "name": record.name,
+        "kind": record.kind,
+        "version": record.version,
+        "distribution": record.distribution,
+        "description": record.description,
+        "capabilities": list(record.capabilities),
+        "settings": schema.describe() if schema is not None else None,
+    }
+
+
 def listing() -> list[dict[str, Any]]:
-    """Every record as ``{name, kind, version, distribution, description}``, no torch."""
-    return [
-        {
-            "name": r.name,
-            "kind": r.kind,
-            "version": r.version,
-            "distribution": r.distribution,
-            "description": r.description,
-            "capabilities": list(r.capabilities),
-        }
-        for r in registry().all_records()
-    ]
+    """Every record, described (see ``describe``), kind by kind."""
+    return [describe(r) for r in registry().all_records()]
+
+
+def find(name: str) -> list[Record]:
+    """Every record called ``name``, whatever its kind; none is a ``PluginError``."""
+    reg = registry()
+    hits = [reg.records(kind)[name] for kind in KINDS if name in reg.records(kind)]
+    if not hits:
+        known = ", ".join(sorted({r.name for r in reg.all_records()}))
+        raise PluginError(f"no plugin called {name!r}; installed: {known}")
+    return hits
 
 
 def instantiate(record: Record, config: dict[str, Any] | None = None) -> Any:
-    """Call a record's factory with ``config`` as keywords, refusing unknown keys clearly."""
+    """Build a plugin from its record with the ``--set`` settings ``config``.
+
+    A record that names a settings dataclass gets them validated there (unknown key,
+    wrong type, value out of range: one ``SettingError`` naming the plugin and the
+    setting) and its factory is called with the validated object. Otherwise the factory
+    is called with ``config`` as keywords, unknown keys refused from its signature.
+    """
     import inspect
 
     config = dict(config or {})
     factory = record.load()
+    schema = record.load_settings()
+    if schema is not None:
+        return factory(schema.from_config(config, owner=f"{record.kind} {record.name}"))
     try:
         sig = inspect.signature(factory)
     except (TypeError, ValueError):

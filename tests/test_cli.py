@@ -28,7 +28,8 @@ def test_plugins_json_lists_builtins_without_importing_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert out.returncode == 0, out.stderr
     rows = json.loads(out.stdout)
-    assert all(set(r) == {"name", "kind", "version", "distribution", "description"} for r in rows)
+    keys = {"name", "kind", "version", "distribution", "description", "capabilities", "settings"}
+    assert all(set(r) == keys for r in rows)
     names = {(r["kind"], r["name"]) for r in rows}
     assert ("trajectory", "circle-v1") in names and ("suite", "standard") in names
     assert ("robot", "test-arm") not in names

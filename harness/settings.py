@@ -1,0 +1,228 @@
+"""Typed plugin settings: one dataclass per plugin, validated once, described everywhere.
+
+A plugin's settings (``--set`` / ``--robot-set``) are the fields of a frozen dataclass
+deriving from :class:`Settings`, each declared with :func:`setting` (default, one-line
+help, optional bounds)::
+
+    from dataclasses import dataclass
+    from harness.settings import Settings, setting
+
+    @dataclass(frozen=True)
+    class ArmSettings(Settings):
+        noise_mm: float = setting(0.15, "tracker noise, standard deviation per axis (mm)", ge=0)
+        substeps: int = setting(5, "integrator substeps per control period", ge=1, le=1000)
+        mode: Mode = setting(Mode.FAST, "which integrator")   # a StrEnum: its values are the choices
+
+Constructing the dataclass validates every field against its annotation (``bool``,
+``int``, ``float``, ``str``, a ``StrEnum``, or ``X | None`` of those) and its bounds:
+an ``int`` is accepted for a ``float``, a string names a ``StrEnum`` member, NaN and inf
+are refused, and anything else is a :class:`SettingError` (a ``UserError``: one line,
+exit 2) naming the setting and what it accepts. :meth:`Settings.from_config` also
+refuses unknown keys. ``harness plugins show NAME``, ``harness plugins --json`` and
+``docs/settings.md`` all read :meth:`Settings.describe`.
+
+The module imports nothing heavy, so a record can name its settings class and listing
+plugins (with their settings) stays free of torch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, ClassVar, TypeVar
+
+from harness.errors import UserError
+
+S = TypeVar("S", bound="Settings")
+
+_BOUNDS = (("ge", ">=", float.__ge__), ("gt", ">", float.__gt__), ("le", "<=", float.__le__), ("lt", "<", float.__lt__))
+
+
+class SettingError(UserError):
+    """A setting with an unknown name, a wrong type or a value out of range."""
+
+
+def setting(
+    default: Any,
+    help: str,
+    *,
+    ge: float | None = None,
+    gt: float | None = None,
+    le: float | None = None,
+    lt: float | None = None,
+) -> Any:
+    """A settings field: its default, a one-line help text and optional numeric bounds."""
+    bounds = {k: v for k, v in (("ge", ge), ("gt", gt), ("le", le), ("lt", lt)) if v is not None}
+    return dataclasses.field(default=default, metadata={"help": help, "bounds": bounds})
+
+
+def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
+    """``X | None`` -> (X, True); anything else -> (tp, False)."""
+    if isinstance(tp, types.UnionType) or typing.get_origin(tp) is typing.Union:
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1 and len(typing.get_args(tp)) == 2:
+            return args[0], True
+    return tp, False
+
+
+def _type_text(tp: Any) -> str:
+    """How a type reads in a message or a table."""
+    base, optional = _unwrap_optional(tp)
+    if isinstance(base, type) and issubclass(base, enum.Enum):
+        text = "one of " + ", ".join(str(m.value) for m in base)
+    else:
+        text = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(base, str(base))
+    return text + (" (or empty)" if optional else "")
+
+
+def _type_name(tp: Any) -> str:
+    """A short type name for tables: int, float, bool, str or choice."""
+    base, optional = _unwrap_optional(tp)
+    if isinstance(base, type) and issubclass(base, enum.Enum):
+        name = "choice"
+    else:
+        name = getattr(base, "__name__", str(base))
+    return name + ("?" if optional else "")
+
+
+def _bounds_text(bounds: dict[str, float]) -> str:
+    return " and ".join(f"{sym} {bounds[key]:g}" for key, sym, _ in _BOUNDS if key in bounds)
+
+
+def _coerce(name: str, value: Any, tp: Any, bounds: dict[str, float]) -> Any:
+    """``value`` as type ``tp`` inside ``bounds``, or a ``SettingError``."""
+    base, optional = _unwrap_optional(tp)
+    if value is None and optional:
+        return None
+
+    def bad(extra: str = "") -> SettingError:
+        want = _type_text(tp) + (f" {extra}" if extra else "")
+        return SettingError(f"setting {name} must be {want}, got {value!r}")
+
+    if isinstance(base, type) and issubclass(base, enum.Enum):
+        if isinstance(value, base):
+            return value
+        if isinstance(value, str):
+            try:
+                return base(value)
+            except ValueError:
+                raise bad() from None
+        raise bad()
+    if base is bool:
+        if not isinstance(value, bool):
+            raise bad()
+        return value
+    if base is str:
+        if not isinstance(value, str):
+            raise bad()
+        return value
+    if base is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad(_bounds_text(bounds))
+        out: Any = value
+    elif base is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise bad(_bounds_text(bounds))
+        out = float(value)
+    else:  # pragma: no cover - a plugin declared a type this module does not know
+        raise TypeError(f"setting {name}: unsupported type {tp!r}")
+    for key, _, ok in _BOUNDS:
+        if key in bounds and not ok(float(out), float(bounds[key])):
+            raise bad(_bounds_text(bounds))
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Base class of every plugin's settings dataclass (see the module docstring)."""
+
+    _hints: ClassVar[dict[type, dict[str, Any]]] = {}
+
+    def __post_init__(self) -> None:
+        hints = type(self)._type_hints()
+        for f in dataclasses.fields(self):
+            value = _coerce(f.name, getattr(self, f.name), hints[f.name], f.metadata.get("bounds", {}))
+            object.__setattr__(self, f.name, value)
+
+    @classmethod
+    def _type_hints(cls) -> dict[str, Any]:
+        if cls not in Settings._hints:
+            Settings._hints[cls] = typing.get_type_hints(cls)
+        return Settings._hints[cls]
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """The setting names, in declaration order."""
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def from_config(cls: type[S], config: Mapping[str, Any] | None, owner: str = "") -> S:
+        """Validated settings from a ``--set`` mapping; unknown keys are refused.
+
+        ``owner`` (e.g. ``robot i-support``) starts every error message."""
+        config = dict(config or {})
+        prefix = f"{owner} " if owner else ""
+        unknown = sorted(set(config) - set(cls.names()))
+        if unknown:
+            raise SettingError(
+                f"{prefix}has no setting {', '.join(map(repr, unknown))}; its settings: "
+                f"{', '.join(cls.names()) or 'none'} (see 'harness plugins show')"
+            )
+        try:
+            return cls(**config)
+        except SettingError as exc:
+            raise SettingError(f"{prefix}{exc}") from None
+
+    @classmethod
+    def build(cls: type[S], settings: S | None = None, overrides: Mapping[str, Any] | None = None) -> S:
+        """What a plugin's constructor does with ``(settings=None, **overrides)``: the given
+        settings (or the defaults) with ``overrides`` applied, validated."""
+        base = cls() if settings is None else settings
+        if not isinstance(base, cls):
+            raise TypeError(f"expected {cls.__name__}, got {type(base).__name__}")
+        return base if not overrides else cls.from_config({**base.to_dict(), **overrides})
+
+    def replace(self: S, **changes: Any) -> S:
+        """A copy with some settings changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values (enums as their strings), for JSON, TOML and metadata."""
+        return {
+            f.name: (v.value if isinstance(v := getattr(self, f.name), enum.Enum) else v)
+            for f in dataclasses.fields(self)
+        }
+
+    @classmethod
+    def describe(cls) -> list[dict[str, Any]]:
+        """One row per setting: name, type, default, help, choices and bounds."""
+        hints = cls._type_hints()
+        rows = []
+        for f in dataclasses.fields(cls):
+            tp = hints[f.name]
+            base, _ = _unwrap_optional(tp)
+            default = f.default.value if isinstance(f.default, enum.Enum) else f.default
+            row: dict[str, Any] = {"name": f.name, "type": _type_name(tp), "default": default}
+            row["help"] = f.metadata.get("help", "")
+            if isinstance(base, type) and issubclass(base, enum.Enum):
+                row["choices"] = [str(m.value) for m in base]
+            bounds = f.metadata.get("bounds", {})
+            if bounds:
+                row["range"] = _bounds_text(bounds)
+            rows.append(row)
+        return rows
+
+
+def markdown_table(settings: type[Settings]) -> str:
+    """The settings of one plugin as a Markdown table (for ``docs/settings.md``)."""
+    lines = ["| setting | type | default | allowed | meaning |", "| --- | --- | --- | --- | --- |"]
+    for row in settings.describe():
+        allowed = ", ".join(row.get("choices", [])) or row.get("range", "")
+        default = "" if row["default"] is None else row["default"]
+        text = str(row["help"]).replace("|", "\\|")
+        lines.append(f"| `{row['name']}` | {row['type']} | `{default}` | {allowed} | {text} |")
+    return "\n".join(lines)
