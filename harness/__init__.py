@@ -13,6 +13,7 @@ from harness.hookspecs import (
     hookimpl,
 )
 from harness.interfaces import Controller, Model, Robot
+from harness.settings import SettingError, Settings, setting
 from harness.spec import MM_PER_M, NOMINAL, SCENARIO_FAMILIES, RobotSpec, Scenario
 
 __version__ = "0.1.0"
@@ -28,6 +29,7 @@ _PUBLIC_MODULES = (
     "recording",
     "results",
     "runner",
+    "settings",
     "suite",
     "testing",
     "training",
@@ -56,9 +58,12 @@ __all__ = [
     "RobotRecord",
     "RobotSpec",
     "Scenario",
+    "SettingError",
+    "Settings",
     "SuiteRecord",
     "TrajectoryRecord",
     "UserError",
     "__version__",
     "hookimpl",
+    "setting",
 ]
