@@ -34,8 +34,9 @@ def cache_root() -> Path:
 
 
 # Spec fields that do not change what a trained model means: a learned simulator plays
-# fewer scenarios than its source robot but is the same arm.
-_SPEC_IGNORED = ("scenarios",)
+# fewer scenarios than its source robot but is the same arm, and the defaults a robot
+# suggests to controllers are settings (keyed on their own), not the arm.
+_SPEC_IGNORED = ("scenarios", "training_defaults")
 
 
 def _canonical(obj: Any) -> str:

@@ -369,7 +369,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     robot, factory = make_robot(args.robot, _parse_sets(args.robot_sets, "--robot-set"))
     spec = robot.spec
     robot.close()
-    controller = make_controller(args.controller, config)
+    controller = make_controller(args.controller, config, spec)
     check_compatible(args.controller, controller, args.robot)
     if not training.is_trainable(controller):
         raise UserError(f"controller {args.controller} has nothing to train")

@@ -286,9 +286,15 @@ def training_factory(
     return source_factory
 
 
-def make_controller(name: str, config: dict[str, Any]) -> Controller:
-    """Instantiate controller ``name``."""
-    controller = plugins.instantiate(plugins.get_controller(name), config)
+def controller_config(name: str, config: dict[str, Any], spec: RobotSpec | None) -> dict[str, Any]:
+    """The user's settings over the defaults the robot declares for this controller."""
+    defaults = spec.training_defaults.get(name, {}) if spec is not None else {}
+    return {**defaults, **config}
+
+
+def make_controller(name: str, config: dict[str, Any], spec: RobotSpec | None = None) -> Controller:
+    """Instantiate controller ``name`` for a robot with ``spec`` (its training defaults apply)."""
+    controller = plugins.instantiate(plugins.get_controller(name), controller_config(name, config, spec))
     if not isinstance(controller, Controller):
         raise UserError(f"controller plugin {name!r} returned {type(controller).__name__}, not a harness.Controller")
     return controller
@@ -329,7 +335,7 @@ def run(
                 f"robot {request.robot} does not support scenario {', '.join(unsupported)}; "
                 f"it supports: {', '.join(spec.scenarios)}"
             )
-        controller = make_controller(request.controller, request.controller_config)
+        controller = make_controller(request.controller, request.controller_config, spec)
         check_compatible(request.controller, controller, request.robot)
 
         # Build every trajectory first: a bad one is refused before anything runs.

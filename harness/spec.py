@@ -36,6 +36,10 @@ class RobotSpec:
         trajectory_depth: how far below the rest position the shapes are drawn (m).
         scenarios: the scenario families the robot supports (see ``SCENARIO_FAMILIES``).
         hardware: True for a real arm; training on it needs an explicit opt-in.
+        training_defaults: settings a controller should use on this robot unless the user
+            sets them, by controller name (``{"trpo": {"steps": 3000000}}``): what depends
+            on the arm is declared by the arm, never guessed from its other fields.
+        extra: free-form facts for tools and plugins (units, pressures per unit, ...).
     """
 
     name: str
@@ -51,6 +55,7 @@ class RobotSpec:
     trajectory_depth: float = 0.02
     scenarios: tuple[str, ...] = ("nominal",)
     hardware: bool = False
+    training_defaults: dict[str, dict[str, Any]] = field(default_factory=dict, compare=False, hash=False)
     extra: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
 
     def __post_init__(self) -> None:
