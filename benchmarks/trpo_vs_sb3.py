@@ -34,7 +34,8 @@ from torch import nn
 
 import harness_plugins.gym_envs  # noqa: F401  (registers the environments)
 from harness import datasets, plugins
-from harness_plugins.controllers.trpo import TRPOConfig, TRPOController, train
+from harness_plugins.controllers.settings import TRPOSettings
+from harness_plugins.controllers.trpo import TRPOController, train
 from harness_plugins.controllers.trpo_env import make_torchrl_env
 from harness_plugins.models.nets import FMANN, FMLSTM
 
@@ -137,7 +138,7 @@ def run_ours_gym(kwargs: dict, steps: int, seed: int, rescale: bool) -> tuple[fl
     from torchrl.envs import GymWrapper
 
     env = GymWrapper(vector_env(kwargs, seed))
-    cfg = TRPOConfig(steps=steps, n_envs=8, init_log_std=-1.0, seed=seed, rescale_to_boundary=rescale)
+    cfg = TRPOSettings(steps=steps, n_envs=8, init_log_std=-1.0, seed=seed, rescale_to_boundary=rescale)
     t0 = time.perf_counter()
     pnet, _ = train(env, cfg, progress=False)
     rate = steps / (time.perf_counter() - t0)
@@ -148,9 +149,12 @@ def run_ours_native(kwargs: dict, steps: int, seed: int, n_envs: int, rescale: b
     from harness_plugins.robots.lstm_sim import LSTMSimulator
 
     ctl = TRPOController(init_log_std=-1.0)
-    cfg = TRPOConfig(steps=steps, n_envs=n_envs, init_log_std=-1.0, seed=seed, rescale_to_boundary=rescale)
+    cfg = TRPOSettings(steps=steps, n_envs=n_envs, init_log_std=-1.0, seed=seed, rescale_to_boundary=rescale)
     core = ctl._core(
-        LSTMSimulator(kwargs["model"], kwargs["simple"]), Path(kwargs["data"]), cfg, LSTMSimulator(kwargs["model"]).spec
+        LSTMSimulator(model=kwargs["model"], simple=kwargs["simple"]),
+        Path(kwargs["data"]),
+        cfg,
+        LSTMSimulator(model=kwargs["model"]).spec,
     )
     t0 = time.perf_counter()
     pnet, _ = train(make_torchrl_env(core), cfg, progress=False)
@@ -163,7 +167,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=200_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workdir", type=Path, help="reuse the simulator built there")
-    ap.add_argument("--n-envs", type=int, default=TRPOConfig.n_envs, help="simulators in our native env")
+    ap.add_argument("--n-envs", type=int, default=TRPOSettings().n_envs, help="simulators in our native env")
     ap.add_argument("--halving", action="store_true", help="our line search halves from the first retry, as sb3's")
     ap.add_argument("--skip", nargs="*", default=[], choices=["sb3", "ours-gym", "ours-native"])
     args = ap.parse_args()

@@ -14,7 +14,7 @@ from harness.hookspecs import (
 )
 from harness.interfaces import Controller, Model, Robot
 from harness.settings import SettingError, Settings, setting
-from harness.spec import MM_PER_M, NOMINAL, SCENARIO_FAMILIES, RobotSpec, Scenario
+from harness.spec import MAX_CASE_SECONDS, MAX_SEED, MM_PER_M, NOMINAL, SCENARIO_FAMILIES, RobotSpec, Scenario
 
 __version__ = "0.1.0"
 
@@ -46,6 +46,8 @@ def __getattr__(name: str):  # PEP 562
 
 
 __all__ = [
+    "MAX_CASE_SECONDS",
+    "MAX_SEED",
     "MM_PER_M",
     "NOMINAL",
     "SCENARIO_FAMILIES",

@@ -6,14 +6,23 @@ downloaded artifact can never run code. The cache lives in ``$HARNESS_CACHE_DIR`
 (default: ``$XDG_CACHE_HOME/harness`` or ``~/.cache/harness``); entries are keyed by
 (controller or model, config, robot spec, seed, versions) and committed by renaming a
 finished temporary folder, so a crash never leaves a half-written entry behind.
+
+Integrity: a committed entry holds ``SHA256SUMS`` (the hash of every file, ``meta.json``
+included), and its ``meta.json`` must reproduce the entry's key. Both catch damage and
+edits made by mistake; neither is a signature, so they do not stop someone who rewrites
+the hashes on purpose (treat a downloaded artifact like downloaded code's data: check
+where it came from). Building an entry holds a per-key lock (``.locks/<key>.lock``), so
+two processes that need the same artifact train it once: the second waits and loads it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import shutil
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +30,7 @@ from harness import _atomic
 from harness.errors import UserError
 
 META = "meta.json"
+MANIFEST = "SHA256SUMS"
 
 
 def cache_root() -> Path:
@@ -119,8 +129,44 @@ def check_spec(meta: dict[str, Any], spec: dict[str, Any], what: str = "artifact
         )
 
 
+def _file_hash(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_manifest(folder: Path) -> None:
+    """``SHA256SUMS``: the hash of every file under ``folder`` (sorted, relative paths)."""
+    files = sorted(p for p in folder.rglob("*") if p.is_file() and p.name != MANIFEST)
+    lines = [f"{_file_hash(p)}  {p.relative_to(folder).as_posix()}" for p in files]
+    _atomic.write_text(folder / MANIFEST, "\n".join(lines) + "\n")
+
+
+def verify_manifest(folder: Path) -> str | None:
+    """What does not match ``SHA256SUMS`` (None when everything does, or there is none)."""
+    manifest = folder / MANIFEST
+    if not manifest.is_file():
+        return None  # entries of older versions carry none; their key is still checked
+    try:
+        listed = dict(line.split("  ", 1)[::-1] for line in manifest.read_text().splitlines() if line)
+    except (ValueError, UnicodeDecodeError):
+        return f"{MANIFEST} is malformed"
+    present = {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file() and p.name != MANIFEST}
+    for name in sorted(present | set(listed)):
+        if name not in listed:
+            return f"{name} is not in {MANIFEST}"
+        if name not in present:
+            return f"{name} is missing"
+        if _file_hash(folder / name) != listed[name]:
+            return f"{name} does not match its hash"
+    return None
+
+
 class Cache:
-    """The artifact cache: ``get(key)``, ``workdir(key)`` + ``commit(key, ...)``, ``entries()``, ``clear()``."""
+    """The artifact cache: ``get(key)``, ``lock(key)``, ``workdir(key)`` + ``commit(key, ...)``,
+    ``entries()``, ``remove(key)``, ``clear()``."""
 
     def __init__(self, root: str | Path | None = None) -> None:
         self.root = Path(root) if root is not None else cache_root()
@@ -130,20 +176,69 @@ class Cache:
         return self.root / key
 
     def get(self, key: str) -> Path | None:
-        """The folder of a complete entry, or None."""
+        """The folder of a complete entry, or None; a damaged entry is a ``UserError``."""
         p = self.path(key)
-        return p if (p / META).is_file() else None
+        if not (p / META).is_file():
+            return None
+        problem = self.check(key)
+        if problem:
+            raise UserError(
+                f"cached artifact {key} is damaged ({problem}); retrain it with 'harness train --force' "
+                f"or remove it with 'harness cache clear {key}'"
+            )
+        return p
+
+    def check(self, key: str) -> str | None:
+        """What is wrong with entry ``key`` (None when it is sound): files against
+        ``SHA256SUMS``, and ``meta.json`` against the key it must reproduce."""
+        p = self.path(key)
+        problem = verify_manifest(p)
+        if problem:
+            return problem
+        try:
+            meta = json.loads((p / META).read_text())
+            fields = [meta[k] for k in ("kind", "name", "config", "robot_spec", "seed", "versions")]
+            if not isinstance(fields[2], dict) or not isinstance(fields[3], dict) or not isinstance(fields[5], dict):
+                return f"{META} has a malformed config, robot_spec or versions"
+            if cache_key(*fields) != key:
+                return f"its {META} does not describe this entry (edited?)"
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            return f"{META} is not valid JSON"
+        except (KeyError, TypeError):
+            return f"{META} lacks kind, name, config, robot_spec, seed or versions"
+        return None
+
+    @contextlib.contextmanager
+    def lock(self, key: str, on_wait: Callable[[str], None] | None = None) -> Iterator[None]:
+        """Hold the build lock of entry ``key`` (POSIX ``flock``); ``on_wait`` is told when
+        another process holds it and this one waits."""
+        import fcntl
+
+        locks = self.root / ".locks"
+        locks.mkdir(parents=True, exist_ok=True)
+        with open(locks / f"{key}.lock", "a+") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                if on_wait is not None:
+                    on_wait(f"another process is building {key}; waiting for it")
+                fcntl.flock(f, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
 
     def workdir(self, key: str) -> Path:
         """A persistent scratch folder for building entry ``key``; it survives a crash so
-        that a resumable pipeline can pick up its finished steps."""
+        that a resumable pipeline can pick up its finished steps (hold ``lock(key)``)."""
         p = self.root / ".work" / key
         p.mkdir(parents=True, exist_ok=True)
         return p
 
     def commit(self, key: str, folder: Path, meta: dict[str, Any]) -> Path:
-        """Write ``meta`` into ``folder`` and make it entry ``key`` in one rename."""
+        """Write ``meta`` and ``SHA256SUMS`` into ``folder`` and make it entry ``key`` in one rename."""
         write_meta(folder, {**meta, "key": key})
+        write_manifest(folder)
         final = self.path(key)
         old = None
         if final.exists():  # move the old entry aside first: there is always one complete entry
@@ -156,7 +251,8 @@ class Cache:
         return final
 
     def entries(self) -> list[dict[str, Any]]:
-        """Metadata of every complete entry, with its ``path`` and ``size_bytes``."""
+        """Metadata of every complete entry, with ``key``, ``path``, ``size_bytes`` and
+        ``damaged`` (what is wrong with it, or None)."""
         if not self.root.is_dir():
             return []
         out = []
@@ -165,11 +261,22 @@ class Cache:
                 continue
             try:
                 meta = json.loads((p / META).read_text())
-            except json.JSONDecodeError:
-                meta = {"key": p.name, "damaged": True}
+                if not isinstance(meta, dict):
+                    meta = {}
+            except (UnicodeDecodeError, json.JSONDecodeError):
+                meta = {}
             size = sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
-            out.append({**meta, "key": p.name, "path": str(p), "size_bytes": size})
+            out.append({**meta, "key": p.name, "path": str(p), "size_bytes": size, "damaged": self.check(p.name)})
         return out
+
+    def remove(self, key: str) -> bool:
+        """Delete one entry and what an interrupted build of it left; whether it existed."""
+        if "/" in key or key.startswith(".") or not key:
+            raise UserError(f"{key!r} is not a cache key (see 'harness cache list')")
+        existed = self.path(key).is_dir()
+        for p in (self.path(key), self.root / ".work" / key):
+            shutil.rmtree(p, ignore_errors=True)
+        return existed
 
     def clear(self) -> int:
         """Delete every entry (and leftovers of interrupted builds); return how many entries went."""

@@ -1,20 +1,29 @@
 """The ``harness`` command line: argument parsing, printing and exit codes, no logic.
 
 Exit codes: 0 every case ok; 1 some case failed (results still written); 2 bad input
-(one line on stderr, no traceback); 130 interrupted (what finished is on disk).
+(one line on stderr, no traceback); 130 interrupted by Ctrl-C, 143 by SIGTERM (what
+finished is on disk, and a robot is left safe).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import signal
 import sys
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from harness import __version__
 from harness.errors import UserError
+from harness.spec import MAX_SEED
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every ``finally`` runs (robots are vented)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,14 +46,53 @@ def _parse_sets(items: list[str] | None, flag: str) -> dict[str, Any]:
 
 
 def _seed(text: str) -> int:
-    """A seed: a non-negative integer (numpy's generators take no negative seed)."""
+    """A seed: an integer in 0..MAX_SEED (what every generator the harness seeds accepts)."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"seed must be a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"seed must be a non-negative integer, got {value}")
+        raise argparse.ArgumentTypeError(f"seed must be an integer in 0..{MAX_SEED}, got {text!r}") from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"seed must be an integer in 0..{MAX_SEED}, got {value}")
     return value
+
+
+def _number(low: float, high: float, *, low_open: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number in [low, high] (or (low, high])."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        inside = (low < value if low_open else low <= value) and value <= high
+        if not (math.isfinite(value) and inside):
+            where = f"{'(' if low_open else '['}{low:g}, {high:g}]"
+            raise argparse.ArgumentTypeError(f"expected a number in {where}, got {text!r}")
+        return value
+
+    return parse
+
+
+def _count(low: int, high: int) -> Callable[[str], int]:
+    """An argparse type: an integer in [low, high]."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer in {low}..{high}, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected an integer in {low}..{high}, got {value}")
+        return value
+
+    return parse
+
+
+def _path(text: str) -> Path:
+    """An argparse type: a non-empty path."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a path, got an empty string")
+    return Path(text)
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
@@ -52,11 +100,13 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", required=True, help="robot name (see 'harness plugins')")
     p.add_argument("--seed", type=_seed, action="append", dest="seeds", help="seed (repeatable; default: the suite's)")
     p.add_argument("--scenario", action="append", dest="scenarios", help="scenario, e.g. payload-25g (repeatable)")
-    p.add_argument("--out", type=Path, help="run directory (default runs/<suite>/<controller>--<robot>/<time>)")
+    p.add_argument("--out", type=_path, help="run directory (default runs/<suite>/<controller>--<robot>/<time>)")
     p.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting (repeatable)")
     p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
+    p.add_argument("--artifact", type=_path, help="use this trained artifact folder instead of the cache")
     p.add_argument("--no-train", action="store_true", help="fail instead of training when no artifact is cached")
     p.add_argument("--train", action="store_true", help="allow training on a hardware robot")
+    p.add_argument("--yes", action="store_true", help="confirm training on a hardware robot without asking")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG figures into the run directory")
 
@@ -67,10 +117,22 @@ COMMAND_MODULES = ("harness.report",)
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (also used to render ``--help``)."""
+    import importlib
+
     p = _Parser(prog="harness", description="Benchmark soft-robot controllers on simulated and real arms.")
     p.add_argument("--version", action="version", version=f"harness {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    _add_run_commands(sub)
+    _add_info_commands(sub)
+    _add_learning_commands(sub)
+    extra: dict = {}
+    for modname in COMMAND_MODULES:
+        extra.update(importlib.import_module(modname).register(sub))
+    p.set_defaults(_extra_handlers=extra)
+    return p
 
+
+def _add_run_commands(sub: Any) -> None:
     run = sub.add_parser("run", help="run a suite or a single trajectory")
     run_sub = run.add_subparsers(dest="what", metavar="WHAT", parser_class=_Parser)
     rs = run_sub.add_parser("suite", help="run a benchmark suite (default: standard)")
@@ -79,15 +141,20 @@ def build_parser() -> argparse.ArgumentParser:
     rt = run_sub.add_parser("trajectory", help="run one trajectory (an id such as circle-v1, or a CSV file)")
     rt.add_argument("trajectory", help="trajectory id or path to an N x 3 CSV file in metres")
     rt.add_argument("--param", action="append", dest="params", metavar="KEY=VALUE", help="trajectory parameter")
-    rt.add_argument("--lead-in", type=float, default=3.0, help="unscored seconds to reach the start (default 3)")
+    rt.add_argument(
+        "--lead-in", type=_number(0, 60), default=3.0, help="unscored seconds to reach the start (0-60, default 3)"
+    )
     _add_run_args(rt)
 
     rr = sub.add_parser("rerun", help="run again what a run directory's config.toml describes")
-    rr.add_argument("config", type=Path, help="config.toml of an earlier run (or its run directory)")
-    rr.add_argument("--out", type=Path, help="new run directory")
+    rr.add_argument("config", type=_path, help="config.toml of an earlier run (or its run directory)")
+    rr.add_argument("--out", type=_path, help="new run directory")
+    rr.add_argument("--yes", action="store_true", help="confirm training on a hardware robot without asking")
     rr.add_argument("--quiet", action="store_true", help="no progress lines")
     rr.add_argument("--no-plots", action="store_true", help="do not write PNG figures")
 
+
+def _add_info_commands(sub: Any) -> None:
     pl = sub.add_parser("plugins", help="list installed plugins (and their settings)")
     pl.add_argument("--json", action="store_true", help="machine-readable output, settings included")
     pl_sub = pl.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
@@ -98,9 +165,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     ca = sub.add_parser("cache", help="inspect or clear the artifact cache")
     ca_sub = ca.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
-    cl = ca_sub.add_parser("list", help="list cached artifacts")
+    cl = ca_sub.add_parser("list", help="list cached artifacts (and whether each is sound)")
     cl.add_argument("--json", action="store_true")
-    ca_sub.add_parser("clear", help="delete every cached artifact")
+    cc = ca_sub.add_parser("clear", help="delete every cached artifact, or the ones named")
+    cc.add_argument("keys", nargs="*", metavar="KEY", help="entries to delete (see 'harness cache list'); none: all")
 
     ro = sub.add_parser("robots", help="robot tools")
     ro_sub = ro.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
@@ -109,63 +177,64 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE")
     rd.add_argument("--json", action="store_true")
 
+
+def _add_learning_commands(sub: Any) -> None:
     tr = sub.add_parser("train", help="train a controller's pipeline for a robot (cached; resumable)")
     tr.add_argument("--controller", required=True)
     tr.add_argument("--robot", required=True)
     tr.add_argument("--seed", type=_seed, default=0)
     tr.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting")
     tr.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
+    tr.add_argument("--force", action="store_true", help="train again even when the artifact is cached")
     tr.add_argument("--train", action="store_true", help="allow training on a hardware robot")
+    tr.add_argument("--yes", action="store_true", help="confirm training on a hardware robot without asking")
     tr.add_argument("--quiet", action="store_true")
 
     co = sub.add_parser("collect", help="record a babbling dataset (Alg. 1 static, Alg. 2 dynamic) to MCAP")
     co.add_argument("algorithm", choices=("static", "dynamic"))
     co.add_argument("--robot", required=True)
-    co.add_argument("--samples", type=int, required=True, help="number of samples (rounded up to a multiple of chains)")
-    co.add_argument("--out", type=Path, required=True, help="dataset file (.mcap)")
+    co.add_argument(
+        "--samples", type=_count(1, 100_000_000), required=True, help="samples (rounded up to a multiple of chains)"
+    )
+    co.add_argument("--out", type=_path, required=True, help="dataset file (.mcap)")
     co.add_argument("--seed", type=_seed, default=0)
     co.add_argument("--resume", action="store_true", help="continue an interrupted collection in --out")
-    co.add_argument("--chains", type=int, help="independent chains on a batched robot (default 20 static, 10 dynamic)")
-    co.add_argument("--delta", type=float, default=0.1, help="step size as a fraction of the range (Alg. 1/2: 0.1)")
-    co.add_argument("--settle", type=float, default=2.0, help="static: seconds to settle before each reading")
+    co.add_argument(
+        "--chains", type=_count(1, 10_000), help="chains side by side (default 20 static, 10 dynamic; 1 on hardware)"
+    )
+    co.add_argument(
+        "--delta", type=_number(0, 1, low_open=True), default=0.1, help="step as a fraction of the range (Alg. 1/2)"
+    )
+    co.add_argument(
+        "--settle", type=_number(0, 600, low_open=True), default=2.0, help="static: seconds to settle per reading"
+    )
     co.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE")
     co.add_argument("--quiet", action="store_true")
 
     fi = sub.add_parser("fit", help="fit a learned model on a dataset")
     fi.add_argument("model", help="model kind (see 'harness plugins'): ik-ann, id-ann, id-lstm, fm-ann, fm-lstm")
-    fi.add_argument("--data", type=Path, required=True, help="dataset file (.mcap)")
-    fi.add_argument("--out", type=Path, required=True, help="artifact folder")
+    fi.add_argument("--data", type=_path, required=True, help="dataset file (.mcap)")
+    fi.add_argument("--out", type=_path, required=True, help="artifact folder (must not exist, or --force)")
     fi.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="e.g. horizon=3, epochs=300")
+    fi.add_argument("--force", action="store_true", help="replace an existing artifact folder")
     fi.add_argument("--quiet", action="store_true")
 
     mo = sub.add_parser("models", help="model tools")
     mo_sub = mo.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
     sw = mo_sub.add_parser("sweep", help="fit models over horizons and print Tables 6.2/6.3 (FM) or 5.1 (ID)")
     sw.add_argument("models", nargs="+")
-    sw.add_argument("--horizons", type=int, nargs="+", default=[1, 2, 3, 4])
+    sw.add_argument("--horizons", type=_count(0, 50), nargs="+", default=[1, 2, 3, 4])
     src = sw.add_mutually_exclusive_group(required=True)
-    src.add_argument("--data", type=Path, help="dataset file")
+    src.add_argument("--data", type=_path, help="dataset file")
     src.add_argument("--robot", help="collect a fresh dynamic dataset on this robot (forward models)")
-    sw.add_argument("--samples", type=int, default=10000, help="with --robot: dynamic samples to collect")
+    sw.add_argument("--samples", type=_count(100, 100_000_000), default=10000, help="with --robot: dynamic samples")
     sw.add_argument("--seed", type=_seed, default=0)
-    sw.add_argument("--out", type=Path, help="CSV file for the table (default: sweep-<robot or data>.csv)")
+    sw.add_argument("--out", type=_path, help="CSV file for the table (default: sweep-<robot or data>.csv)")
     sw.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE")
     sw.add_argument("--quiet", action="store_true")
 
-    import importlib
 
-    p.set_defaults(_extra_handlers={})
-    extra: dict = {}
-    for modname in COMMAND_MODULES:
-        try:
-            mod = importlib.import_module(modname)
-        except ModuleNotFoundError as exc:
-            if exc.name != modname:
-                raise
-            continue
-        extra.update(mod.register(sub))
-    p.set_defaults(_extra_handlers=extra)
-    return p
+# --------------------------------------------------------------------------- listing
 
 
 def _cmd_plugins(args: argparse.Namespace) -> int:
@@ -216,124 +285,33 @@ def _cmd_suites(args: argparse.Namespace) -> int:
     return 0
 
 
-def _finish(run_dir: Path, results: list[Any], plots: bool = True, quiet: bool = False) -> int:
-    from harness.results import text_table
-
-    if plots:
-        _write_plots(run_dir, quiet)
-    print(text_table(results))
-    print(f"\nrun directory: {run_dir}")
-    failed = [r for r in results if not r.ok]
-    for r in failed:
-        print(f"FAILED {r.trajectory} / {r.scenario} / seed {r.seed}: {r.error}", file=sys.stderr)
-    return 1 if failed else 0
-
-
-def _request_from_args(args: argparse.Namespace, suite_obj: Any) -> Any:
-    from harness.runner import RunRequest
-
-    return RunRequest(
-        suite=suite_obj,
-        controller=args.controller,
-        robot=args.robot,
-        controller_config=_parse_sets(args.sets, "--set"),
-        robot_config=_parse_sets(args.robot_sets, "--robot-set"),
-        seeds=tuple(args.seeds) if args.seeds else None,
-        scenarios=tuple(args.scenarios) if args.scenarios else None,
-        train=not args.no_train,
-        train_on_hardware=args.train,
-    )
-
-
-def _cmd_run(args: argparse.Namespace) -> int:
-    from harness import runner, suite
-    from harness.spec import Scenario
-
-    for s in args.scenarios or []:
-        Scenario.parse(s)
-    if args.what == "suite":
-        suite_obj = suite.load(args.suite)
-    else:
-        params = _parse_sets(args.params, "--param")
-        traj = args.trajectory
-        if traj.endswith(".csv") or Path(traj).is_file():
-            params["path"] = str(Path(traj).resolve())
-            traj = "csv-v1"
-        data = {
-            "suite": {"name": "trajectory", "lead_in_s": args.lead_in},
-            "cases": [
-                {"name": Path(args.trajectory).stem if traj == "csv-v1" else traj, "trajectory": traj, "params": params}
-            ],
-        }
-        suite_obj = suite.from_dict(data, "command line", suite._known_trajectories())
-    request = _request_from_args(args, suite_obj)
-    run_dir, results = runner.run(request, args.out, progress=not args.quiet)
-    return _finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
-
-
-def _write_plots(run_dir: Path, quiet: bool) -> None:
-    """Figures for a finished run (``harness.plots``); a run without them is still complete."""
-    import importlib
-
-    try:
-        plots = importlib.import_module("harness.plots")
-    except ModuleNotFoundError as exc:
-        if exc.name != "harness.plots":
-            raise
-        return
-    plots.write_run_plots(run_dir, progress=False if quiet else None)
-
-
-def _cmd_rerun(args: argparse.Namespace) -> int:
-    from harness import runner, suite
-    from harness.runner import RunRequest
-
-    path = args.config / "config.toml" if args.config.is_dir() else args.config
-    if not path.is_file():
-        raise UserError(f"{path} does not exist")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: malformed TOML: {exc}") from None
-    run = data.pop("run", None)
-    if not isinstance(run, dict) or "controller" not in run or "robot" not in run:
-        raise UserError(f"{path} is not a harness run config (no [run] table with controller and robot)")
-    suite_obj = suite.from_dict(data, str(path), suite._known_trajectories())
-    request = RunRequest(
-        suite=suite_obj,
-        controller=run["controller"],
-        robot=run["robot"],
-        controller_config=run.get("controller_config", {}),
-        robot_config=run.get("robot_config", {}),
-        seeds=tuple(run.get("seeds", ())) or None,
-        scenarios=tuple(run.get("scenarios", ())) or None,
-        train=bool(run.get("train", True)),
-        train_on_hardware=bool(run.get("train_on_hardware", False)),
-    )
-    run_dir, results = runner.run(request, args.out, progress=not args.quiet)
-    return _finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
-
-
 def _cmd_cache(args: argparse.Namespace) -> int:
     from harness.artifacts import Cache
 
     cache = Cache()
     if args.action == "clear":
-        n = cache.clear()
-        print(f"removed {n} cached artifact(s) from {cache.root}")
+        if args.keys:
+            for key in args.keys:
+                if not cache.remove(key):
+                    raise UserError(f"no cached artifact {key!r} in {cache.root} (see 'harness cache list')")
+            print(f"removed {len(args.keys)} cached artifact(s) from {cache.root}")
+            return 0
+        print(f"removed {cache.clear()} cached artifact(s) from {cache.root}")
         return 0
     entries = cache.entries()
-    if getattr(args, "json", False):
+    if args.json:
         print(json.dumps(entries, indent=2, default=str))
         return 0
     print(f"cache: {cache.root}")
     if not entries:
         print("  (empty)")
     for e in entries:
-        robot = (e.get("robot_spec") or {}).get("name", "?")
+        spec = e.get("robot_spec")
+        robot = spec.get("name", "?") if isinstance(spec, dict) else "?"
+        state = f"  DAMAGED: {e['damaged']}" if e["damaged"] else ""
         print(
-            f"  {e.get('key', '?')}  {e.get('name', '?')} for {robot}, seed {e.get('seed', '?')}, "
-            f"{e['size_bytes'] / 1e6:.1f} MB"
+            f"  {e['key']}  {e.get('name', '?')} for {robot}, seed {e.get('seed', '?')}, "
+            f"{e['size_bytes'] / 1e6:.1f} MB{state}"
         )
     return 0
 
@@ -353,15 +331,95 @@ def _cmd_robots(args: argparse.Namespace) -> int:
         print(json.dumps(info, indent=2, default=str))
         return 0
     for k, v in info["spec"].items():
-        if k != "extra":
+        if k not in ("extra", "training_defaults"):
             print(f"{k}: {v}")
     for k, v in info.get("calibration", {}).items():
         print(f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}")
     return 0
 
 
+# --------------------------------------------------------------------------- running
+
+
+def _confirm(yes: bool) -> Callable[[str], bool]:
+    """The question asked before training on a real arm: type its name (or ``--yes``)."""
+
+    def ask(robot: str) -> bool:
+        if yes:
+            return True
+        if not sys.stdin.isatty():
+            return False
+        print(f"harness: training moves the real arm {robot} for a long time.", file=sys.stderr)
+        return input(f"harness: type {robot} to go on: ").strip() == robot
+
+    return ask
+
+
+def _finish(run_dir: Path, results: list[Any], plots: bool = True, quiet: bool = False) -> int:
+    from harness.results import text_table
+
+    if plots:
+        from harness import plots as figures
+
+        figures.write_run_plots(run_dir, progress=False if quiet else None)
+    print(text_table(results))
+    print(f"\nrun directory: {run_dir}")
+    failed = [r for r in results if not r.ok]
+    for r in failed:
+        print(f"FAILED {r.trajectory} / {r.scenario} / seed {r.seed}: {r.error}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _trajectory_suite(args: argparse.Namespace) -> Any:
+    """The one-case suite of ``harness run trajectory``."""
+    from harness import suite
+
+    params = _parse_sets(args.params, "--param")
+    traj = args.trajectory
+    if traj.endswith(".csv") or Path(traj).is_file():
+        params["path"] = str(Path(traj).resolve())
+        traj = "csv-v1"
+    name = Path(args.trajectory).stem if traj == "csv-v1" else traj
+    data = {
+        "suite": {"name": "trajectory", "lead_in_s": args.lead_in},
+        "cases": [{"name": name, "trajectory": traj, "params": params}],
+    }
+    return suite.from_dict(data, "command line", suite.known_trajectories())
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from harness import runner, suite
+    from harness.runner import RunRequest
+    from harness.spec import Scenario
+
+    for s in args.scenarios or []:
+        Scenario.parse(s)
+    request = RunRequest(
+        suite=suite.load(args.suite) if args.what == "suite" else _trajectory_suite(args),
+        controller=args.controller,
+        robot=args.robot,
+        controller_config=_parse_sets(args.sets, "--set"),
+        robot_config=_parse_sets(args.robot_sets, "--robot-set"),
+        seeds=tuple(args.seeds) if args.seeds else None,
+        scenarios=tuple(args.scenarios) if args.scenarios else None,
+        train=not args.no_train,
+        train_on_hardware=args.train,
+        artifact=args.artifact,
+    )
+    run_dir, results = runner.run(request, args.out, progress=not args.quiet, confirm=_confirm(args.yes))
+    return _finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
+
+
+def _cmd_rerun(args: argparse.Namespace) -> int:
+    from harness import runner
+
+    request = runner.read_config(args.config)
+    run_dir, results = runner.run(request, args.out, progress=not args.quiet, confirm=_confirm(args.yes))
+    return _finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
-    from harness import training
+    from harness import plots, training
     from harness.artifacts import read_meta
     from harness.runner import check_compatible, make_controller, make_robot, training_factory
 
@@ -381,6 +439,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         training_factory(args.robot, spec, factory),
         seed=args.seed,
         allow_hardware=args.train,
+        confirm=_confirm(args.yes),
+        force=args.force,
         progress=not args.quiet,
     )
     assert path is not None
@@ -391,16 +451,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
             print(f"  {k}: " + ", ".join(f"{m} {x:.3f}" for m, x in v.items() if m != "n"))
     curve = path / "learning_curve.csv"
     if curve.is_file():
-        import importlib
-
-        try:
-            plots = importlib.import_module("harness.plots")
-            png = plots.plot_learning_curve(curve, path / "learning-curve.png")
-            print(f"  learning curve: {curve} ({png})")
-        except ModuleNotFoundError as exc:
-            if exc.name != "harness.plots":
-                raise
-            print(f"  learning curve: {curve}")
+        png = plots.plot_learning_curve(curve, path / "learning-curve.png")
+        print(f"  learning curve: {curve} ({png})")
     return 0
 
 
@@ -430,7 +482,9 @@ def _cmd_collect(args: argparse.Namespace) -> int:
 def _cmd_fit(args: argparse.Namespace) -> int:
     from harness import modeling
 
-    model = modeling.fit(args.model, args.data, args.out, _parse_sets(args.sets, "--set"), progress=not args.quiet)
+    model = modeling.fit(
+        args.model, args.data, args.out, _parse_sets(args.sets, "--set"), progress=not args.quiet, force=args.force
+    )
     test = ", ".join(f"{k} {v:.3f}" for k, v in model.meta["test"].items() if k != "n")
     print(f"{args.model} saved to {args.out}; held-out test split: {test}")
     return 0
@@ -439,7 +493,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 def _cmd_models(args: argparse.Namespace) -> int:
     import tempfile
 
-    from harness import datasets, modeling
+    from harness import _atomic, datasets, modeling
     from harness.runner import make_robot
 
     inverse = [m for m in args.models if not m.startswith("fm-")]
@@ -450,6 +504,8 @@ def _cmd_models(args: argparse.Namespace) -> int:
             f"{', '.join(inverse)} need a dataset of IK-played trajectories: run 'harness train --controller id "
             f"--robot {args.robot}' and pass --data <its artifact>/trajectories.mcap (see 'harness cache list')"
         )
+    out = args.out or Path(f"sweep-{args.robot or Path(args.data).stem}.csv")
+    _atomic.check_writable(out)
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data
         if data is None:
@@ -462,60 +518,72 @@ def _cmd_models(args: argparse.Namespace) -> int:
             args.models, data, args.horizons, _parse_sets(args.sets, "--set"), progress=not args.quiet
         )
     print(modeling.sweep_table(rows))
-    out = args.out or Path(f"sweep-{args.robot or Path(args.data).stem}.csv")
     modeling.write_csv(rows, out)
     print(f"table written to {out}")
     return 0
 
 
-def _one_thread() -> None:
-    """Small networks and batch-1 robots: one thread is fastest, more only fight (and
-    listing commands never get here, so they stay free of torch)."""
-    import torch
+# --------------------------------------------------------------------------- main
 
-    torch.set_num_threads(1)
+_HANDLERS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "run": _cmd_run,
+    "rerun": _cmd_rerun,
+    "plugins": _cmd_plugins,
+    "suites": _cmd_suites,
+    "cache": _cmd_cache,
+    "robots": _cmd_robots,
+    "collect": _cmd_collect,
+    "train": _cmd_train,
+    "fit": _cmd_fit,
+    "models": _cmd_models,
+}
+# Commands that never build a robot or a network: they stay free of torch.
+_LIGHT = ("plugins", "suites", "cache", "report", "compare")
+_INTERRUPTED = {
+    "run": "every finished case is in the run directory",
+    "rerun": "every finished case is in the run directory",
+    "collect": "the samples so far are in the dataset; --resume continues it",
+    "train": "finished steps are kept in the cache; the same command resumes",
+}
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    raise Terminated()
+
+
+def _dispatch(argv: list[str] | None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    needs_action = args.command in ("cache", "robots", "models") and args.action is None
+    if args.command is None or (args.command == "run" and args.what is None) or needs_action:
+        parser.parse_args([*(argv if argv is not None else sys.argv[1:]), "--help"])
+        return 2
+    if args.command not in _LIGHT:
+        import torch
+
+        # Small networks and batch-1 robots: one thread is fastest, more only fight.
+        torch.set_num_threads(1)
+    return {**_HANDLERS, **args._extra_handlers}[args.command](args)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``harness`` console script."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    handlers = {
-        "run": _cmd_run,
-        "rerun": _cmd_rerun,
-        "plugins": _cmd_plugins,
-        "suites": _cmd_suites,
-        "cache": _cmd_cache,
-        "robots": _cmd_robots,
-        "collect": _cmd_collect,
-        "train": _cmd_train,
-        "fit": _cmd_fit,
-        "models": _cmd_models,
-        **args._extra_handlers,
-    }
-    if (
-        args.command is None
-        or (args.command == "run" and args.what is None)
-        or (args.command in ("cache", "robots", "models") and args.action is None)
-    ):
-        parser.parse_args([*(argv if argv is not None else sys.argv[1:]), "--help"])
-        return 2
-    if args.command not in ("plugins", "suites", "cache", "report", "compare"):
-        _one_thread()
+    signal.signal(signal.SIGTERM, _terminate)
+    words = [a for a in (argv if argv is not None else sys.argv[1:]) if not a.startswith("-")]
+    command = words[:1]
     try:
-        return handlers[args.command](args)
+        return _dispatch(argv)
     except UserError as exc:
         print(f"harness: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        done = {
-            "run": "every finished case is in the run directory",
-            "rerun": "every finished case is in the run directory",
-            "collect": "the samples so far are in the dataset; --resume continues it",
-            "train": "finished steps are kept in the cache; the same command resumes",
-        }.get(args.command, "nothing was lost that had been written")
-        print(f"harness: interrupted; {done}", file=sys.stderr)
-        return 130
+    except OSError as exc:  # the machine refused (a permission, a full disk): one line, like bad input
+        where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"harness: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        done = _INTERRUPTED.get(command[0] if command else "", "nothing was lost that had been written")
+        print(f"harness: {'terminated' if isinstance(exc, Terminated) else 'interrupted'}; {done}", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -36,11 +36,13 @@ import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from harness._arrays import to_numpy
 from harness.errors import UserError
 from harness.interfaces import Robot
 from harness.progress import Progress
@@ -49,7 +51,13 @@ from harness.spec import NOMINAL, RobotSpec
 from harness.training import versions
 
 FORMAT = "harness.dataset/1"
-ALGORITHMS = ("static", "dynamic")
+
+
+class Babbling(StrEnum):
+    """The two babbling algorithms of the thesis."""
+
+    STATIC = "static"  # Alg. 1, §5.2
+    DYNAMIC = "dynamic"  # Alg. 2, §6.1
 
 
 @dataclass
@@ -175,6 +183,161 @@ class DynamicBabbler:
 # ---------------------------------------------------------------------------- collection
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """What a collection does: the algorithm, its chains and steps, the parameters recorded."""
+
+    algorithm: Babbling
+    chains: int
+    steps_total: int
+    settle_steps: int
+    params: dict[str, Any]
+
+
+def _plan(
+    spec: RobotSpec,
+    algorithm: str,
+    samples: int,
+    chains: int | None,
+    delta: float,
+    settle_s: float,
+    reposition_every: int,
+) -> _Plan:
+    """Check the request and resolve its defaults (one chain on hardware)."""
+    try:
+        algo = Babbling(algorithm)
+    except ValueError:
+        raise UserError(f"unknown babbling algorithm {algorithm!r}; use static or dynamic") from None
+    if samples < 1:
+        raise UserError("--samples must be at least 1")
+    if not 0 < delta <= 1:
+        raise UserError("delta must be in (0, 1] (a fraction of the actuation range)")
+    if not (math.isfinite(settle_s) and 0 < settle_s <= 600):
+        raise UserError(f"the settle time must be in (0, 600] s, got {settle_s}")
+    if chains is None:
+        chains = 1 if spec.hardware else min(samples, 20 if algo is Babbling.STATIC else 10)
+    if spec.hardware and chains != 1:
+        raise UserError("a hardware robot babbles in one chain (--chains 1)")
+    if chains < 1:
+        raise UserError("--chains must be at least 1")
+    steps_total = math.ceil(samples / chains)
+    static = algo is Babbling.STATIC
+    settle_steps = max(1, int(round(settle_s * spec.control_rate_hz))) if static else 1
+    params = {
+        "delta": delta,
+        "samples": steps_total * chains,
+        "n_chains": chains,
+        "settle_s": settle_s if static else 1.0 / spec.control_rate_hz,
+        "reposition_every": reposition_every if static else None,
+    }
+    return _Plan(algo, chains, steps_total, settle_steps, params)
+
+
+@dataclass
+class _Resume:
+    """What an interrupted collection left: its complete steps, to be copied as they are."""
+
+    done: Dataset | None = None
+    copied: list[tuple[str, int, dict[str, Any]]] = field(default_factory=list)
+    steps_done: int = 0
+    segment: int = 0
+
+
+def _resume_state(out: Path, resume: bool, plan: _Plan, spec: RobotSpec, seed: int, log: Callable) -> _Resume:
+    """The state to continue from (nothing for a new file); a file of another collection is refused."""
+    if not out.exists():
+        if resume:
+            log(f"{out} does not exist yet; starting a new collection")
+        return _Resume()
+    if not resume:
+        raise UserError(f"{out} exists; pass --resume to continue it or choose another --out")
+    done = load(out, recover=True)
+    m = done.meta
+    if m.get("algorithm") != plan.algorithm or m.get("robot_spec") != spec.to_dict():
+        raise UserError(f"{out} was collected with another algorithm or robot; it cannot be resumed here")
+    if m.get("params", {}).get("n_chains") != plan.chains or m.get("seed") != seed:
+        raise UserError(f"{out} was collected with other chains/seed; resume with the same --chains and --seed")
+    if not len(done):
+        return _Resume(done)
+    # The robot restarts at rest, so every chain goes on as a new chain (new ids).
+    steps_done = len(done) // plan.chains  # the loader keeps only complete steps
+    copied = [(tp, t, msg) for tp, t, msg in read_messages(out, recover=True) if int(msg["step"]) < steps_done]
+    return _Resume(done, copied, steps_done, int(done.chain.max()) // plan.chains + 1)
+
+
+class _DatasetWriter:
+    """The MCAP file of a collection: one message per channel and step, every chain's row."""
+
+    def __init__(self, path: Path, spec: RobotSpec, meta: dict[str, Any], chain_ids: list[int], t_ns_step: int):
+        self.spec, self.chain_ids, self.t_ns_step = spec, chain_ids, t_ns_step
+        self.mid = spec.tracked_points.index("mid") if "mid" in spec.tracked_points else None
+        self.writer = McapWriter(path, atomic=False, metadata={"dataset": {"json": json.dumps(meta)}})
+        for topic in ["/actuation", "/tip", "/time"] + (["/mid"] if self.mid is not None else []):
+            self.writer.add_channel(topic, f"harness.dataset{topic.replace('/', '.')}", {"type": "object"})
+
+    def step(self, s: int, act: np.ndarray, obs: np.ndarray, t_chain: float) -> None:
+        """Sample ``s``: the actuations ``(B, k)`` with the positions ``(B, n_points, 3)`` they were sent at."""
+        t_ns = s * self.t_ns_step
+        self.writer.write("/actuation", t_ns, {"step": s, "chain": self.chain_ids, "value": act.tolist()})
+        self.writer.write("/tip", t_ns, {"step": s, "value": obs[:, 0].tolist()})
+        if self.mid is not None:
+            self.writer.write("/mid", t_ns, {"step": s, "value": obs[:, self.mid].tolist()})
+        self.writer.write("/time", t_ns, {"step": s, "value": [t_chain] * len(self.chain_ids)})
+
+
+def _babbler(plan: _Plan, spec: RobotSpec, delta: float, reposition_every: int, rng: np.random.Generator) -> Any:
+    low = np.asarray(spec.actuation_low, dtype=np.float64)
+    high = np.asarray(spec.actuation_high, dtype=np.float64)
+    if plan.algorithm is Babbling.STATIC:
+        return StaticBabbler(low, high, delta, reposition_every, rng)
+    return DynamicBabbler(low, high, delta, rng)
+
+
+def _start_actuation(plan: _Plan, spec: RobotSpec, state: _Resume) -> np.ndarray:
+    """Where each chain starts: zero actuation (Alg. 2's start), or for a resumed static
+    collection each chain's last actuation (every reading follows a settle, so no
+    transition crosses the restart)."""
+    if state.done is not None and state.steps_done and plan.algorithm is Babbling.STATIC:
+        done = state.done
+        last = [np.flatnonzero(done.chain == c)[-1] for c in sorted(set(done.chain.tolist()))][-plan.chains :]
+        return done.actuation[last]
+    return np.zeros((plan.chains, spec.n_actuators))
+
+
+def _babble(
+    robot: Robot,
+    plan: _Plan,
+    babbler: Any,
+    writer: _DatasetWriter,
+    state: _Resume,
+    seed: int,
+    flush_every: int,
+    bar: Any,
+) -> None:
+    """The babbling loop of Alg. 1 / Alg. 2 from ``state.steps_done`` on, flushed every ``flush_every`` steps."""
+    import torch
+
+    dt = 1.0 / robot.spec.control_rate_hz
+    prev = _start_actuation(plan, robot.spec, state)
+    obs = to_numpy(robot.reset(seed=seed + state.steps_done, scenario=NOMINAL, batch_size=plan.chains))
+    for s in range(state.steps_done, plan.steps_total):
+        act = babbler.next(prev, np.full(plan.chains, s))
+        a_t = torch.as_tensor(act, dtype=torch.float64)
+        t_chain = (s - state.steps_done) * dt * plan.settle_steps
+        if plan.algorithm is Babbling.STATIC:
+            for _ in range(plan.settle_steps):  # the 2 s pause of Alg. 1, simulated
+                obs_t = robot.step(a_t)
+            obs = to_numpy(obs_t)
+            writer.step(s, act, obs, t_chain)
+        else:
+            writer.step(s, act, obs, t_chain)  # tau_t with the x_t it is applied at
+            obs = to_numpy(robot.step(a_t))
+        prev = act
+        if (s + 1) % flush_every == 0:
+            writer.writer.flush()
+        bar.update(plan.chains)
+
+
 def collect(
     robot: Robot,
     algorithm: str,
@@ -194,133 +357,39 @@ def collect(
     """Run Alg. 1 (``static``) or Alg. 2 (``dynamic``) on ``robot`` and write an MCAP dataset.
 
     ``samples`` is rounded up to a multiple of ``chains``. On a simulated robot the
-    settle pause of Alg. 1 is simulated by stepping the robot for ``settle_s``.
+    settle pause of Alg. 1 is simulated by stepping the robot for ``settle_s``. The
+    robot is closed (left safe) when the collection ends, however it ends.
     """
-    if algorithm not in ALGORITHMS:
-        raise UserError(f"unknown babbling algorithm {algorithm!r}; use static or dynamic")
-    if samples < 1:
-        raise UserError("--samples must be at least 1")
-    if not 0 < delta <= 1:
-        raise UserError("delta must be in (0, 1] (a fraction of the actuation range)")
-    spec = robot.spec
-    if chains is None:
-        chains = 1 if spec.hardware else min(samples, 20 if algorithm == "static" else 10)
-    if spec.hardware and chains != 1:
-        raise UserError("a hardware robot babbles in one chain (--chains 1)")
-    if chains < 1:
-        raise UserError("--chains must be at least 1")
-    steps_total = math.ceil(samples / chains)
-    out = Path(out)
-    settle_steps = max(1, int(round(settle_s * spec.control_rate_hz))) if algorithm == "static" else 1
-    params = {
-        "delta": delta,
-        "samples": steps_total * chains,
-        "n_chains": chains,
-        "settle_s": settle_s if algorithm == "static" else 1.0 / spec.control_rate_hz,
-        "reposition_every": reposition_every if algorithm == "static" else None,
-    }
-
-    done: Dataset | None = None
-    if out.exists():
-        if not resume:
-            raise UserError(f"{out} exists; pass --resume to continue it or choose another --out")
-        done = load(out, recover=True)
-        m = done.meta
-        if m.get("algorithm") != algorithm or m.get("robot_spec") != spec.to_dict():
-            raise UserError(f"{out} was collected with another algorithm or robot; it cannot be resumed here")
-        if m.get("params", {}).get("n_chains") != chains or m.get("seed") != seed:
-            raise UserError(f"{out} was collected with other chains/seed; resume with the same --chains and --seed")
-    elif resume:
-        log(f"{out} does not exist yet; starting a new collection")
-
-    # Resuming: the complete steps on disk are copied as they are; the robot restarts at
-    # rest, so every chain goes on as a new chain (new ids) from zero actuation for dynamic
-    # babbling (Alg. 2 starts at tau = 0) and from its last actuation for static babbling
-    # (each reading follows a settle, so no transition crosses the restart).
-    copied: list[tuple[str, int, dict[str, Any]]] = []
-    steps_done, segment = 0, 0
-    if done is not None and len(done):
-        steps_done = len(done) // chains  # the loader keeps only complete steps
-        segment = int(done.chain.max()) // chains + 1
-        copied = [(tp, t, m) for tp, t, m in read_messages(out, recover=True) if int(m["step"]) < steps_done]
-
+    spec, out = robot.spec, Path(out)
+    plan = _plan(spec, algorithm, samples, chains, delta, settle_s, reposition_every)
+    state = _resume_state(out, resume, plan, spec, seed, log)
     meta = {
         "format": FORMAT,
-        "algorithm": algorithm,
-        "params": params,
+        "algorithm": str(plan.algorithm),
+        "params": plan.params,
         "seed": seed,
         "robot_spec": spec.to_dict(),
         "versions": versions(),
     }
-    low = np.asarray(spec.actuation_low, dtype=np.float64)
-    high = np.asarray(spec.actuation_high, dtype=np.float64)
-    rng = np.random.default_rng([seed, steps_done])
-    babbler: StaticBabbler | DynamicBabbler
-    if algorithm == "static":
-        babbler = StaticBabbler(low, high, delta, reposition_every, rng)
-    else:
-        babbler = DynamicBabbler(low, high, delta, rng)
-
-    tmp = out.with_name(out.name + ".resume.tmp") if done is not None else out
-    writer = McapWriter(tmp, atomic=False, metadata={"dataset": {"json": json.dumps(meta)}})
-    topics = ["/actuation", "/tip", "/time"] + (["/mid"] if "mid" in spec.tracked_points else [])
-    for topic in topics:
-        writer.add_channel(topic, f"harness.dataset{topic.replace('/', '.')}", {"type": "object"})
-    dt = 1.0 / spec.control_rate_hz
-    t_ns_step = int(round(1e9 * dt * settle_steps))
-    chain_ids = [segment * chains + c for c in range(chains)]
-
-    def write_step(s: int, act: np.ndarray, obs: np.ndarray, t_chain: float) -> None:
-        t_ns = s * t_ns_step
-        writer.write("/actuation", t_ns, {"step": s, "chain": chain_ids, "value": act.tolist()})
-        writer.write("/tip", t_ns, {"step": s, "value": obs[:, 0].tolist()})
-        if "mid" in spec.tracked_points:
-            writer.write("/mid", t_ns, {"step": s, "value": obs[:, spec.tracked_points.index("mid")].tolist()})
-        writer.write("/time", t_ns, {"step": s, "value": [t_chain] * chains})
-
-    import torch
-
-    torch.set_num_threads(1)  # small batched steps: threads only add overhead
-    prev = np.zeros((chains, spec.n_actuators))
-    if done is not None and steps_done and algorithm == "static":
-        last = [np.flatnonzero(done.chain == c)[-1] for c in sorted(set(done.chain.tolist()))][-chains:]
-        prev = done.actuation[last]
+    rng = np.random.default_rng([seed, state.steps_done])
+    babbler = _babbler(plan, spec, delta, reposition_every, rng)
+    tmp = out.with_name(out.name + ".resume.tmp") if state.done is not None else out
+    chain_ids = [state.segment * plan.chains + c for c in range(plan.chains)]
+    t_ns_step = int(round(1e9 * plan.settle_steps / spec.control_rate_hz))
+    writer = _DatasetWriter(tmp, spec, meta, chain_ids, t_ns_step)
     try:
-        for topic, t_ns, msg in copied:
-            writer.write(topic, t_ns, msg)
-        obs_t = robot.reset(seed=seed + steps_done, scenario=NOMINAL, batch_size=chains)
-        obs = _np(obs_t)
-        bar = Progress(steps_total * chains, f"collect {algorithm} on {spec.name}", enabled=progress)
-        bar.update(steps_done * chains)
-        for s in range(steps_done, steps_total):
-            act = babbler.next(prev, np.full(chains, s))
-            a_t = torch.as_tensor(act, dtype=torch.float64)
-            t_chain = (s - steps_done) * dt * settle_steps
-            if algorithm == "static":
-                for _ in range(settle_steps):  # the 2 s pause of Alg. 1, simulated
-                    obs_t = robot.step(a_t)
-                obs = _np(obs_t)
-                write_step(s, act, obs, t_chain)
-            else:
-                write_step(s, act, obs, t_chain)  # tau_t with the x_t it is applied at
-                obs = _np(robot.step(a_t))
-            prev = act
-            if (s + 1) % flush_every == 0:
-                writer.flush()
-            bar.update(chains)
+        for topic, t_ns, msg in state.copied:
+            writer.writer.write(topic, t_ns, msg)
+        bar = Progress(plan.steps_total * plan.chains, f"collect {plan.algorithm} on {spec.name}", enabled=progress)
+        bar.update(state.steps_done * plan.chains)
+        _babble(robot, plan, babbler, writer, state, seed, flush_every, bar)
         bar.close()
     finally:
-        writer.close()  # also on Ctrl-C: everything written so far stays readable
+        writer.writer.close()  # also on Ctrl-C: everything written so far stays readable
         robot.close()
         if tmp != out:
             os.replace(tmp, out)  # the copy holds the old samples and the new ones
     return out
-
-
-def _np(x: Any) -> np.ndarray:
-    if hasattr(x, "detach"):
-        x = x.detach().cpu().numpy()
-    return np.asarray(x, dtype=np.float64)
 
 
 # ---------------------------------------------------------------------------- loading
@@ -328,8 +397,16 @@ def _np(x: Any) -> np.ndarray:
 
 def load(path: str | Path, *, recover: bool = False, expand: bool = False) -> Dataset:
     """Read a dataset file. ``recover`` reads a file whose collection was interrupted;
-    ``expand`` applies the mid-point expansion of §5.3."""
+    ``expand`` applies the mid-point expansion of §5.3. A file that is no harness
+    dataset (or a damaged one) is a ``UserError``."""
     path = Path(path)
+    try:
+        return _load(path, recover, expand)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        raise UserError(f"{path} is not a valid harness dataset ({type(exc).__name__}: {exc})") from None
+
+
+def _load(path: Path, recover: bool, expand: bool) -> Dataset:
     from harness.recording import read_metadata
 
     meta: dict[str, Any] | None = None

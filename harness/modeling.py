@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import csv
+import os
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from harness import datasets, plugins
+from harness import _atomic, datasets, plugins
 from harness._atomic import write_text
 from harness.errors import UserError
 
@@ -18,13 +20,28 @@ def make_model(name: str, config: dict[str, Any] | None = None) -> Any:
 
 
 def fit(
-    name: str, data: str | Path, out: str | Path, config: dict[str, Any] | None = None, progress: bool = True
+    name: str,
+    data: str | Path,
+    out: str | Path,
+    config: dict[str, Any] | None = None,
+    progress: bool = True,
+    force: bool = False,
 ) -> Any:
-    """Fit model ``name`` on dataset file ``data`` and save it to ``out``; return the model."""
-    ds = datasets.load(data)
+    """Fit model ``name`` on dataset file ``data`` and save it to ``out``; return the model.
+
+    ``out`` must not hold files already unless ``force`` (then it is replaced once the
+    new model is saved beside it)."""
+    _atomic.check_writable(out, folder=True, force=force)
     model = make_model(name, config)
+    ds = datasets.load(data)
+    out = Path(out)
+    tmp = out.with_name(f".{out.name}.fitting")
+    shutil.rmtree(tmp, ignore_errors=True)
     model.fit(ds, progress=progress)
-    model.save(out)
+    model.save(tmp)
+    if out.exists():
+        shutil.rmtree(out)
+    os.replace(tmp, out)
     return model
 
 

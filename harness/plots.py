@@ -486,11 +486,11 @@ def _result_rows(run_dir: Path) -> list[dict[str, Any]]:
             return rows
     except (OSError, json.JSONDecodeError):
         pass
-    from harness.results import read_csv
+    from harness.results import load_results
 
     try:
-        return read_csv(run_dir / "results.csv")
-    except (OSError, KeyError, ValueError):
+        return load_results(run_dir)
+    except UserError:
         return []
 
 

@@ -15,12 +15,10 @@ from __future__ import annotations
 
 import argparse
 import base64
-import csv
 import datetime as _dt
 import html
 import json
 import math
-import re
 import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -28,80 +26,9 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import UserError
-from harness.metrics import METRIC_COLUMNS
+from harness.results import Key, case_key, format_key, load_results, safe_name
 
-Key = tuple[str, str, int]
-REQUIRED_COLUMNS = ("trajectory", "scenario", "seed", "status", "e_mean_mm", "e_std_mm")
 DEFAULT_THRESHOLD = 1.1  # asv compare's default factor
-
-
-# --------------------------------------------------------------------------- reading
-
-
-def results_csv_path(run: Path) -> Path:
-    """``RUN/results.csv`` (or ``run`` itself when it is a CSV file); a clear error otherwise."""
-    run = Path(run)
-    if not run.exists():
-        raise UserError(f"{run} does not exist")
-    if run.is_file():
-        if run.suffix == ".csv":
-            return run
-        raise UserError(f"{run} is not a run directory (expected a folder holding results.csv)")
-    path = run / "results.csv"
-    if not path.is_file():
-        raise UserError(f"{run} has no results.csv; is it a harness run directory?")
-    return path
-
-
-def load_results(run: Path) -> list[dict[str, Any]]:
-    """The rows of a run's ``results.csv``, validated: seed int, metrics float or None.
-
-    A missing file, a missing column, a non-numeric value or two rows for the same
-    (trajectory, scenario, seed) is a ``UserError`` naming the file and the line.
-    """
-    path = results_csv_path(run)
-    try:
-        with open(path, newline="") as f:
-            reader = csv.DictReader(f)
-            header = reader.fieldnames or []
-            missing = [c for c in REQUIRED_COLUMNS if c not in header]
-            if missing:
-                raise UserError(f"{path}: malformed results table: missing column(s) {', '.join(missing)}")
-            rows = []
-            seen: set[Key] = set()
-            for row in reader:
-                line = reader.line_num
-                if None in row or any(v is None for v in row.values()):
-                    raise UserError(f"{path} line {line}: malformed row (wrong number of fields)")
-                try:
-                    row["seed"] = int(row["seed"])
-                    if row.get("steps") not in (None, ""):
-                        row["steps"] = int(row["steps"])
-                    for c in METRIC_COLUMNS:
-                        if c in row:
-                            row[c] = float(row[c]) if row[c] != "" else None
-                except ValueError as exc:
-                    raise UserError(f"{path} line {line}: not a number ({exc})") from None
-                key = case_key(row)
-                if key in seen:
-                    raise UserError(f"{path} line {line}: case {format_key(key)} appears twice")
-                seen.add(key)
-                rows.append(row)
-    except UnicodeDecodeError:
-        raise UserError(f"{path}: not a text CSV file") from None
-    except csv.Error as exc:
-        raise UserError(f"{path}: malformed CSV ({exc})") from None
-    return rows
-
-
-def case_key(row: dict[str, Any]) -> Key:
-    """What matches a case across runs: (trajectory, scenario, seed)."""
-    return (str(row["trajectory"]), str(row["scenario"]), int(row["seed"]))
-
-
-def format_key(key: Key) -> str:
-    """``circle-v1 (nominal, seed 0)``, as asv writes ``benchmark (parameters)``."""
-    return f"{key[0]} ({key[1]}, seed {key[2]})"
 
 
 def _ok(row: dict[str, Any] | None) -> bool:
@@ -141,6 +68,11 @@ class Comparison:
     def worse(self) -> bool:
         """Got worse beyond the threshold, or failed where it used to work."""
         return self.change in ("+", "!")
+
+    @property
+    def missing(self) -> bool:
+        """In the base run but not in the new one (lost, or never run)."""
+        return self.before is not None and self.after is None
 
 
 def ratio(before: float, after: float) -> float:
@@ -201,8 +133,12 @@ def compare_markdown(
     threshold: float = DEFAULT_THRESHOLD,
     *,
     only_changed: bool = False,
+    allow_missing: bool = False,
 ) -> tuple[str, list[Comparison]]:
-    """The Markdown of ``harness compare`` and the comparisons it shows."""
+    """The Markdown of ``harness compare`` and every comparison (shown or not).
+
+    A case of the base run that the new run lacks counts as a regression (a run that
+    lost cases, or was cut short, must not pass a gate) unless ``allow_missing``."""
     comps = compare_rows(load_results(base_dir), load_results(new_dir), threshold)
     shown = [c for c in comps if c.change != " "] if only_changed else comps
     lines = [
@@ -214,15 +150,25 @@ def compare_markdown(
         lines.append(f"| {c.change} | {_cell(c.before)} | {_cell(c.after)} | {r} | {_md(format_key(c.key))} |")
     worse = sum(c.worse for c in comps)
     better = sum(c.change == "-" for c in comps)
-    other = sum(c.change == "x" for c in comps)
-    same = len(comps) - worse - better - other
+    missing = sum(c.missing for c in comps)
+    new_only = sum(c.change == "x" for c in comps) - missing
+    same = len(comps) - worse - better - missing - new_only
     summary = (
         f"Euclidean tracking error, mean ± std (Eq. 6.15). Before: `{_md(str(base_dir))}`; "
         f"after: `{_md(str(new_dir))}`. Threshold ×{threshold:g}: {worse} worse, {better} better, "
-        f"{same} unchanged" + (f", {other} in one run only" if other else "") + "."
+        f"{same} unchanged"
+        + (f", {missing} missing from the new run" if missing else "")
+        + (f", {new_only} only in the new run" if new_only else "")
+        + "."
     )
-    verdict = "ERRORS INCREASED." if worse else "No case got worse."
-    return "\n".join([*lines, "", summary, "", verdict]) + "\n", shown
+    lost = missing and not allow_missing
+    verdict = "ERRORS INCREASED." if worse else "CASES MISSING FROM THE NEW RUN." if lost else "No case got worse."
+    return "\n".join([*lines, "", summary, "", verdict]) + "\n", comps
+
+
+def regressed(comps: list[Comparison], allow_missing: bool = False) -> bool:
+    """What ``--fail-on-regression`` fails on: a case worse or failed, or missing unless allowed."""
+    return any(c.worse or (c.missing and not allow_missing) for c in comps)
 
 
 # --------------------------------------------------------------------------- report
@@ -267,11 +213,7 @@ def _logs(run: Path, rows: list[dict[str, Any]]) -> dict[Key, Path]:
     for r in rows:
         key = case_key(r)
         if key not in out:
-
-            def safe(t: str) -> str:
-                return re.sub(r"[^A-Za-z0-9._@-]+", "_", t)
-
-            hits = sorted((run / "cases").glob(f"*-{safe(key[0])}-{safe(key[1])}-s{key[2]}.mcap*"))
+            hits = sorted((run / "cases").glob(f"*-{safe_name(key[0])}-{safe_name(key[1])}-s{key[2]}.mcap*"))
             if hits:
                 out[key] = hits[0]
     return {k: p for k, p in out.items() if p.is_file()}
@@ -515,15 +457,21 @@ def write_report(
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    from harness import _atomic
+
+    if args.out is not None:
+        _atomic.check_writable(args.out)
     path = write_report(args.run_dirs, args.out, threshold=args.threshold, progress=not args.quiet)
     print(f"report: {path}")
     return 0
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    text, comps = compare_markdown(args.base, args.new, args.threshold, only_changed=args.only_changed)
+    text, comps = compare_markdown(
+        args.base, args.new, args.threshold, only_changed=args.only_changed, allow_missing=args.allow_missing
+    )
     print(text, end="")
-    return 1 if args.fail_on_regression and any(c.worse for c in comps) else 0
+    return 1 if args.fail_on_regression and regressed(comps, args.allow_missing) else 0
 
 
 def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
@@ -545,6 +493,11 @@ def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
         default=DEFAULT_THRESHOLD,
         help="factor beyond which a change is flagged: + worse, - better (default 1.1)",
     )
-    cp.add_argument("--fail-on-regression", action="store_true", help="exit 1 when a case got worse or failed")
+    cp.add_argument(
+        "--fail-on-regression",
+        action="store_true",
+        help="exit 1 when a case got worse, failed, or is missing from the new run",
+    )
+    cp.add_argument("--allow-missing", action="store_true", help="cases missing from the new run are no regression")
     cp.add_argument("--only-changed", action="store_true", help="list only the flagged cases")
     return {"report": _cmd_report, "compare": _cmd_compare}

@@ -11,16 +11,27 @@ import csv
 import json
 import math
 import os
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from harness import _atomic
+from harness.errors import UserError
 from harness.metrics import METRIC_COLUMNS
 
+Key = tuple[str, str, int]
+REQUIRED_COLUMNS = ("trajectory", "scenario", "seed", "status", "e_mean_mm", "e_std_mm")
 ID_COLUMNS = ("suite", "trajectory", "scenario", "seed", "controller", "robot", "steps", "status", "error")
 COLUMNS = ID_COLUMNS + METRIC_COLUMNS
+
+
+def safe_name(text: str) -> str:
+    """``text`` as one safe path component (case logs, run directories): runs of other
+    characters become ``_``, and a name that starts with a dot gets a ``_`` first."""
+    out = re.sub(r"[^A-Za-z0-9._@-]+", "_", text)
+    return "_" + out if out.startswith(".") or not out else out
 
 
 @dataclass
@@ -125,7 +136,7 @@ def markdown_summary(results: list[CaseResult], title: str = "") -> str:
     out = [f"# {title}" if title else "# Results", ""]
     out.append("| " + " | ".join(header) + " |")
     out.append("|" + "---|" * len(header))
-    out += ["| " + " | ".join(r) + " |" for r in rows]
+    out += ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in rows]
     failed = [r for r in results if not r.ok]
     if failed:
         out += ["", "## Failures", ""]
@@ -133,13 +144,81 @@ def markdown_summary(results: list[CaseResult], title: str = "") -> str:
     return "\n".join(out) + "\n"
 
 
-def read_csv(path: str | Path) -> list[dict[str, Any]]:
-    """Read a ``results.csv`` back, metrics as floats (None when empty)."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    for row in rows:
-        row["seed"] = int(row["seed"])
-        row["steps"] = int(row["steps"])
-        for c in METRIC_COLUMNS:
-            row[c] = float(row[c]) if row[c] not in ("", None) else None
+def results_csv_path(run: Path) -> Path:
+    """``RUN/results.csv`` (or ``run`` itself when it is a CSV file); a clear error otherwise."""
+    run = Path(run)
+    if not run.exists():
+        raise UserError(f"{run} does not exist")
+    if run.is_file():
+        if run.suffix == ".csv":
+            return run
+        raise UserError(f"{run} is not a run directory (expected a folder holding results.csv)")
+    path = run / "results.csv"
+    if not path.is_file():
+        raise UserError(f"{run} has no results.csv; is it a harness run directory?")
+    return path
+
+
+def load_results(run: Path) -> list[dict[str, Any]]:
+    """The rows of a run's ``results.csv``, validated: seed int, metrics float or None.
+
+    A missing file, a missing column, a non-numeric value or two rows for the same
+    (trajectory, scenario, seed) is a ``UserError`` naming the file and the line.
+    """
+    path = results_csv_path(run)
+    try:
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            header = reader.fieldnames or []
+            missing = [c for c in REQUIRED_COLUMNS if c not in header]
+            if missing:
+                raise UserError(f"{path}: malformed results table: missing column(s) {', '.join(missing)}")
+            rows = []
+            seen: set[Key] = set()
+            for row in reader:
+                line = reader.line_num
+                if None in row or any(v is None for v in row.values()):
+                    raise UserError(f"{path} line {line}: malformed row (wrong number of fields)")
+                try:
+                    row["seed"] = int(row["seed"])
+                    if row.get("steps") not in (None, ""):
+                        row["steps"] = int(row["steps"])
+                    for c in METRIC_COLUMNS:
+                        if c in row:
+                            row[c] = float(row[c]) if row[c] != "" else None
+                except ValueError as exc:
+                    raise UserError(f"{path} line {line}: not a number ({exc})") from None
+                key = case_key(row)
+                if key in seen:
+                    raise UserError(f"{path} line {line}: case {format_key(key)} appears twice")
+                seen.add(key)
+                rows.append(row)
+    except UnicodeDecodeError:
+        raise UserError(f"{path}: not a text CSV file") from None
+    except csv.Error as exc:
+        raise UserError(f"{path}: malformed CSV ({exc})") from None
     return rows
+
+
+def case_key(row: dict[str, Any]) -> Key:
+    """What matches a case across runs: (trajectory, scenario, seed)."""
+    return (str(row["trajectory"]), str(row["scenario"]), int(row["seed"]))
+
+
+def format_key(key: Key) -> str:
+    """``circle-v1 (nominal, seed 0)``, as asv writes ``benchmark (parameters)``."""
+    return f"{key[0]} ({key[1]}, seed {key[2]})"
+
+
+def write_curve(rows: list[dict[str, Any]], path: str | Path) -> None:
+    """A learning curve as ``learning_curve.csv`` (columns from the first row, ``step``
+    first), written atomically; nothing for an empty curve."""
+    if not rows:
+        return
+    import io
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    _atomic.write_text(path, buf.getvalue())

@@ -9,43 +9,51 @@ The closed loop of one case, at the robot's control rate (thesis Fig. 5.3 / 6.14
         error_t = tip(obs) - targets[t]              # scored after the lead-in
 
 A failure inside a plugin (an exception, NaN or inf, a wrong shape) fails that case with
-its message and the run goes on with the next one.
+its message and the run goes on with the next one. A run claims its directory before
+any work (two runs never share one) and gives it back when it is refused before its
+first case, so the same ``--out`` can be used again.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import json
+import os
 import platform
-import re
 import subprocess
 import sys
 import time
+import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
-from harness import _atomic, metrics, plugins, tomlw
+from harness import _atomic, metrics, plugins
 from harness import trajectories as trajs
+from harness._arrays import to_numpy
 from harness.errors import UserError
 from harness.interfaces import Controller, Robot
 from harness.progress import Progress
-from harness.recording import McapWriter
-from harness.results import CaseResult, ResultsWriter
-from harness.spec import MM_PER_M, RobotSpec, Scenario
-from harness.suite import Suite
+from harness.recording import McapWriter, line_strip, pose_in_frame
+from harness.results import CaseResult, ResultsWriter, safe_name
+from harness.spec import MAX_SEED, MM_PER_M, RobotSpec, Scenario
+from harness.suite import Case, Suite
 
 
 class CaseFailure(Exception):
     """A plugin misbehaved during a case; the case is recorded as failed."""
 
 
+# --------------------------------------------------------------------------- requests
+
+
 @dataclass
 class RunRequest:
-    """Everything that defines a run (written to ``config.toml``)."""
+    """Everything that defines a run (written to ``config.toml``, read back by ``from_config``)."""
 
     suite: Suite
     controller: str
@@ -56,6 +64,8 @@ class RunRequest:
     scenarios: tuple[str, ...] | None = None
     train: bool = True
     train_on_hardware: bool = False
+    artifact: Path | None = None
+    """A trained artifact to use instead of the cache (``--artifact``)."""
 
     def resolved_seeds(self) -> tuple[int, ...]:
         return tuple(self.seeds) if self.seeds else self.suite.seeds
@@ -64,24 +74,103 @@ class RunRequest:
         return tuple(self.scenarios) if self.scenarios else self.suite.scenarios
 
     def to_config(self) -> dict[str, Any]:
-        """The TOML structure of ``config.toml``; ``harness rerun`` reads it back."""
+        """The TOML structure of ``config.toml``; ``from_config`` reads it back."""
         from harness import __version__
 
-        return {
-            "run": {
-                "harness_version": __version__,
-                "controller": self.controller,
-                "robot": self.robot,
-                "seeds": list(self.resolved_seeds()),
-                "scenarios": list(self.resolved_scenarios()),
-                "train": self.train,
-                "train_on_hardware": self.train_on_hardware,
-                "controller_config": dict(self.controller_config),
-                "robot_config": dict(self.robot_config),
-            },
-            **self.suite.to_dict(),
+        run: dict[str, Any] = {
+            "harness_version": __version__,
+            "controller": self.controller,
+            "robot": self.robot,
+            "seeds": list(self.resolved_seeds()),
+            "scenarios": list(self.resolved_scenarios()),
+            "train": self.train,
+            "train_on_hardware": self.train_on_hardware,
+            "controller_config": dict(self.controller_config),
+            "robot_config": dict(self.robot_config),
         }
+        if self.artifact is not None:
+            run["given_artifact"] = str(self.artifact)
+        return {"run": run, **self.suite.to_dict()}
 
+    @classmethod
+    def from_config(cls, data: dict[str, Any], source: str) -> RunRequest:
+        """The request a ``config.toml`` describes, every value type-checked as the command
+        line checks it (a wrong one is a ``UserError`` naming the file and the key)."""
+        from harness import suite as suites
+
+        data = dict(data)
+        run = data.pop("run", None)
+        if not isinstance(run, dict):
+            raise UserError(f"{source} is not a harness run config (no [run] table)")
+        values = _check_run_table(run, source)
+        return cls(suite=suites.from_dict(data, source, suites.known_trajectories()), **values)
+
+
+# key: (types accepted, required)
+_RUN_KEYS: dict[str, tuple[type | tuple[type, ...], bool]] = {
+    "harness_version": (str, False),
+    "controller": (str, True),
+    "robot": (str, True),
+    "seeds": (list, False),
+    "scenarios": (list, False),
+    "train": (bool, False),
+    "train_on_hardware": (bool, False),
+    "controller_config": (dict, False),
+    "robot_config": (dict, False),
+    "artifact": (str, False),
+    "given_artifact": (str, False),
+}
+
+
+def _check_run_table(run: dict[str, Any], source: str) -> dict[str, Any]:
+    """The ``[run]`` table as ``RunRequest`` keywords, or a ``UserError``."""
+    where = f"{source} [run]"
+    for key, value in run.items():
+        if key not in _RUN_KEYS:
+            raise UserError(f"{where}: unknown key {key!r}; allowed keys: {', '.join(_RUN_KEYS)}")
+        want = _RUN_KEYS[key][0]
+        if not isinstance(value, want) or (want is not bool and isinstance(value, bool)):
+            name = {str: "a string", bool: "true or false", list: "an array", dict: "a table"}[want]  # type: ignore[index]
+            raise UserError(f"{where}: {key!r} must be {name}, got {value!r}")
+    missing = [k for k, (_, required) in _RUN_KEYS.items() if required and k not in run]
+    if missing:
+        raise UserError(f"{where}: missing {', '.join(map(repr, missing))}")
+    seeds = run.get("seeds", [])
+    if not all(isinstance(x, int) and not isinstance(x, bool) and 0 <= x <= MAX_SEED for x in seeds):
+        raise UserError(f"{where}: 'seeds' must be integers in 0..{MAX_SEED}, got {seeds!r}")
+    scenarios = run.get("scenarios", [])
+    if not all(isinstance(x, str) for x in scenarios):
+        raise UserError(f"{where}: 'scenarios' must be strings, got {scenarios!r}")
+    for name in scenarios:
+        Scenario.parse(name)
+    return {
+        "controller": run["controller"],
+        "robot": run["robot"],
+        "controller_config": run.get("controller_config", {}),
+        "robot_config": run.get("robot_config", {}),
+        "seeds": tuple(seeds) or None,
+        "scenarios": tuple(scenarios) or None,
+        "train": run.get("train", True),
+        "train_on_hardware": run.get("train_on_hardware", False),
+        "artifact": Path(run["given_artifact"]) if "given_artifact" in run else None,
+    }
+
+
+def read_config(path: Path) -> RunRequest:
+    """The request of a run directory's ``config.toml`` (or of the file itself)."""
+    path = path / "config.toml" if path.is_dir() else path
+    if not path.is_file():
+        raise UserError(f"{path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise UserError(f"{path}: not a text file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{path}: malformed TOML: {exc}") from None
+    return RunRequest.from_config(data, str(path))
+
+
+# --------------------------------------------------------------------------- one case
 
 _TOPIC_SCHEMA = {
     "type": "object",
@@ -98,10 +187,105 @@ _TOPIC_SCHEMA = {
 }
 
 
-def _to_numpy(x: Any) -> np.ndarray:
-    if hasattr(x, "detach"):
-        x = x.detach().cpu().numpy()
-    return np.asarray(x, dtype=np.float64)
+class CaseLog:
+    """The MCAP log of one case: ``/step`` (scored) and ``/lead_in`` messages, and the
+    Foxglove poses and path; written as ``.part`` and renamed when the case finishes."""
+
+    def __init__(self, path: Path, spec: RobotSpec, trajectory: trajs.Trajectory, metadata: dict | None) -> None:
+        self.spec, self.n_lead_in = spec, trajectory.n_lead_in
+        self.dt_ns = int(round(1e9 / spec.control_rate_hz))
+        self.mid = spec.tracked_points.index("mid") if "mid" in spec.tracked_points else None
+        self.writer = McapWriter(path, metadata=metadata)
+        for topic in ("/step", "/lead_in"):
+            self.writer.add_channel(topic, "harness.Step", _TOPIC_SCHEMA)
+        for topic in ("/target_pose", "/tip_pose") + (("/mid_pose",) if self.mid is not None else ()):
+            self.writer.add_foxglove_channel(topic, "foxglove.PoseInFrame")
+        self.writer.add_foxglove_channel("/path", "foxglove.SceneUpdate")
+        self.writer.write("/path", 0, line_strip(0, "target-path", trajectory.scored, (0.2, 0.6, 1.0, 1.0)))
+
+    def step(self, t: int, target: np.ndarray, points: np.ndarray, actuation: np.ndarray) -> None:
+        """Log step ``t``: its target, the observed points ``(n_points, 3)`` and the actuation sent."""
+        t_ns = (t + 1) * self.dt_ns
+        tip = points[0]
+        msg: dict[str, Any] = {
+            "t": t_ns / 1e9,
+            "step": t,
+            "target": target.tolist(),
+            "tip": tip.tolist(),
+            "actuation": actuation.tolist(),
+            "error_mm": float(np.linalg.norm(tip - target) * MM_PER_M),
+            "error_xyz_mm": ((tip - target) * MM_PER_M).tolist(),
+        }
+        if self.mid is not None:
+            msg["mid"] = points[self.mid].tolist()
+            self.writer.write("/mid_pose", t_ns, pose_in_frame(t_ns, points[self.mid]))
+        self.writer.write("/step" if t >= self.n_lead_in else "/lead_in", t_ns, msg)
+        self.writer.write("/target_pose", t_ns, pose_in_frame(t_ns, target))
+        self.writer.write("/tip_pose", t_ns, pose_in_frame(t_ns, tip))
+
+    def __enter__(self) -> CaseLog:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.writer.__exit__(*exc)
+
+
+def _start_case(
+    robot: Robot, controller: Controller, trajectory: trajs.Trajectory, seed: int, scenario: Scenario
+) -> Any:
+    """Reset the robot and the controller; a plugin's failure fails the case, bad input stops the run."""
+    try:
+        obs = robot.reset(seed=seed, scenario=scenario, batch_size=1)
+    except UserError:
+        raise  # bad input (a scenario parameter the robot refuses): the run stops with it
+    except Exception as exc:
+        raise CaseFailure(f"robot reset failed: {type(exc).__name__}: {exc}") from exc
+    try:
+        controller.reset(robot.spec, trajectory.points.copy(), seed)
+    except UserError:
+        raise
+    except Exception as exc:
+        raise CaseFailure(f"controller reset failed: {type(exc).__name__}: {exc}") from exc
+    return obs
+
+
+class _Bounds:
+    """The actuation bounds of a spec, and the check every controller output passes."""
+
+    def __init__(self, spec: RobotSpec) -> None:
+        import torch
+
+        self.k = spec.n_actuators
+        self.lo = torch.tensor(spec.actuation_low, dtype=torch.float64)
+        self.hi = torch.tensor(spec.actuation_high, dtype=torch.float64)
+
+    def act(self, controller: Controller, obs: Any, target: np.ndarray, t: int) -> Any:
+        """The controller's actuation for step ``t``, clipped; NaN, inf or a wrong shape fails the case."""
+        import torch
+
+        try:
+            a = torch.as_tensor(
+                controller.act(obs, torch.as_tensor(target[None, :], dtype=torch.float64)), dtype=torch.float64
+            )
+        except Exception as exc:
+            raise CaseFailure(f"controller failed at step {t}: {type(exc).__name__}: {exc}") from exc
+        if tuple(a.shape) != (1, self.k):
+            raise CaseFailure(f"controller returned shape {tuple(a.shape)} at step {t}, expected (1, {self.k})")
+        if not bool(torch.isfinite(a).all()):
+            raise CaseFailure(f"controller returned NaN or inf at step {t}; nothing was sent to the robot")
+        return torch.clamp(a, self.lo, self.hi)
+
+
+def _advance(robot: Robot, a: Any, t: int) -> tuple[Any, np.ndarray]:
+    """Send ``a`` to the robot; its observation as given and as a numpy array."""
+    try:
+        obs = robot.step(a)
+    except Exception as exc:
+        raise CaseFailure(f"robot step {t} failed: {type(exc).__name__}: {exc}") from exc
+    o = to_numpy(obs)
+    if not np.isfinite(o).all():
+        raise CaseFailure(f"robot returned NaN or inf at step {t}")
+    return obs, o
 
 
 def run_case(
@@ -118,89 +302,21 @@ def run_case(
 
     Raises ``CaseFailure`` when a plugin misbehaves (the partial log stays as ``.part``).
     """
-    import torch
-
-    spec = robot.spec
-    targets = trajectory.points
-    n, k = len(targets), spec.n_actuators
-    lo = torch.tensor(spec.actuation_low, dtype=torch.float64)
-    hi = torch.tensor(spec.actuation_high, dtype=torch.float64)
-    dt_ns = int(round(1e9 / spec.control_rate_hz))
-    tip_log = np.empty((n, 3))
-
-    try:
-        obs = robot.reset(seed=seed, scenario=scenario, batch_size=1)
-    except UserError:
-        raise  # bad input (a scenario parameter the robot refuses): the run stops with it
-    except Exception as exc:
-        raise CaseFailure(f"robot reset failed: {type(exc).__name__}: {exc}") from exc
-    try:
-        controller.reset(spec, targets.copy(), seed)
-    except UserError:
-        raise
-    except Exception as exc:
-        raise CaseFailure(f"controller reset failed: {type(exc).__name__}: {exc}") from exc
-
-    log = McapWriter(log_path, metadata=metadata)
-    with log:
-        for topic in ("/step", "/lead_in"):
-            log.add_channel(topic, "harness.Step", _TOPIC_SCHEMA)
-        log.add_foxglove_channel("/target_pose", "foxglove.PoseInFrame")
-        log.add_foxglove_channel("/tip_pose", "foxglove.PoseInFrame")
-        log.add_foxglove_channel("/path", "foxglove.SceneUpdate")
-        if "mid" in spec.tracked_points:
-            log.add_foxglove_channel("/mid_pose", "foxglove.PoseInFrame")
-        from harness.recording import line_strip
-
-        log.write("/path", 0, line_strip(0, "target-path", trajectory.scored, (0.2, 0.6, 1.0, 1.0)))
-        mid_index = spec.tracked_points.index("mid") if "mid" in spec.tracked_points else None
-
-        for t in range(n):
-            target = targets[t]
-            try:
-                raw = controller.act(obs, torch.as_tensor(target[None, :], dtype=torch.float64))
-                a = torch.as_tensor(raw, dtype=torch.float64)
-            except Exception as exc:
-                raise CaseFailure(f"controller failed at step {t}: {type(exc).__name__}: {exc}") from exc
-            if tuple(a.shape) != (1, k):
-                raise CaseFailure(f"controller returned shape {tuple(a.shape)} at step {t}, expected (1, {k})")
-            if not bool(torch.isfinite(a).all()):
-                raise CaseFailure(f"controller returned NaN or inf at step {t}; nothing was sent to the robot")
-            a = torch.clamp(a, lo, hi)
-            try:
-                obs = robot.step(a)
-            except Exception as exc:
-                raise CaseFailure(f"robot step {t} failed: {type(exc).__name__}: {exc}") from exc
-            o = _to_numpy(obs)
-            if not np.isfinite(o).all():
-                raise CaseFailure(f"robot returned NaN or inf at step {t}")
-            tip = o[0, 0]
-            tip_log[t] = tip
-            t_ns = (t + 1) * dt_ns
-            msg: dict[str, Any] = {
-                "t": t_ns / 1e9,
-                "step": t,
-                "target": target.tolist(),
-                "tip": tip.tolist(),
-                "actuation": _to_numpy(a)[0].tolist(),
-                "error_mm": float(np.linalg.norm(tip - target) * MM_PER_M),
-                "error_xyz_mm": ((tip - target) * MM_PER_M).tolist(),
-            }
-            if mid_index is not None:
-                msg["mid"] = o[0, mid_index].tolist()
-                log.write("/mid_pose", t_ns, _pose(t_ns, o[0, mid_index]))
-            log.write("/step" if t >= trajectory.n_lead_in else "/lead_in", t_ns, msg)
-            log.write("/target_pose", t_ns, _pose(t_ns, target))
-            log.write("/tip_pose", t_ns, _pose(t_ns, tip))
-
-    scored = slice(trajectory.n_lead_in, n)
-    return n - trajectory.n_lead_in, metrics.summarize(targets[scored], tip_log[scored])
+    spec, targets = robot.spec, trajectory.points
+    bounds = _Bounds(spec)
+    tips = np.empty((len(targets), 3))
+    obs = _start_case(robot, controller, trajectory, seed, scenario)
+    with CaseLog(log_path, spec, trajectory, metadata) as log:
+        for t, target in enumerate(targets):
+            a = bounds.act(controller, obs, target, t)
+            obs, o = _advance(robot, a, t)
+            tips[t] = o[0, 0]
+            log.step(t, target, o[0], to_numpy(a)[0])
+    scored = slice(trajectory.n_lead_in, len(targets))
+    return len(targets) - trajectory.n_lead_in, metrics.summarize(targets[scored], tips[scored])
 
 
-def _pose(t_ns: int, xyz: np.ndarray) -> dict[str, Any]:
-    from harness.recording import pose_in_frame
-
-    return pose_in_frame(t_ns, xyz)
+# --------------------------------------------------------------------------- run directories
 
 
 def environment() -> dict[str, Any]:
@@ -243,7 +359,7 @@ def environment() -> dict[str, Any]:
 def default_run_dir(suite: str, controller: str, robot: str, root: Path = Path("runs")) -> Path:
     """``runs/<suite>/<controller>--<robot>/<UTC timestamp>/`` (a suffix if it exists)."""
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    base = root / _safe(suite) / f"{_safe(controller)}--{_safe(robot)}" / stamp
+    base = root / safe_name(suite) / f"{safe_name(controller)}--{safe_name(robot)}" / stamp
     p, i = base, 1
     while p.exists():
         p = base.with_name(f"{stamp}-{i}")
@@ -251,8 +367,54 @@ def default_run_dir(suite: str, controller: str, robot: str, root: Path = Path("
     return p
 
 
-def _safe(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._@-]+", "_", text)
+# What a run writes into its directory (and what it removes when it gives the directory back).
+_RUN_FILES = ("results.csv", "results.json", "summary.md", "config.toml", "env.json")
+
+
+def claim_run_dir(run_dir: Path) -> bool:
+    """Make ``run_dir`` this run's, atomically and before any work: ``results.csv`` is
+    created exclusively, so a second run to the same directory is refused at once.
+    Returns whether the directory itself was created here."""
+    if str(run_dir) == "":
+        raise UserError("--out must name a directory")
+    if run_dir.exists() and not run_dir.is_dir():
+        raise UserError(f"{run_dir} exists and is not a directory; choose another --out")
+    created = not run_dir.exists()
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(run_dir / "results.csv", os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+    except FileExistsError:
+        raise UserError(f"{run_dir} already holds a run; choose another --out (nothing was overwritten)") from None
+    except OSError as exc:
+        raise UserError(f"cannot write the run directory {run_dir}: {exc.strerror or exc}") from None
+    os.close(fd)
+    return created
+
+
+def release_run_dir(run_dir: Path, created: bool) -> None:
+    """Give back a claimed run directory in which no case started: remove what this run
+    wrote (and the directory, if the run created it and it is now empty)."""
+    for name in _RUN_FILES:
+        (run_dir / name).unlink(missing_ok=True)
+    cases = run_dir / "cases"
+    if cases.is_dir() and not any(cases.iterdir()):
+        cases.rmdir()
+    if created and run_dir.is_dir() and not any(run_dir.iterdir()):
+        run_dir.rmdir()
+
+
+def _open_run_dir(run_dir: Path, request: RunRequest, artifact: Path | None) -> ResultsWriter:
+    """``config.toml``, ``env.json``, ``cases/`` and the results writer of a claimed directory."""
+    (run_dir / "cases").mkdir(exist_ok=True)
+    config = request.to_config()
+    if artifact is not None:
+        config["run"]["artifact"] = str(artifact)  # the trained controller used (learning curves live there)
+    _atomic.write_text(run_dir / "config.toml", tomli_w.dumps(config))
+    _atomic.write_text(run_dir / "env.json", json.dumps(environment(), indent=2) + "\n")
+    return ResultsWriter(run_dir, f"{request.suite.name}: {request.controller} on {request.robot}")
+
+
+# --------------------------------------------------------------------------- plugins
 
 
 def make_robot(name: str, config: dict[str, Any]) -> tuple[Robot, Callable[[], Robot]]:
@@ -311,127 +473,182 @@ def check_compatible(controller_name: str, controller: Controller, robot_name: s
         )
 
 
+def _check_scenarios(robot_name: str, spec: RobotSpec, scenarios: list[Scenario]) -> None:
+    unsupported = [s.name for s in scenarios if not spec.supports(s)]
+    if unsupported:
+        raise UserError(
+            f"robot {robot_name} does not support scenario {', '.join(unsupported)}; "
+            f"it supports: {', '.join(spec.scenarios)}"
+        )
+
+
+def use_artifact(name: str, controller: Controller, artifact: Path) -> Path:
+    """Load a given trained artifact (``--artifact DIR``) into ``controller``, bypassing the cache."""
+    from harness import training
+    from harness.artifacts import read_meta
+
+    if not training.is_trainable(controller):
+        raise UserError(f"controller {name} has nothing to train, so --artifact does not apply")
+    meta = read_meta(artifact)
+    if meta.get("kind") != "controller" or meta.get("name") != name:
+        raise UserError(f"{artifact} holds no {name} artifact (it holds {meta.get('kind')} {meta.get('name')})")
+    controller.load(artifact)  # type: ignore[attr-defined]
+    return artifact
+
+
+def _prepare(
+    request: RunRequest,
+    controller: Controller,
+    spec: RobotSpec,
+    robot_factory: Callable[[], Robot],
+    echo: Callable[[str], None],
+    progress: bool,
+    confirm: Callable[[str], bool] | None,
+) -> Path | None:
+    """The controller's trained artifact: the given one, or the cache's (trained if needed)."""
+    from harness import training
+
+    if request.artifact is not None:
+        return use_artifact(request.controller, controller, request.artifact)
+    return training.ensure(
+        controller,
+        request.controller,
+        request.controller_config,
+        spec,
+        training_factory(request.robot, spec, robot_factory, echo),
+        seed=request.resolved_seeds()[0],
+        allow_train=request.train,
+        allow_hardware=request.train_on_hardware,
+        confirm=confirm,
+        log=echo,
+        progress=progress,
+    )
+
+
+# --------------------------------------------------------------------------- suites
+
+
+@dataclass(frozen=True)
+class PlannedCase:
+    """One case of a run: a suite case, a seed, a scenario and its built trajectory."""
+
+    index: int
+    case: Case
+    seed: int
+    scenario: Scenario
+    trajectory: trajs.Trajectory
+
+    @property
+    def log_name(self) -> str:
+        return f"{self.index:03d}-{safe_name(self.case.name)}-{safe_name(self.scenario.name)}-s{self.seed}.mcap"
+
+    def metadata(self, suite: str, controller: str, robot: str, spec: RobotSpec) -> dict[str, dict[str, str]]:
+        """The MCAP metadata of this case's log."""
+        case = {
+            "suite": suite,
+            "trajectory": self.case.name,
+            "trajectory_id": self.case.trajectory,
+            "params": json.dumps(self.case.params),
+            "scenario": self.scenario.name,
+            "seed": str(self.seed),
+            "controller": controller,
+            "robot": robot,
+            "n_lead_in": str(self.trajectory.n_lead_in),
+        }
+        return {"case": case, "robot_spec": {"json": json.dumps(spec.to_dict())}}
+
+
+def build_plan(
+    suite: Suite, seeds: tuple[int, ...], scenarios: list[Scenario], spec: RobotSpec, sampler: Any
+) -> list[PlannedCase]:
+    """Every case of the run, its trajectory built: a bad trajectory is refused before anything runs."""
+    plan: list[PlannedCase] = []
+    for case in suite.cases:
+        for seed in seeds:
+            tseed = case.trajectory_seed if case.trajectory_seed is not None else seed
+            traj = trajs.build(
+                case.trajectory, spec, case.params, seed=tseed, sampler=sampler, lead_in_s=suite.lead_in_s
+            )
+            for scenario in scenarios:
+                plan.append(PlannedCase(len(plan) + 1, case, seed, scenario, traj))
+    return plan
+
+
+def _play(item: PlannedCase, request: RunRequest, robot: Robot, controller: Controller, run_dir: Path) -> CaseResult:
+    """Run one planned case into the run directory; its result, ok or failed."""
+    spec = robot.spec
+    result = CaseResult(
+        suite=request.suite.name,
+        trajectory=item.case.name,
+        scenario=item.scenario.name,
+        seed=item.seed,
+        controller=request.controller,
+        robot=request.robot,
+        log=f"cases/{item.log_name}",
+    )
+    try:
+        result.steps, result.metrics = run_case(
+            robot,
+            controller,
+            item.trajectory,
+            seed=item.seed,
+            scenario=item.scenario,
+            log_path=run_dir / "cases" / item.log_name,
+            metadata=item.metadata(request.suite.name, request.controller, request.robot, spec),
+        )
+    except CaseFailure as exc:
+        result.status, result.error = "failed", str(exc)
+        partial = run_dir / "cases" / (item.log_name + ".part")
+        result.log = f"cases/{partial.name}" if partial.exists() else ""
+    return result
+
+
+def _progress_line(result: CaseResult, took: float) -> str:
+    label = f"{result.trajectory} / {result.scenario} / seed {result.seed}"
+    if not result.ok:
+        return f"{label}: FAILED: {result.error}"
+    return f"{label}: {result.metrics['e_mean_mm']:.2f} ± {result.metrics['e_std_mm']:.2f} mm ({took:.1f} s)"
+
+
 def run(
     request: RunRequest,
     out_dir: Path | None = None,
     *,
     echo: Callable[[str], None] = print,
     progress: bool = True,
+    confirm: Callable[[str], bool] | None = None,
 ) -> tuple[Path, list[CaseResult]]:
-    """Run a suite end to end and write the run directory; return it and the results."""
-    import torch
+    """Run a suite end to end and write the run directory; return it and the results.
 
-    torch.set_num_threads(1)  # batch-1 loops of small ops: more threads only add overhead
+    ``confirm`` answers the question asked before training on a real arm."""
     suite = request.suite
-    seeds, scenario_names = request.resolved_seeds(), request.resolved_scenarios()
-    scenarios = [Scenario.parse(s) for s in scenario_names]
-
+    scenarios = [Scenario.parse(s) for s in request.resolved_scenarios()]
     robot, robot_factory = make_robot(request.robot, request.robot_config)
     try:
         spec: RobotSpec = robot.spec
-        unsupported = [s.name for s in scenarios if not spec.supports(s)]
-        if unsupported:
-            raise UserError(
-                f"robot {request.robot} does not support scenario {', '.join(unsupported)}; "
-                f"it supports: {', '.join(spec.scenarios)}"
-            )
+        _check_scenarios(request.robot, spec, scenarios)
         controller = make_controller(request.controller, request.controller_config, spec)
         check_compatible(request.controller, controller, request.robot)
-
-        # Build every trajectory first: a bad one is refused before anything runs.
-        sampler = getattr(robot, "sample_reachable", None)
-        plan = []
-        for case in suite.cases:
-            for seed in seeds:
-                tseed = case.trajectory_seed if case.trajectory_seed is not None else seed
-                traj = trajs.build(
-                    case.trajectory, spec, case.params, seed=tseed, sampler=sampler, lead_in_s=suite.lead_in_s
-                )
-                for scenario in scenarios:
-                    plan.append((case, seed, scenario, traj))
-
-        run_dir = out_dir or default_run_dir(suite.name, request.controller, request.robot)
-        if (run_dir / "results.csv").exists():
-            raise UserError(f"{run_dir} already holds a run; choose another --out (nothing was overwritten)")
-
-        from harness import training
-
-        artifact = training.ensure(
-            controller,
-            request.controller,
-            request.controller_config,
-            spec,
-            training_factory(request.robot, spec, robot_factory, echo),
-            seed=seeds[0],
-            allow_train=request.train,
-            allow_hardware=request.train_on_hardware,
-            log=echo,
-            progress=progress,
-        )
-
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "cases").mkdir(exist_ok=True)
-        config = request.to_config()
-        if artifact is not None:
-            config["run"]["artifact"] = str(artifact)  # the trained controller used (learning curves live there)
-        _atomic.write_text(run_dir / "config.toml", tomlw.dumps(config))
-        _atomic.write_text(run_dir / "env.json", json.dumps(environment(), indent=2) + "\n")
-        writer = ResultsWriter(run_dir, f"{suite.name}: {request.controller} on {request.robot}")
-
-        # In a log every finished case gets its own line; on a terminal the bar redraws.
-        bar = Progress(len(plan), f"{suite.name}", enabled=progress, log_every_s=0.0)
-        for i, (case, seed, scenario, traj) in enumerate(plan, start=1):
-            log_name = f"{i:03d}-{_safe(case.name)}-{_safe(scenario.name)}-s{seed}.mcap"
-            result = CaseResult(
-                suite=suite.name,
-                trajectory=case.name,
-                scenario=scenario.name,
-                seed=seed,
-                controller=request.controller,
-                robot=request.robot,
-                log=f"cases/{log_name}",
-            )
-            meta = {
-                "case": {
-                    "suite": suite.name,
-                    "trajectory": case.name,
-                    "trajectory_id": case.trajectory,
-                    "params": json.dumps(case.params),
-                    "scenario": scenario.name,
-                    "seed": str(seed),
-                    "controller": request.controller,
-                    "robot": request.robot,
-                    "n_lead_in": str(traj.n_lead_in),
-                },
-                "robot_spec": {"json": json.dumps(spec.to_dict())},
-            }
-            t0 = time.monotonic()
-            try:
-                steps, m = run_case(
-                    robot,
-                    controller,
-                    traj,
-                    seed=seed,
-                    scenario=scenario,
-                    log_path=run_dir / "cases" / log_name,
-                    metadata=meta,
-                )
-                result.steps, result.metrics = steps, m
-            except CaseFailure as exc:
-                result.status, result.error = "failed", str(exc)
-                partial = run_dir / "cases" / (log_name + ".part")
-                result.log = f"cases/{partial.name}" if partial.exists() else ""
-            writer.add(result)
-            took = time.monotonic() - t0
-            if result.ok:
-                line = (
-                    f"{case.name} / {scenario.name} / seed {seed}: {result.metrics['e_mean_mm']:.2f} ± "
-                    f"{result.metrics['e_std_mm']:.2f} mm ({took:.1f} s)"
-                )
-            else:
-                line = f"{case.name} / {scenario.name} / seed {seed}: FAILED: {result.error}"
-            bar.update(1, info=line)
-        bar.close()
+        plan = build_plan(suite, request.resolved_seeds(), scenarios, spec, getattr(robot, "sample_reachable", None))
+        run_dir = out_dir if out_dir is not None else default_run_dir(suite.name, request.controller, request.robot)
+        created = claim_run_dir(run_dir)
+        writer: ResultsWriter | None = None
+        try:
+            artifact = _prepare(request, controller, spec, robot_factory, echo, progress, confirm)
+            writer = _open_run_dir(run_dir, request, artifact)
+            # In a log every finished case gets its own line; on a terminal the bar redraws.
+            bar = Progress(len(plan), suite.name, enabled=progress, log_every_s=0.0)
+            for item in plan:
+                t0 = time.monotonic()
+                result = _play(item, request, robot, controller, run_dir)
+                writer.add(result)
+                bar.update(1, info=_progress_line(result, time.monotonic() - t0))
+            bar.close()
+        except BaseException:
+            started = writer is not None and (writer.results or any((run_dir / "cases").iterdir()))
+            if not started:
+                release_run_dir(run_dir, created)
+            raise
         return run_dir, writer.results
     finally:
         robot.close()

@@ -93,7 +93,19 @@ def _bounds_text(bounds: dict[str, float]) -> str:
     return " and ".join(f"{sym} {bounds[key]:g}" for key, sym, _ in _BOUNDS if key in bounds)
 
 
-def _coerce(name: str, value: Any, tp: Any, bounds: dict[str, float]) -> Any:
+def known_type(tp: Any) -> bool:
+    """Whether ``coerce`` checks values of annotation ``tp`` (else they pass unchanged)."""
+    base, _ = _unwrap_optional(tp)
+    return base in (bool, int, float, str) or (isinstance(base, type) and issubclass(base, enum.Enum))
+
+
+def coerce(name: str, value: Any, tp: Any, bounds: dict[str, float] | None = None, what: str = "setting") -> Any:
+    """``value`` as annotation ``tp`` (see the module docstring) inside ``bounds``, or a
+    ``SettingError`` naming the ``what`` called ``name`` (also used for trajectory parameters)."""
+    return _coerce(name, value, tp, bounds or {}, what)
+
+
+def _coerce(name: str, value: Any, tp: Any, bounds: dict[str, float], what: str = "setting") -> Any:
     """``value`` as type ``tp`` inside ``bounds``, or a ``SettingError``."""
     base, optional = _unwrap_optional(tp)
     if value is None and optional:
@@ -101,7 +113,7 @@ def _coerce(name: str, value: Any, tp: Any, bounds: dict[str, float]) -> Any:
 
     def bad(extra: str = "") -> SettingError:
         want = _type_text(tp) + (f" {extra}" if extra else "")
-        return SettingError(f"setting {name} must be {want}, got {value!r}")
+        return SettingError(f"{what} {name} must be {want}, got {value!r}")
 
     if isinstance(base, type) and issubclass(base, enum.Enum):
         if isinstance(value, base):

@@ -8,12 +8,16 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from harness.errors import UserError
 
 MM_PER_M = 1000.0
+MAX_SEED = 2**32 - 1
+"""Seeds are integers in ``0..MAX_SEED`` (what every generator the harness seeds accepts)."""
+MAX_CASE_SECONDS = 3600.0
+"""The longest case (lead-in and trajectory) the harness plays: an hour at the control rate."""
 
 
 @dataclass(frozen=True)
@@ -90,9 +94,19 @@ class RobotSpec:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RobotSpec:
-        """Inverse of ``to_dict``."""
+        """Inverse of ``to_dict``; a dict that is no robot spec (read from a damaged or
+        foreign file) is a ``UserError``."""
+        if not isinstance(d, dict):
+            raise UserError(f"a robot spec must be a table, got {type(d).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise UserError(f"a robot spec has no field {', '.join(map(repr, unknown))}")
         kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
-        return cls(**kw)
+        try:
+            return cls(**kw)
+        except (TypeError, ValueError) as exc:
+            raise UserError(f"not a valid robot spec: {exc}") from None
 
     def supports(self, scenario: Scenario) -> bool:
         """Whether this robot can play ``scenario``."""

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import UserError
-from harness.spec import Scenario
+from harness.spec import MAX_SEED, Scenario
 
 
 @dataclass(frozen=True)
@@ -114,9 +114,11 @@ def from_dict(data: dict[str, Any], source: str = "<suite>", known_trajectories:
     if not isinstance(head, dict):
         raise UserError(f"{source}: missing [suite] table")
     _check_table(f"{source} [suite]", head, _SUITE_KEYS, ("name",))
+    if not head["name"].strip():
+        raise UserError(f"{source} [suite]: 'name' must not be empty")
     seeds = head.get("seeds", [0])
-    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
-        raise UserError(f"{source} [suite]: 'seeds' must be a non-empty array of non-negative integers")
+    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= MAX_SEED for s in seeds):
+        raise UserError(f"{source} [suite]: 'seeds' must be a non-empty array of integers in 0..{MAX_SEED}")
     scenarios = head.get("scenarios", ["nominal"])
     if not scenarios or not all(isinstance(s, str) for s in scenarios):
         raise UserError(f"{source} [suite]: 'scenarios' must be a non-empty array of strings")
@@ -143,6 +145,10 @@ def from_dict(data: dict[str, Any], source: str = "<suite>", known_trajectories:
         if known_trajectories is not None and traj not in known_trajectories:
             raise UserError(f"{where}: unknown trajectory {traj!r}; known: {', '.join(sorted(known_trajectories))}")
         name = c.get("name", traj)
+        if not name.strip():
+            raise UserError(f"{where}: 'name' must not be empty")
+        if c.get("trajectory_seed") is not None and not 0 <= c["trajectory_seed"] <= MAX_SEED:
+            raise UserError(f"{where}: 'trajectory_seed' must be in 0..{MAX_SEED}")
         if name in seen:
             raise UserError(f"{where}: case name {name!r} is used twice; give each case a distinct 'name'")
         seen.add(name)
@@ -158,7 +164,7 @@ def from_dict(data: dict[str, Any], source: str = "<suite>", known_trajectories:
     )
 
 
-def _known_trajectories() -> set[str]:
+def known_trajectories() -> set[str]:
     from harness import plugins
 
     return set(plugins.registry().records("trajectory"))
@@ -170,12 +176,12 @@ def load_file(path: str | Path) -> Suite:
     if not p.is_file():
         raise UserError(f"suite file {p} does not exist")
     try:
-        data = tomllib.loads(p.read_text())
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{p}: malformed TOML: {exc}") from None
     except UnicodeDecodeError:
         raise UserError(f"{p}: not a text file") from None
-    return from_dict(data, str(p), _known_trajectories())
+    return from_dict(data, str(p), known_trajectories())
 
 
 def suite_files() -> dict[str, Path]:

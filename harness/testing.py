@@ -15,18 +15,13 @@ from typing import Any
 
 import numpy as np
 
+from harness._arrays import to_numpy
 from harness.interfaces import Controller, Robot
 from harness.spec import NOMINAL, RobotSpec
 
 
 class ConformanceError(AssertionError):
     """A plugin breaks the harness's interface contract."""
-
-
-def _np(x: Any) -> np.ndarray:
-    if hasattr(x, "detach"):
-        x = x.detach().cpu().numpy()
-    return np.asarray(x, dtype=np.float64)
 
 
 def _require(cond: bool, msg: str) -> None:
@@ -55,7 +50,7 @@ def check_robot(robot: Robot, *, steps: int = 20, batch_size: int = 3, rest_tole
     k, p = spec.n_actuators, spec.n_points
 
     obs = robot.reset(seed=0, scenario=NOMINAL, batch_size=1)
-    o = _np(obs)
+    o = to_numpy(obs)
     _require(o.shape == (1, p, 3), f"reset returned shape {o.shape}, expected (1, {p}, 3)")
     _require(bool(np.isfinite(o).all()), "reset returned NaN or inf")
     rest = np.asarray(spec.rest_position)
@@ -69,7 +64,7 @@ def check_robot(robot: Robot, *, steps: int = 20, batch_size: int = 3, rest_tole
         robot.reset(seed=seed, scenario=NOMINAL, batch_size=batch)
         out = []
         for a in _actuations(spec, steps, batch, seed=1234):
-            ob = _np(robot.step(a))
+            ob = to_numpy(robot.step(a))
             _require(ob.shape == (batch, p, 3), f"step returned shape {ob.shape}, expected ({batch}, {p}, 3)")
             _require(bool(np.isfinite(ob).all()), "step returned NaN or inf for an actuation inside the bounds")
             out.append(ob)
@@ -125,7 +120,7 @@ def check_controller(controller: Controller, spec: RobotSpec, *, trajectory: np.
         obs = rest.repeat(1, spec.n_points, 1)
         out = []
         for t in range(len(traj)):
-            a = _np(controller.act(obs, torch.as_tensor(traj[t][None, :], dtype=torch.float64)))
+            a = to_numpy(controller.act(obs, torch.as_tensor(traj[t][None, :], dtype=torch.float64)))
             _require(
                 a.shape == (1, spec.n_actuators), f"act returned shape {a.shape}, expected (1, {spec.n_actuators})"
             )

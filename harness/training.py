@@ -1,7 +1,6 @@
 """Fitting a trainable controller's pipeline for a robot, through the artifact cache.
 
-A controller is trainable when it has ``fit(robot_factory, config, *, seed, workdir,
-progress)``
+A controller is trainable when it has ``fit(robot_factory, *, seed, workdir, progress)``
 (which writes its artifact into ``workdir`` and returns JSON metadata) and
 ``load(artifact_dir)``. ``ensure`` loads a cached artifact or runs ``fit`` once and
 caches it, keyed by (controller, config, robot spec, seed, versions).
@@ -44,6 +43,11 @@ def versions() -> dict[str, str]:
     return out
 
 
+def key_for(name: str, config: dict[str, Any], spec: RobotSpec, seed: int) -> str:
+    """The cache key of controller ``name`` trained with ``config`` on ``spec`` with ``seed``."""
+    return cache_key("controller", name, config, spec.to_dict(), seed, versions())
+
+
 def ensure(
     controller: Controller,
     name: str,
@@ -54,6 +58,8 @@ def ensure(
     seed: int = 0,
     allow_train: bool = True,
     allow_hardware: bool = False,
+    confirm: Callable[[str], bool] | None = None,
+    force: bool = False,
     cache: Cache | None = None,
     log: Callable[[str], None] = print,
     progress: bool = True,
@@ -62,42 +68,68 @@ def ensure(
 
     Returns the artifact folder, or None for a controller with nothing to train.
     ``allow_train=False`` (``--no-train``) refuses to train; on hardware, training also
-    needs ``allow_hardware`` (``--train`` on the command line).
+    needs ``allow_hardware`` (``--train`` on the command line) and ``confirm(robot_name)``
+    to say yes (the command line asks the user to type the robot's name). ``force``
+    retrains even when an entry exists. Building holds the entry's lock, so a second
+    process asking for the same artifact waits and loads it.
     """
     if not is_trainable(controller):
         return None
     cache = cache or Cache()
-    key = cache_key("controller", name, config, spec.to_dict(), seed, versions())
-    hit = cache.get(key)
+    key = key_for(name, config, spec, seed)
+    hit = None if force else cache.get(key)
     if hit is None:
-        if spec.hardware and not allow_hardware:
-            raise UserError(
-                f"no trained {name} artifact for {spec.name} in the cache; training runs on the real arm, "
-                "so ask for it explicitly with --train"
-            )
-        if not allow_train:
-            raise UserError(f"no trained {name} artifact for {spec.name} in the cache and --no-train was given")
-        work = cache.workdir(key)
-        resumed = any(work.iterdir())
-        log(
-            f"{'resuming' if resumed else 'training'} {name} for {spec.name} (seed {seed}); "
-            f"the artifact goes to {cache.path(key)}"
-        )
-        meta = controller.fit(  # type: ignore[attr-defined]
-            robot_factory, config, seed=seed, workdir=work, progress=progress
-        )
-        hit = cache.commit(
-            key,
-            work,
-            {
-                "kind": "controller",
-                "name": name,
-                "config": config,
-                "robot_spec": spec.to_dict(),
-                "seed": seed,
-                "versions": versions(),
-                **(meta or {}),
-            },
-        )
+        _may_train(name, spec, allow_train, allow_hardware, confirm)
+        with cache.lock(key, on_wait=log):
+            hit = None if force else cache.get(key)  # built by the process we waited for
+            if hit is None:
+                hit = _build(controller, name, config, spec, robot_factory, seed, key, cache, log, progress)
     controller.load(hit)  # type: ignore[attr-defined]
     return hit
+
+
+def _may_train(
+    name: str, spec: RobotSpec, allow_train: bool, allow_hardware: bool, confirm: Callable[[str], bool] | None
+) -> None:
+    """Refuse training that was not asked for: ``--no-train``, or a real arm without
+    ``--train`` and a confirmation."""
+    if not allow_train:
+        raise UserError(f"no trained {name} artifact for {spec.name} in the cache and --no-train was given")
+    if not spec.hardware:
+        return
+    if not allow_hardware:
+        raise UserError(
+            f"no trained {name} artifact for {spec.name} in the cache; training runs on the real arm, "
+            "so ask for it explicitly with --train"
+        )
+    if confirm is None or not confirm(spec.name):
+        raise UserError(f"training {name} on {spec.name} was not confirmed (pass --yes to confirm in a script)")
+
+
+def _build(
+    controller: Controller,
+    name: str,
+    config: dict[str, Any],
+    spec: RobotSpec,
+    robot_factory: Callable[[], Robot],
+    seed: int,
+    key: str,
+    cache: Cache,
+    log: Callable[[str], None],
+    progress: bool,
+) -> Path:
+    """Run the controller's pipeline in the entry's work folder and commit it."""
+    work = cache.workdir(key)
+    resumed = any(work.iterdir())
+    verb = "resuming" if resumed else "training"
+    log(f"{verb} {name} for {spec.name} (seed {seed}); the artifact goes to {cache.path(key)}")
+    meta = controller.fit(robot_factory, seed=seed, workdir=work, progress=progress)  # type: ignore[attr-defined]
+    base = {
+        "kind": "controller",
+        "name": name,
+        "config": config,
+        "robot_spec": spec.to_dict(),
+        "seed": seed,
+        "versions": versions(),
+    }
+    return cache.commit(key, work, {**(meta or {}), **base})

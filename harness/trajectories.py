@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 
 from harness.errors import UserError
-from harness.spec import MM_PER_M, RobotSpec
+from harness.settings import coerce, known_type
+from harness.spec import MAX_CASE_SECONDS, MM_PER_M, RobotSpec
 
 Sampler = Callable[[int, np.random.Generator], np.ndarray]
 
@@ -49,18 +50,43 @@ class Trajectory:
         return len(self.points)
 
 
+def max_points(spec: RobotSpec) -> int:
+    """The most points a case may have on ``spec``: ``MAX_CASE_SECONDS`` at its control rate."""
+    return int(MAX_CASE_SECONDS * spec.control_rate_hz)
+
+
+def check_size(spec: RobotSpec, n: int, what: str = "the trajectory") -> None:
+    """Refuse, before anything is allocated, a trajectory longer than ``max_points``."""
+    limit = max_points(spec)
+    if n > limit:
+        raise UserError(
+            f"{what} would have {n} points, more than the {limit} of one case ({MAX_CASE_SECONDS:.0f} s at "
+            f"{spec.control_rate_hz:g} Hz); make it shorter"
+        )
+
+
+def _size(spec: RobotSpec, size: float | None) -> float:
+    r = spec.trajectory_size if size is None else float(size)
+    if not r > 0:
+        raise UserError(f"size must be positive, got {r:g}")
+    return r
+
+
 def _centre(spec: RobotSpec, depth: float | None) -> np.ndarray:
     depth = spec.trajectory_depth if depth is None else float(depth)
     rest = np.asarray(spec.rest_position, dtype=float)
     return rest - np.array([0.0, 0.0, depth])
 
 
-def _resample_closed(curve: Callable[[np.ndarray], np.ndarray], points_per_lap: int, laps: int) -> np.ndarray:
+def _resample_closed(
+    spec: RobotSpec, curve: Callable[[np.ndarray], np.ndarray], points_per_lap: int, laps: int
+) -> np.ndarray:
     """Sample a closed planar curve (parameter in [0, 1)) at equal arc-length steps."""
     if points_per_lap < 3:
         raise UserError("points_per_lap must be at least 3")
     if laps < 1:
         raise UserError("laps must be at least 1")
+    check_size(spec, laps * points_per_lap, f"{laps} laps of {points_per_lap} points")
     dense_u = np.linspace(0.0, 1.0, 20001)
     dense = curve(dense_u)
     seg = np.linalg.norm(np.diff(dense, axis=0), axis=1)
@@ -90,13 +116,13 @@ def circle(
     points_per_lap: int = 100,
 ) -> np.ndarray:
     """A circle of radius ``size`` (default ``spec.trajectory_size``), starting at +x."""
-    r = spec.trajectory_size if size is None else float(size)
+    r = _size(spec, size)
 
     def curve(u: np.ndarray) -> np.ndarray:
         a = 2 * np.pi * u
         return np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
 
-    return _planar(spec, _resample_closed(curve, points_per_lap, laps), depth)
+    return _planar(spec, _resample_closed(spec, curve, points_per_lap, laps), depth)
 
 
 def infinity(
@@ -109,13 +135,13 @@ def infinity(
     points_per_lap: int = 100,
 ) -> np.ndarray:
     """A figure-eight (lemniscate of Gerono) ``2 * size`` wide and ``size`` high, from its centre."""
-    a = spec.trajectory_size if size is None else float(size)
+    a = _size(spec, size)
 
     def curve(u: np.ndarray) -> np.ndarray:
         t = 2 * np.pi * u
         return np.stack([a * np.sin(t), a * np.sin(t) * np.cos(t)], axis=1)
 
-    return _planar(spec, _resample_closed(curve, points_per_lap, laps), depth)
+    return _planar(spec, _resample_closed(spec, curve, points_per_lap, laps), depth)
 
 
 def star(
@@ -128,7 +154,7 @@ def star(
     points_per_lap: int = 100,
 ) -> np.ndarray:
     """The outline of a regular five-pointed star of outer radius ``size``, from its top point."""
-    R = spec.trajectory_size if size is None else float(size)
+    R = _size(spec, size)
     k = np.arange(11)
     radius = np.where(k % 2 == 0, R, R * STAR_INNER_RATIO)
     ang = np.pi / 2 + k * np.pi / 5
@@ -139,7 +165,7 @@ def star(
     def curve(u: np.ndarray) -> np.ndarray:
         return np.stack([np.interp(u, s, verts[:, 0]), np.interp(u, s, verts[:, 1])], axis=1)
 
-    return _planar(spec, _resample_closed(curve, points_per_lap, laps), depth)
+    return _planar(spec, _resample_closed(spec, curve, points_per_lap, laps), depth)
 
 
 def _inside(points: np.ndarray, spec: RobotSpec, margin: float = 0.0) -> np.ndarray:
@@ -169,6 +195,11 @@ def random_spline(
 
     if n_points < 2:
         raise UserError("n_points must be at least 2")
+    if not 1 <= n_knots <= 100:
+        raise UserError(f"n_knots must be between 1 and 100, got {n_knots}")
+    if not 1 <= max_tries <= 100_000:
+        raise UserError(f"max_tries must be between 1 and 100000, got {max_tries}")
+    check_size(spec, n_points, f"a spline of {n_points} points")
     rng = np.random.default_rng(seed)
     lo, hi = np.asarray(spec.workspace_low), np.asarray(spec.workspace_high)
     rest = np.asarray(spec.rest_position, dtype=float)
@@ -189,31 +220,57 @@ def random_spline(
     raise UserError(f"could not draw a random spline inside the workspace of {spec.name} in {max_tries} tries")
 
 
-def from_csv(spec: RobotSpec, *, seed: int = 0, path: str | Path = "") -> np.ndarray:
-    """An ``N x 3`` trajectory in metres from a CSV file (an optional header row is skipped)."""
+def from_csv(spec: RobotSpec, *, seed: int = 0, path: str = "") -> np.ndarray:
+    """An ``N x 3`` trajectory from a CSV file (format in ``docs/plugins.md``): one row
+    ``x, y, z`` per control step, in metres, in the robot's base frame (absolute, not
+    relative to rest); an optional header row, blank lines and ``#`` comments are skipped,
+    a UTF-8 byte-order mark is allowed."""
+    path = str(path) if isinstance(path, Path) else path
+    if not isinstance(path, str) or not path:
+        raise UserError("a CSV trajectory needs a path (params.path)")
     p = Path(path)
-    if not str(path):
-        raise UserError("a CSV trajectory needs a path")
     if not p.is_file():
         raise UserError(f"trajectory file {p} does not exist")
+    limit = max_points(spec)
     rows: list[list[float]] = []
-    for lineno, line in enumerate(p.read_text().splitlines(), start=1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        cells = [c.strip() for c in line.split(",")]
-        try:
-            values = [float(c) for c in cells]
-        except ValueError:
-            if not rows and lineno == 1:
-                continue  # header
-            raise UserError(f"{p}:{lineno}: expected three numbers (x, y, z in metres), got {line!r}") from None
-        if len(values) != 3 or not all(np.isfinite(values)):
-            raise UserError(f"{p}:{lineno}: expected three finite numbers (x, y, z in metres), got {line!r}")
-        rows.append(values)
+    try:
+        with open(p, encoding="utf-8-sig") as f:
+            for lineno, line in enumerate(f, start=1):
+                row = _csv_row(p, lineno, line, header_allowed=not rows and lineno == 1)
+                if row is not None:
+                    rows.append(row)
+                if len(rows) > limit:
+                    check_size(spec, len(rows), f"{p} (read so far)")
+    except UnicodeDecodeError:
+        raise UserError(f"{p} is not a UTF-8 text file") from None
     if len(rows) < 2:
         raise UserError(f"{p}: a trajectory needs at least two points")
     return np.asarray(rows, dtype=float)
+
+
+def _csv_row(p: Path, lineno: int, line: str, header_allowed: bool) -> list[float] | None:
+    """One CSV row as three floats, None for a blank, comment or header line. An error
+    names the line and the field, never the file's contents."""
+    line = line.strip()
+    if not line or line.startswith("#"):
+        return None
+    cells = [c.strip() for c in line.split(",")]
+    if len(cells) != 3:
+        if header_allowed:
+            return None
+        raise UserError(f"{p}:{lineno}: expected three fields (x, y, z in metres), found {len(cells)}")
+    values = []
+    for i, c in enumerate(cells, start=1):
+        try:
+            v = float(c)
+        except ValueError:
+            if header_allowed:
+                return None  # a header row
+            raise UserError(f"{p}:{lineno}: field {i} is not a number (x, y, z in metres)") from None
+        if not np.isfinite(v):
+            raise UserError(f"{p}:{lineno}: field {i} is NaN or infinite")
+        values.append(v)
+    return values
 
 
 def check_inside(points: np.ndarray, spec: RobotSpec, name: str = "trajectory") -> None:
@@ -259,19 +316,12 @@ def build(
     params = dict(params or {})
     record = plugins.registry().get("trajectory", name)
     factory = record.load()
-    sig = inspect.signature(factory)
-    accepted = {n for n, p in sig.parameters.items() if p.kind is p.KEYWORD_ONLY}
-    unknown = sorted(set(params) - accepted - {"sampler"})
-    if unknown:
-        raise UserError(
-            f"trajectory {name!r} has no parameter {', '.join(map(repr, unknown))}; "
-            f"it accepts: {', '.join(sorted(accepted - {'seed', 'sampler'}))}"
-        )
-    kwargs = dict(params)
-    if "sampler" in accepted and sampler is not None:
+    kwargs = _typed_params(name, factory, params)
+    if sampler is not None and "sampler" in inspect.signature(factory).parameters:
         kwargs["sampler"] = sampler
     try:
-        pts = np.asarray(factory(spec, seed=seed, **kwargs), dtype=float)
+        with np.errstate(all="ignore"):  # a degenerate shape is refused below, not warned about
+            pts = np.asarray(factory(spec, seed=seed, **kwargs), dtype=float)
     except (TypeError, ValueError) as exc:
         raise UserError(f"trajectory {name!r}: bad parameters {params}: {exc}") from None
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
@@ -280,6 +330,32 @@ def build(
         raise UserError(f"trajectory {name!r} holds NaN or inf")
     check_inside(pts, spec, f"trajectory {name}")
     n_lead = int(round(lead_in_s * spec.control_rate_hz))
+    check_size(spec, n_lead + len(pts), f"trajectory {name} with its lead-in")
     rest = np.asarray(spec.rest_position, dtype=float)
     full = np.vstack([lead_in(rest, pts[0], n_lead), pts])
     return Trajectory(name=name, points=full, n_lead_in=n_lead, params=params)
+
+
+def _typed_params(name: str, factory: Callable[..., Any], params: dict[str, Any]) -> dict[str, Any]:
+    """``params`` checked against the generator's keyword-only parameters and their
+    annotations (``laps = true`` or ``points_per_lap = 3.5`` are refused, not rounded)."""
+    import typing
+
+    sig = inspect.signature(factory)
+    accepted = {n for n, p in sig.parameters.items() if p.kind is p.KEYWORD_ONLY} - {"seed", "sampler"}
+    unknown = sorted(set(params) - accepted)
+    if unknown:
+        raise UserError(
+            f"trajectory {name!r} has no parameter {', '.join(map(repr, unknown))}; "
+            f"it accepts: {', '.join(sorted(accepted))}"
+        )
+    try:
+        hints = typing.get_type_hints(factory)
+    except Exception:  # a plugin's annotations that do not resolve: its own checks apply
+        hints = {}
+    out = {}
+    for key, value in params.items():
+        tp = hints.get(key)
+        known = tp is not None and known_type(tp)
+        out[key] = coerce(key, value, tp, what=f"trajectory {name}: parameter") if known else value
+    return out

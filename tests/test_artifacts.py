@@ -36,22 +36,90 @@ def test_cache_key_depends_on_every_input():
         assert cache_key(**{**base, field: value}) != k
 
 
+def _meta(name="ok", seed=0):
+    return dict(kind="controller", name=name, config={}, robot_spec={"name": "r"}, seed=seed, versions={"h": "1"})
+
+
+def _key(meta):
+    return cache_key(*(meta[k] for k in ("kind", "name", "config", "robot_spec", "seed", "versions")))
+
+
 def test_entries_appear_only_when_committed(tmp_path):
     cache = Cache(tmp_path)
-    work = cache.workdir("k1")
+    meta = _meta()
+    k1 = _key(meta)
+    work = cache.workdir(k1)
     (work / "half").write_text("x")  # an interrupted build: not an entry, kept for resuming
-    assert cache.get("k1") is None and cache.entries() == []
-    assert cache.workdir("k1") == work and (work / "half").exists()
-    path = cache.commit("k1", work, {"name": "ok"})
-    assert cache.get("k1") == path and not work.exists()
-    assert [e["key"] for e in cache.entries()] == ["k1"]
+    assert cache.get(k1) is None and cache.entries() == []
+    assert cache.workdir(k1) == work and (work / "half").exists()
+    path = cache.commit(k1, work, meta)
+    assert cache.get(k1) == path and not work.exists()
+    assert [(e["key"], e["damaged"]) for e in cache.entries()] == [(k1, None)]
     # replacing an entry keeps a complete one at every moment and leaves nothing behind
-    again = cache.workdir("k1")
+    again = cache.workdir(k1)
     (again / "new").write_text("y")
-    cache.commit("k1", again, {"name": "ok2"})
+    cache.commit(k1, again, meta)
     assert (path / "new").exists() and not (path / "half").exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".work", "k1"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".work", k1]
     assert cache.clear() == 1 and cache.entries() == []
+
+
+@pytest.mark.parametrize(
+    "damage, fragment",
+    [
+        (lambda p: (p / "weights").write_text("other"), "weights does not match its hash"),
+        (lambda p: (p / "weights").unlink(), "weights is missing"),
+        (lambda p: (p / "extra").write_text("x"), "extra is not in SHA256SUMS"),
+        (lambda p: (p / "meta.json").write_text('{"robot_spec": "x"}'), "meta.json does not match its hash"),
+    ],
+)
+def test_a_damaged_entry_is_refused_with_the_fix(tmp_path, damage, fragment):
+    cache = Cache(tmp_path)
+    meta = _meta()
+    key = _key(meta)
+    work = cache.workdir(key)
+    (work / "weights").write_text("w")
+    damage(cache.commit(key, work, meta))
+    with pytest.raises(UserError, match="harness cache clear") as info:
+        cache.get(key)
+    assert fragment in str(info.value)
+    assert [e["damaged"] for e in cache.entries()] == [cache.check(key)]
+    assert cache.remove(key) and cache.get(key) is None
+
+
+def test_a_meta_json_that_describes_another_entry_is_refused(tmp_path):
+    """Without a manifest (entries of older versions), meta.json must still reproduce the key."""
+    import json
+
+    cache = Cache(tmp_path)
+    meta = _meta()
+    key = _key(meta)
+    path = cache.commit(key, cache.workdir(key), meta)
+    (path / "SHA256SUMS").unlink()
+    assert cache.get(key) == path
+    edited = {**json.loads((path / "meta.json").read_text()), "robot_spec": {"name": "another-arm"}}
+    (path / "meta.json").write_text(json.dumps(edited))
+    with pytest.raises(UserError, match="does not describe this entry"):
+        cache.get(key)
+
+
+def test_the_build_lock_makes_a_second_process_wait(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    cache = Cache(tmp_path)
+    code = (
+        "import sys, time; from harness.artifacts import Cache; c = Cache(sys.argv[1]); "
+        "t = time.monotonic(); msgs = [];\n"
+        "with c.lock('k', on_wait=msgs.append): print(round(time.monotonic() - t, 2), len(msgs))"
+    )
+    with cache.lock("k"):
+        child = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+        time.sleep(1.0)
+        assert child.poll() is None  # still waiting for the lock
+    waited, told = child.communicate(timeout=30)[0].split()
+    assert float(waited) >= 0.9 and told == "1"
 
 
 def test_artifacts_for_another_robot_are_refused():

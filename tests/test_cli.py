@@ -139,7 +139,7 @@ def test_trajectory_outside_workspace_is_one_line_exit_2():
         (["run", "suite", "nosuch", "--controller", "test-inverse", "--robot", "test-arm"], "unknown suite 'nosuch'"),
         (["run", "suite", "--robot", "test-arm"], "--controller"),
         (["rerun", "/nonexistent/config.toml"], "does not exist"),
-        (["run", "suite", "--controller", "test-inverse", "--robot", "test-arm", "--seed", "-1"], "non-negative"),
+        (["run", "suite", "--controller", "test-inverse", "--robot", "test-arm", "--seed", "-1"], "0..4294967295"),
         (
             [
                 "run",
@@ -152,7 +152,7 @@ def test_trajectory_outside_workspace_is_one_line_exit_2():
                 "--robot",
                 "test-arm",
             ],
-            "bad parameters",
+            "parameter size must be a number",
         ),
         (["models", "sweep", "fm-lstm", "id-lstm", "--data", "x.mcap"], "separately"),
     ],

@@ -1,9 +1,8 @@
 import io
-import tomllib
 
 import pytest
 
-from harness import Scenario, UserError, tomlw
+from harness import Scenario, UserError
 from harness.progress import Progress
 
 
@@ -26,11 +25,6 @@ def test_progress_on_a_terminal_redraws():
     with Progress(2, "x", stream=buf) as p:
         p.update(1)
     assert "\r" in buf.getvalue()
-
-
-def test_toml_writer_round_trips():
-    d = {"a": 1, "b": 0.1, "c": 'q"uote', "d": [1, 2], "t": {"x": True, "y": {}}, "arr": [{"p": {"k": 1.5}}, {"p": {}}]}
-    assert tomllib.loads(tomlw.dumps(d)) == d
 
 
 @pytest.mark.parametrize(

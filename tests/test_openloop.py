@@ -10,13 +10,15 @@ from harness import datasets, suite
 from harness.artifacts import Cache
 from harness.runner import RunRequest, run
 
-SMALL = {"static_samples": 400, "trajectories": 40, "ik_epochs": 60, "id_epochs": 40, "test_trajectories": 5}
+IK_SMALL = {"static_samples": 400, "ik_epochs": 60}
+SMALL = {**IK_SMALL, "trajectories": 40, "id_epochs": 40, "test_trajectories": 5}
 
 
 def test_id_trains_through_the_harness_and_beats_ik(tmp_path):
     results = {}
     for name in ("ik", "id"):
-        req = RunRequest(suite=suite.load("standard"), controller=name, robot="test-arm", controller_config=SMALL)
+        small = SMALL if name == "id" else IK_SMALL
+        req = RunRequest(suite=suite.load("standard"), controller=name, robot="test-arm", controller_config=small)
         _, res = run(req, tmp_path / name, progress=False)
         assert [r.status for r in res] == ["ok"] * 3
         results[name] = np.mean([r.metrics["e_mean_mm"] for r in res])
@@ -92,7 +94,7 @@ def test_collect_fit_sweep_and_train_from_the_command_line(tmp_path):
     assert out.returncode == 2 and "trajectories.mcap" in out.stderr
     out = sh("fit", "fm-lstm", "--data", str(tmp_path / "nope.mcap"), "--out", str(tmp_path / "m2"))
     assert out.returncode == 2 and "does not exist" in out.stderr
-    args = [f"--set={k}={v}" for k, v in SMALL.items()]
+    args = [f"--set={k}={v}" for k, v in IK_SMALL.items()]
     out = sh("train", "--controller", "ik", "--robot", "test-arm", *args)
     assert out.returncode == 0, out.stderr
     assert "ik_test" in out.stdout and "learning curve" in out.stdout

@@ -118,8 +118,9 @@ def test_compare_gives_the_ratio_and_marks_changes_like_asv(pair):
 def test_the_threshold_decides_what_is_flagged(pair):
     text, _ = report.compare_markdown(*pair, threshold=2.5)
     assert all(cells[0] == "" for cells in _table(text).values())
-    text, shown = report.compare_markdown(*pair, threshold=1.1, only_changed=True)
-    assert len(shown) == 2 and "infinity-v1 (nominal, seed 0)" not in _table(text)
+    text, comps = report.compare_markdown(*pair, threshold=1.1, only_changed=True)
+    assert len(_table(text)) == 2 and "infinity-v1 (nominal, seed 0)" not in _table(text)
+    assert sum(c.change != " " for c in comps) == 2 and len(comps) == 3
     with pytest.raises(UserError, match="threshold"):
         report.compare_markdown(*pair, threshold=0.9)
 

@@ -5,7 +5,7 @@ import pytest
 
 from harness import metrics, suite
 from harness.recording import read_messages, read_metadata
-from harness.results import COLUMNS, read_csv
+from harness.results import COLUMNS, load_results
 from harness.runner import RunRequest, run
 
 
@@ -22,7 +22,7 @@ def test_standard_suite_writes_the_run_directory_contract(tmp_path):
     with open(run_dir / "results.csv") as f:
         header = next(csv.reader(f))
     assert tuple(header) == COLUMNS
-    rows = read_csv(run_dir / "results.csv")
+    rows = load_results(run_dir)
     assert [r["trajectory"] for r in rows] == ["circle-v1", "infinity-v1", "star-v1"]
     assert all(r["steps"] == 200 for r in rows)
     assert len(list((run_dir / "cases").glob("*.mcap"))) == 3
@@ -30,7 +30,7 @@ def test_standard_suite_writes_the_run_directory_contract(tmp_path):
 
 def test_results_are_recomputed_from_the_mcap_step_messages(tmp_path):
     run_dir, _ = _run(tmp_path)
-    for row in read_csv(run_dir / "results.csv"):
+    for row in load_results(run_dir):
         log = next((run_dir / "cases").glob(f"*-{row['trajectory']}-*.mcap"))
         steps = [m for topic, _, m in read_messages(log, ["/step"])]
         assert len(steps) == row["steps"]
@@ -65,7 +65,7 @@ def test_a_nan_controller_fails_every_case_and_sends_nothing(tmp_path):
     run_dir, results = _run(tmp_path, controller="test-nan")
     assert [r.status for r in results] == ["failed"] * 3
     assert "NaN" in results[0].error and "step 5" in results[0].error
-    rows = read_csv(run_dir / "results.csv")
+    rows = load_results(run_dir)
     assert rows[0]["status"] == "failed" and rows[0]["e_mean_mm"] is None
     # the partial log keeps the steps before the failure, none with a NaN actuation
     part = run_dir / results[0].log
@@ -92,12 +92,12 @@ def test_actuations_are_clipped_to_the_bounds(tmp_path):
 
 
 def test_same_seed_same_numbers_and_scenarios_change_them(tmp_path):
-    a = read_csv(_run(tmp_path / "a", robot_config={"noise_mm": 0.2})[0] / "results.csv")
-    b = read_csv(_run(tmp_path / "b", robot_config={"noise_mm": 0.2})[0] / "results.csv")
+    a = load_results(_run(tmp_path / "a", robot_config={"noise_mm": 0.2})[0] / "results.csv")
+    b = load_results(_run(tmp_path / "b", robot_config={"noise_mm": 0.2})[0] / "results.csv")
     assert [r["e_mean_mm"] for r in a] == [r["e_mean_mm"] for r in b]
-    c = read_csv(_run(tmp_path / "c", robot_config={"noise_mm": 0.2}, seeds=(1,))[0] / "results.csv")
+    c = load_results(_run(tmp_path / "c", robot_config={"noise_mm": 0.2}, seeds=(1,))[0] / "results.csv")
     assert [r["e_mean_mm"] for r in a] != [r["e_mean_mm"] for r in c]
-    d = read_csv(_run(tmp_path / "d", scenarios=("payload-25g",))[0] / "results.csv")
+    d = load_results(_run(tmp_path / "d", scenarios=("payload-25g",))[0] / "results.csv")
     assert d[0]["scenario"] == "payload-25g"
     assert d[0]["ez_mean_mm"] > 1.0  # the payload sags the tip away from the plane
 

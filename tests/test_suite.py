@@ -67,8 +67,8 @@ def test_unknown_suite_name():
 
 
 def test_round_trip_through_config(tmp_path):
-    from harness import tomlw
+    import tomli_w
 
     s = suite.load(_write(tmp_path, GOOD))
-    again = suite.from_dict(__import__("tomllib").loads(tomlw.dumps(s.to_dict())), "rt")
+    again = suite.from_dict(__import__("tomllib").loads(tomli_w.dumps(s.to_dict())), "rt")
     assert again.cases == s.cases and again.seeds == s.seeds and again.scenarios == s.scenarios

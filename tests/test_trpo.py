@@ -5,9 +5,9 @@ import torch
 
 from harness import UserError, datasets, suite
 from harness.runner import RunRequest, run
+from harness_plugins.controllers.settings import TaskSettings, TRPOSettings
 from harness_plugins.controllers.trpo import (
     GaussianPolicyNet,
-    TRPOConfig,
     TRPOController,
     advantages,
     conjugate_gradient,
@@ -16,14 +16,7 @@ from harness_plugins.controllers.trpo import (
     train,
     trpo_update,
 )
-from harness_plugins.controllers.trpo_env import (
-    Task,
-    TaskConfig,
-    TrackingCore,
-    make_torchrl_env,
-    robot_defaults,
-    trajectory_bank,
-)
+from harness_plugins.controllers.trpo_env import Task, TrackingCore, make_torchrl_env, trajectory_bank
 from harness_plugins.models.nets import FMANN, FMLSTM
 from harness_plugins.robots.lstm_sim import LSTMSimulator
 from harness_testplugin import LagArm
@@ -94,8 +87,13 @@ def test_advantages_run_along_each_envs_time_axis():
     batch = TensorDict(
         {
             "observation": obs,
-            "next": {"observation": nxt, "reward": rew, "done": done, "terminated": torch.zeros_like(done),
-                     "truncated": done.clone()},
+            "next": {
+                "observation": nxt,
+                "reward": rew,
+                "done": done,
+                "terminated": torch.zeros_like(done),
+                "truncated": done.clone(),
+            },
         },
         batch_size=[B, T],
     )
@@ -124,7 +122,7 @@ def test_an_update_improves_the_surrogate_inside_the_trust_region():
     act = loc + std * torch.randn_like(loc)
     adv = (act[:, 0] - loc[:, 0]) - 0.5 * (act[:, 1] - loc[:, 1])  # a learnable preference
     adv = (adv - adv.mean()) / adv.std()
-    cfg = TRPOConfig(max_kl=0.01)
+    cfg = TRPOSettings(max_kl=0.01)
     before = [p.detach().clone() for p in net.parameters()]
     stats = trpo_update(net, obs, act, adv, cfg)
     assert stats["accepted"] == 1.0
@@ -149,7 +147,7 @@ def test_an_overshooting_step_is_retried_at_the_measured_kl_boundary():
         act = loc + std * torch.randn_like(loc)
         adv = -((act - loc) ** 2).sum(1)
         adv = (adv - adv.mean()) / adv.std()
-        results[rescale] = trpo_update(net, obs, act, adv, TRPOConfig(max_kl=0.01, rescale_to_boundary=rescale))
+        results[rescale] = trpo_update(net, obs, act, adv, TRPOSettings(max_kl=0.01, rescale_to_boundary=rescale))
     halved, rescaled = results[False], results[True]
     assert halved["accepted"] == rescaled["accepted"] == 1.0
     assert halved["step_frac"] == 0.5  # the full step overshot
@@ -159,22 +157,33 @@ def test_an_overshooting_step_is_retried_at_the_measured_kl_boundary():
     assert rescaled["improve"] > halved["improve"]
 
 
-def test_the_observation_model_and_episode_lengths_default_by_robot(isup, am):
+def test_the_robot_declares_its_trpo_defaults_and_set_wins(isup, am):
+    from dataclasses import replace
+
+    from harness.runner import make_controller
+
     for robot, model, size in ((isup, "model3", 9), (am, "model4", 6 + 6 + 6)):
+        ctl = make_controller("trpo", {}, robot.spec)
         P = 3 * robot.spec.n_points
-        task = Task(robot.spec, torch.zeros(P), torch.ones(P), TaskConfig())
-        assert (task.config.observation, task.obs_dim) == (model, size)
-        assert (robot_defaults(robot.spec)["n_min"], robot_defaults(robot.spec)["n_max"]) == (60, 120)
-    chosen = Task(am.spec, torch.zeros(6), torch.ones(6), TaskConfig(observation="model3"))
-    assert chosen.config.observation == "model3"
+        task = Task(robot.spec, torch.zeros(P), torch.ones(P), ctl.settings)
+        assert (str(task.settings.observation), task.obs_dim) == (model, size)
+        assert (ctl.settings.n_min, ctl.settings.n_max) == (60, 120)
+    assert make_controller("trpo", {}, am.spec).settings.steps == 3_000_000
+    assert make_controller("trpo", {"observation": "model3"}, am.spec).settings.observation == "model3"
+    plain = replace(am.spec, training_defaults={})
+    assert make_controller("trpo", {}, plain).settings.steps == TRPOSettings().steps
 
 
 def test_trpo_settings_are_type_checked():
-    assert TRPOController(init_log_std=-1).trpo.init_log_std == -1.0  # an int for a float
-    with pytest.raises(UserError, match="steps must be int"):
+    assert TRPOController(init_log_std=-1).settings.init_log_std == -1.0  # an int for a float
+    with pytest.raises(UserError, match="steps must be an integer"):
         TRPOController(steps=1.5)
-    with pytest.raises(UserError, match="must be bool"):
+    with pytest.raises(UserError, match="rescale_to_boundary must be true or false"):
         TRPOController(rescale_to_boundary=1)
+    with pytest.raises(UserError, match="observation must be one of model1, model2, model3, model4"):
+        TRPOController(observation="model9")
+    with pytest.raises(UserError, match="multiple of n_envs"):
+        TRPOController(n_envs=3)
 
 
 @pytest.fixture(scope="module")
@@ -187,10 +196,10 @@ def sim_dir(tmp_path_factory):
 
 
 def _core(sim_dir, n_envs=16, observation="model3", seed=0):
-    sim = LSTMSimulator(str(sim_dir / "fm-lstm"), simple=str(sim_dir / "fm-ann"))
+    sim = LSTMSimulator(model=str(sim_dir / "fm-lstm"), simple=str(sim_dir / "fm-ann"))
     ds = datasets.load(sim_dir / "dynamic.mcap")
     pos = torch.as_tensor(ds.positions, dtype=torch.float32)
-    task = Task(sim.spec, pos.mean(0), pos.std(0), TaskConfig(observation=observation))
+    task = Task(sim.spec, pos.mean(0), pos.std(0), TaskSettings(observation=observation))
     bank = trajectory_bank(sim.spec, ds.tip, 30, 60, 64, seed, include_rest=False)
     sim.reset(0, batch_size=n_envs)
     return TrackingCore(sim, task, bank, n_envs, seed=seed)
@@ -219,24 +228,24 @@ def test_episodes_start_on_their_trajectory_as_alg_3(sim_dir):
 
 def test_training_reduces_the_tracking_error_and_is_seeded(sim_dir):
     # a wider trust region than Table 6.6's so that 32 updates show the trend
-    cfg = TRPOConfig(steps=32 * 1024, n_envs=16, init_log_std=-1.0, max_kl=0.05)
+    cfg = TRPOSettings(steps=32 * 1024, n_envs=16, init_log_std=-1.0, max_kl=0.05)
     _, curve = train(make_torchrl_env(_core(sim_dir)), cfg, progress=False)
     first = np.nanmean([r["mean_episode_error_mm"] for r in curve[:4]])
     last = np.nanmean([r["mean_episode_error_mm"] for r in curve[-4:]])
     assert last < 0.8 * first, (first, last)
     assert all(r["kl"] <= cfg.max_kl for r in curve)
-    short = TRPOConfig(steps=2048, n_envs=16)
+    short = TRPOSettings(steps=2048, n_envs=16)
     a, _ = train(make_torchrl_env(_core(sim_dir)), short, progress=False)
     b, _ = train(make_torchrl_env(_core(sim_dir)), short, progress=False)
     assert all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters(), strict=True))
 
 
 def test_a_checkpoint_resumes_training(sim_dir, tmp_path):
-    cfg = TRPOConfig(steps=4096, n_envs=16)
+    cfg = TRPOSettings(steps=4096, n_envs=16)
     ckpt = tmp_path / "ckpt.pt"
     _, curve = train(make_torchrl_env(_core(sim_dir)), cfg, checkpoint=ckpt, progress=False, checkpoint_every=1)
     assert len(curve) == 4
-    more = TRPOConfig(steps=6144, n_envs=16)
+    more = TRPOSettings(steps=6144, n_envs=16)
     _, curve2 = train(make_torchrl_env(_core(sim_dir)), more, checkpoint=ckpt, progress=False)
     assert len(curve2) == 6 and curve2[:4] == curve
 

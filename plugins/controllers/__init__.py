@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import harness
 
+_S = "harness_plugins.controllers.settings"
+
 
 @harness.hookimpl
 def harness_controllers() -> list[harness.ControllerRecord]:
@@ -17,27 +19,27 @@ def harness_controllers() -> list[harness.ControllerRecord]:
             factory="harness_plugins.controllers.static_inverse:StaticInverse",
             description="open loop: the twin's exact static inverse (perfect kinematic model baseline)",
             version="1",
-            capabilities=(),
+            settings=f"{_S}:StaticInverseSettings",
         ),
         harness.ControllerRecord(
             name="ik",
             factory="harness_plugins.controllers.openloop:IKController",
             description="open loop: IK ANN from static babbling (thesis §5.3); trains on first use",
             version="1",
-            capabilities=("trainable",),
+            settings=f"{_S}:IKControllerSettings",
         ),
         harness.ControllerRecord(
             name="id",
             factory="harness_plugins.controllers.openloop:IDController",
             description="open loop: ID LSTM on IK-played random splines (thesis §5.4); trains on first use",
             version="1",
-            capabilities=("trainable",),
+            settings=f"{_S}:IDControllerSettings",
         ),
         harness.ControllerRecord(
             name="trpo",
             factory="harness_plugins.controllers.trpo:TRPOController",
             description="closed loop: TRPO policy trained in the LSTM simulator (thesis ch. 6); trains on first use",
             version="1",
-            capabilities=("trainable",),
+            settings=f"{_S}:TRPOSettings",
         ),
     ]

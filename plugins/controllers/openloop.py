@@ -21,7 +21,6 @@ the tip should reach after it, so ``x_tar[t+1]`` is the runner's ``target[t]``.
 
 from __future__ import annotations
 
-import csv
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -35,23 +34,20 @@ from harness import datasets
 from harness import trajectories as trajs
 from harness.artifacts import check_spec
 from harness.recording import McapWriter
+from harness.results import write_curve
+from harness_plugins.controllers.settings import IDControllerSettings, IKControllerSettings
 
 # Trajectory seeds of the ID training set start here; suites use small seeds, so the
 # benchmark's random trajectories are never ones the ID network was trained on.
 TRAIN_SEED_BASE = 1_000_000
 
 
-def _write_curve(curve: list[dict[str, Any]], path: Path) -> None:
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["step", "loss", "val_loss"])
-        w.writeheader()
-        for row in curve:
-            w.writerow({"step": row["epoch"], "loss": row["loss"], "val_loss": row["val_loss"]})
+def _epoch_rows(curve: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A model's learning curve as ``learning_curve.csv`` rows (``step`` is the epoch)."""
+    return [{"step": r["epoch"], "loss": r["loss"], "val_loss": r["val_loss"]} for r in curve]
 
 
-def play_trajectories(
-    robot: harness.Robot, targets: list[np.ndarray], plans: list[np.ndarray], out: Path, *, seed: int, meta: dict
-) -> Path:
+def play_trajectories(robot: harness.Robot, plans: list[np.ndarray], out: Path, *, seed: int, meta: dict) -> Path:
     """Play each actuation plan open loop from rest (trajectories of equal length as one
     batch) and record a dataset: chain i holds (tau_t, x_t) of trajectory i."""
     spec = robot.spec
@@ -96,27 +92,10 @@ class OpenLoop(harness.Controller):
     """Shared pipeline and planning of ``ik`` and ``id``."""
 
     needs_id = False
+    Settings: type[IKControllerSettings] = IKControllerSettings
 
-    def __init__(
-        self,
-        static_samples: int = 4000,
-        trajectories: int = 240,
-        horizon: int = 2,
-        ik_epochs: int = 500,
-        id_epochs: int = 300,
-        chains: int = 20,
-        test_trajectories: int = 15,
-    ) -> None:
-        self.cfg = dict(
-            static_samples=static_samples,
-            trajectories=trajectories,
-            horizon=horizon,
-            ik_epochs=ik_epochs,
-            id_epochs=id_epochs,
-            chains=chains,
-            test_trajectories=test_trajectories,
-        )
-        self.progress = True
+    def __init__(self, settings: IKControllerSettings | None = None, **overrides: Any) -> None:
+        self.settings = self.Settings.build(settings, overrides)
         self.ik: Any = None
         self.idm: Any = None
         self._plan: torch.Tensor | None = None
@@ -126,84 +105,97 @@ class OpenLoop(harness.Controller):
     def fit(
         self,
         robot_factory: Callable[[], harness.Robot],
-        config: dict[str, Any],
         *,
         seed: int,
         workdir: Path,
         progress: bool = True,
     ) -> dict[str, Any]:
         """Run the chapter-5 pipeline into ``workdir`` (resumable step by step)."""
-        from harness_plugins.models.nets import IDLSTM, IKANN
+        ik = self._fit_ik(robot_factory, seed, workdir, progress)
+        out: dict[str, Any] = {"ik_test": ik.meta["test"]}
+        if not self.needs_id:
+            write_curve(_epoch_rows(ik.meta["learning_curve"]), workdir / "learning_curve.csv")
+            return out
+        played = workdir / "trajectories.mcap"
+        if not played.exists():
+            self._play_ik_splines(robot_factory, ik, seed, played)
+        idm = self._fit_id(played, seed, workdir, progress)
+        write_curve(_epoch_rows(idm.meta["learning_curve"]), workdir / "learning_curve.csv")
+        out["id_test"] = idm.meta["test"]
+        return out
 
-        self.progress = progress
-        c = self.cfg
+    def _fit_ik(self, robot_factory: Callable[[], harness.Robot], seed: int, workdir: Path, progress: bool) -> Any:
+        """Steps 1-2: static babbling (Alg. 1), then the IK network on it (§5.3)."""
+        from harness_plugins.models.nets import IKANN
+
+        s = self.settings
         static = workdir / "static.mcap"
         if not (workdir / "static.done").exists():
+            robot = robot_factory()
+            chains = s.chains if s.chains is not None else (1 if robot.spec.hardware else 20)
             datasets.collect(
-                robot_factory(),
+                robot,
                 "static",
-                c["static_samples"],
+                s.static_samples,
                 static,
                 seed=seed,
-                chains=c["chains"],
+                chains=chains,
                 resume=static.exists(),
-                progress=self.progress,
+                progress=progress,
             )
             (workdir / "static.done").touch()
         if not (workdir / "ik" / "meta.json").exists():
-            ik = IKANN(epochs=c["ik_epochs"], seed=seed, expand=True).fit(datasets.load(static), progress=self.progress)
+            ik = IKANN(epochs=s.ik_epochs, seed=seed, expand=True).fit(datasets.load(static), progress=progress)
             ik.save(workdir / "ik")
-            _write_curve(ik.meta["learning_curve"], workdir / "ik" / "learning_curve.csv")
-        ik = IKANN.load(workdir / "ik")
-        out: dict[str, Any] = {"ik_test": ik.meta["test"]}
-        if not self.needs_id:
-            _write_curve(ik.meta["learning_curve"], workdir / "learning_curve.csv")
-            return out
+            write_curve(_epoch_rows(ik.meta["learning_curve"]), workdir / "ik" / "learning_curve.csv")
+        return IKANN.load(workdir / "ik")
 
-        played = workdir / "trajectories.mcap"
-        if not played.exists():
-            robot = robot_factory()
-            try:
-                spec = robot.spec
-                sampler = getattr(robot, "sample_reachable", None)
-                n = c["trajectories"]
-                targets = [
-                    trajs.random_spline(
-                        spec,
-                        seed=TRAIN_SEED_BASE + seed * 10_000 + i,
-                        n_points=60 if i < n // 2 else 90,
-                        sampler=sampler,
-                    )
-                    for i in range(n)
-                ]
-                lo, hi = np.asarray(spec.actuation_low), np.asarray(spec.actuation_high)
-                plans = [np.clip(ik.predict(torch.as_tensor(p)).double().numpy(), lo, hi) for p in targets]
-                meta = {
-                    "format": datasets.FORMAT,
-                    "algorithm": "ik-trajectories",
-                    "params": {"trajectories": n, "n_points": [60, 90], "n_chains": n},
-                    "seed": seed,
-                    "robot_spec": spec.to_dict(),
-                    "versions": harness.training.versions(),
-                }
-                play_trajectories(robot, targets, plans, played, seed=seed, meta=meta)
-            finally:
-                robot.close()
+    def _play_ik_splines(self, robot_factory: Callable[[], harness.Robot], ik: Any, seed: int, out: Path) -> None:
+        """Step 3: random splines through reachable points, mapped by the IK network and
+        played on the robot at the control rate, recorded as a dataset (§5.4)."""
+        s = self.settings
+        robot = robot_factory()
+        try:
+            spec = robot.spec
+            sampler = getattr(robot, "sample_reachable", None)
+            n = s.trajectories  # type: ignore[attr-defined]
+            targets = [
+                trajs.random_spline(
+                    spec, seed=TRAIN_SEED_BASE + seed * 10_000 + i, n_points=60 if i < n // 2 else 90, sampler=sampler
+                )
+                for i in range(n)
+            ]
+            lo, hi = np.asarray(spec.actuation_low), np.asarray(spec.actuation_high)
+            plans = [np.clip(ik.predict(torch.as_tensor(p)).double().numpy(), lo, hi) for p in targets]
+            meta = {
+                "format": datasets.FORMAT,
+                "algorithm": "ik-trajectories",
+                "params": {"trajectories": n, "n_points": [60, 90], "n_chains": n},
+                "seed": seed,
+                "robot_spec": spec.to_dict(),
+                "versions": harness.training.versions(),
+            }
+            play_trajectories(robot, plans, out, seed=seed, meta=meta)
+        finally:
+            robot.close()
+
+    def _fit_id(self, played: Path, seed: int, workdir: Path, progress: bool) -> Any:
+        """Step 4: the ID LSTM on the played splines, some held out whole (§5.4)."""
+        from harness_plugins.models.nets import IDLSTM
+
+        s = self.settings
         if not (workdir / "id" / "meta.json").exists():
             idm = IDLSTM(
-                horizon=c["horizon"],
-                epochs=c["id_epochs"],
-                test_chains=c["test_trajectories"],
+                horizon=s.horizon,  # type: ignore[attr-defined]
+                epochs=s.id_epochs,  # type: ignore[attr-defined]
+                test_chains=s.test_trajectories,  # type: ignore[attr-defined]
                 batch_size=128,
                 seed=seed,
             )
-            idm.fit(datasets.load(played), progress=self.progress)
+            idm.fit(datasets.load(played), progress=progress)
             idm.save(workdir / "id")
-            _write_curve(idm.meta["learning_curve"], workdir / "id" / "learning_curve.csv")
-        idm = IDLSTM.load(workdir / "id")
-        _write_curve(idm.meta["learning_curve"], workdir / "learning_curve.csv")
-        out["id_test"] = idm.meta["test"]
-        return out
+            write_curve(_epoch_rows(idm.meta["learning_curve"]), workdir / "id" / "learning_curve.csv")
+        return IDLSTM.load(workdir / "id")
 
     def load(self, artifact_dir: Path) -> None:
         """Load the fitted networks of a cached artifact."""
@@ -242,6 +234,7 @@ class IDController(OpenLoop):
     """``id``: tau_t = ID(x_tar[t+1], x_tar[t], .., x_tar[t-T]) (§5.4, Fig. 5.3)."""
 
     needs_id = True
+    Settings = IDControllerSettings
 
     def reset(self, spec: harness.RobotSpec, trajectory: np.ndarray, seed: int = 0) -> None:
         self._check(spec)

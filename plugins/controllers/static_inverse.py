@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 import harness
+from harness_plugins.controllers.settings import StaticInverseSettings
 
 
 class StaticInverse(harness.Controller):
@@ -21,7 +22,8 @@ class StaticInverse(harness.Controller):
 
     requires = ("static_inverse",)
 
-    def __init__(self) -> None:
+    def __init__(self, settings: StaticInverseSettings | None = None) -> None:
+        self.settings = StaticInverseSettings.build(settings)
         self._plan: Any = None
         self._t = 0
         self._twins: dict[Any, Any] = {}  # building a twin solves equilibria: keep it

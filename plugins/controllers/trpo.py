@@ -2,7 +2,7 @@
 
 Read top to bottom, like a single-file RL script:
 
-1. ``TRPOConfig``: every hyperparameter with its meaning (Tables 6.5 and 6.6; the rest
+1. ``TRPOSettings``: every hyperparameter with its meaning (Tables 6.5 and 6.6; the rest
    are stable-baselines' TRPO defaults, which the thesis most likely ran).
 2. ``make_agent``: the policy, a Gaussian whose mean is a 2 x 64 tanh network with a
    linear output and whose log-std is a free parameter, and the critic (2 x 64 tanh),
@@ -26,12 +26,10 @@ Read top to bottom, like a single-file RL script:
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -43,61 +41,13 @@ import harness
 from harness import datasets
 from harness.artifacts import check_spec, load_tensors, save_tensors
 from harness.progress import Progress
-from harness_plugins.controllers.trpo_env import (
-    Task,
-    TaskConfig,
-    TrackingCore,
-    make_torchrl_env,
-    robot_defaults,
-    trajectory_bank,
-)
+from harness.results import write_curve
+from harness_plugins.controllers.settings import TRPOSettings
+from harness_plugins.controllers.trpo_env import Task, TrackingCore, make_torchrl_env, trajectory_bank
 
-# ---------------------------------------------------------------------------- 1. config
-
-
-@dataclass
-class TRPOConfig:
-    """TRPO hyperparameters."""
-
-    steps: int = 0
-    """Total environment steps; 0 picks the thesis's: 750 000 (I-Support), 3 000 000 (AM)."""
-    steps_per_batch: int = 1024
-    """Timesteps per policy update (Table 6.6)."""
-    n_envs: int = 32
-    """Simulators stepped side by side; steps_per_batch / n_envs steps each per batch
-    (more is faster; fewer gives longer rollouts, so GAE leans less on the critic)."""
-    gamma: float = 0.99
-    """Discount (Table 6.6)."""
-    lam: float = 0.98
-    """GAE lambda (Table 6.6)."""
-    max_kl: float = 0.005
-    """Trust-region radius on the mean KL (Table 6.6)."""
-    cg_iters: int = 10
-    """Conjugate-gradient iterations for the natural gradient."""
-    cg_damping: float = 1e-2
-    """Damping added to the Fisher-vector product."""
-    fvp_subsample: int = 5
-    """Fisher-vector products use every n-th sample of the batch (stable-baselines: 5)."""
-    line_search_steps: int = 10
-    """Steps the line search tries (the full step, then backtracks) before giving up."""
-    rescale_to_boundary: bool = True
-    """When the full step overshoots max_kl (by less than 4x), the first backtrack goes to
-    the boundary measured there (step x 0.99 sqrt(max_kl / KL)) instead of halving, which
-    would land at a quarter of the trust region."""
-    hidden: int = 64
-    """Units per hidden layer of the policy and critic (2 layers, tanh; Table 6.5)."""
-    init_log_std: float = -0.5
-    """Initial log standard deviation of the actions (actions span [-1, 1])."""
-    vf_lr: float = 1e-3
-    """Critic learning rate (Adam)."""
-    vf_epochs: int = 5
-    """Critic epochs over each batch."""
-    vf_batch: int = 256
-    """Critic minibatch size."""
-    reward_scale: float = 0.1
-    """Rewards are multiplied by this for the critic and advantages (mm -> cm)."""
-    seed: int = 0
-    """Seed of the policy initialisation, the simulators and the trajectories."""
+# ---------------------------------------------------------------------------- 1. settings
+# ``TRPOSettings`` (plugins/controllers/settings.py): every hyperparameter with its
+# meaning, Tables 6.5 and 6.6; the rest are stable-baselines' TRPO defaults.
 
 
 # ---------------------------------------------------------------------------- 2. agent
@@ -129,7 +79,7 @@ def make_value_net(n_obs: int, hidden: int) -> nn.Module:
     )
 
 
-def make_agent(n_obs: int, n_act: int, cfg: TRPOConfig) -> tuple[Any, Any, GaussianPolicyNet, nn.Module]:
+def make_agent(n_obs: int, n_act: int, cfg: TRPOSettings) -> tuple[Any, Any, GaussianPolicyNet, nn.Module]:
     """The torchrl actor and critic, and their plain networks."""
     from tensordict.nn import TensorDictModule
     from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
@@ -242,7 +192,7 @@ def fisher_vector_product(pnet: GaussianPolicyNet, obs: Tensor, damping: float) 
     return fvp
 
 
-def trpo_update(pnet: GaussianPolicyNet, obs: Tensor, act: Tensor, adv: Tensor, cfg: TRPOConfig) -> dict[str, float]:
+def trpo_update(pnet: GaussianPolicyNet, obs: Tensor, act: Tensor, adv: Tensor, cfg: TRPOSettings) -> dict[str, float]:
     """One natural-gradient step with line search inside the KL trust region."""
     params = [p for p in pnet.parameters()]
     with torch.no_grad():
@@ -286,7 +236,7 @@ def trpo_update(pnet: GaussianPolicyNet, obs: Tensor, act: Tensor, adv: Tensor, 
 
 
 def fit_critic(
-    vnet: nn.Module, opt: torch.optim.Optimizer, obs: Tensor, ret: Tensor, cfg: TRPOConfig, gen: Any
+    vnet: nn.Module, opt: torch.optim.Optimizer, obs: Tensor, ret: Tensor, cfg: TRPOSettings, gen: Any
 ) -> float:
     """Adam on the squared error to the GAE returns, ``vf_epochs`` passes of minibatches."""
     total = 0.0
@@ -317,7 +267,7 @@ def advantages(gae: Any, batch: Any, reward_scale: float) -> Any:
 
 def train(
     env: Any,
-    cfg: TRPOConfig,
+    cfg: TRPOSettings,
     *,
     checkpoint: Path | None = None,
     curve_path: Path | None = None,
@@ -332,7 +282,6 @@ def train(
     from torchrl.collectors import Collector
     from torchrl.objectives.value import GAE
 
-    torch.set_num_threads(1)
     # argument validation of torch.distributions costs more than the policy itself here
     torch.distributions.Distribution.set_default_validate_args(False)
     n_obs = env.observation_spec["observation"].shape[-1]
@@ -426,61 +375,21 @@ def _save_checkpoint(path: Path, pnet: nn.Module, vnet: nn.Module, vopt: Any, st
     write_bytes(path, buf.getvalue())
 
 
-def write_curve(curve: list[dict[str, float]], path: Path) -> None:
-    """The learning curve as CSV (``step`` first), atomically."""
-    import io
-
-    from harness._atomic import write_text
-
-    if not curve:
-        return
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(curve[0]))
-    w.writeheader()
-    w.writerows(curve)
-    write_text(path, buf.getvalue())
-
-
 # ---------------------------------------------------------------------------- 4. controller
-
-
-def _typed(cls: type, settings: dict[str, Any]) -> dict[str, Any]:
-    """The settings that are fields of dataclass ``cls``, checked against the field types
-    (an int is accepted for a float: ``--set init_log_std=-1``)."""
-    kinds = {"float": float, "int": int, "bool": bool, "str": str}
-    out = {}
-    for f in fields(cls):
-        if f.name not in settings:
-            continue
-        v, want = settings[f.name], kinds[str(f.type)]
-        if want is float and isinstance(v, int) and not isinstance(v, bool):
-            v = float(v)
-        if not isinstance(v, want) or (want is not bool and isinstance(v, bool)):
-            raise harness.UserError(f"trpo setting {f.name} must be {f.type}, got {v!r}")
-        out[f.name] = v
-    return out
 
 
 class TRPOController(harness.Controller):
     """Closed loop: a TRPO policy trained in the LSTM simulator, played deterministically.
 
-    Settings (``--set``): every ``TRPOConfig`` field, every ``TaskConfig`` field
-    (``observation=model1..4``, ``reward=eq6.8..eq6.11``), ``samples`` (dynamic babbling,
-    10 000), ``delta`` (Alg. 2 step, 0.1), ``horizon`` (FM horizon T, 3), ``fm_epochs``,
-    ``n_min``/``n_max`` (episode lengths; default by robot), ``bank`` (trajectories drawn).
+    Settings (``--set``): ``TRPOSettings`` (the pipeline, the task of Alg. 3 and TRPO's
+    hyperparameters); the robot's ``training_defaults["trpo"]`` fill in what the user
+    leaves out (training steps and observation model on the twins).
     """
 
-    def __init__(self, **settings: Any) -> None:
-        trpo_keys = {f.name for f in fields(TRPOConfig)}
-        task_keys = {f.name for f in fields(TaskConfig)}
-        own = {"samples": 10000, "delta": 0.1, "horizon": 3, "fm_epochs": 300, "n_min": 0, "n_max": 0, "bank": 1024}
-        unknown = sorted(set(settings) - trpo_keys - task_keys - set(own))
-        if unknown:
-            known = ", ".join(sorted(trpo_keys | task_keys | set(own)))
-            raise harness.UserError(f"trpo has no setting {', '.join(unknown)}; known: {known}")
-        self.trpo = TRPOConfig(**_typed(TRPOConfig, settings))
-        self.task_cfg = TaskConfig(**_typed(TaskConfig, settings))
-        self.own = {**own, **{k: v for k, v in settings.items() if k in own}}
+    Settings = TRPOSettings
+
+    def __init__(self, settings: TRPOSettings | None = None, **overrides: Any) -> None:
+        self.settings = TRPOSettings.build(settings, overrides)
         self.pnet: GaussianPolicyNet | None = None
         self.task: Task | None = None
         self.meta: dict[str, Any] = {}
@@ -489,7 +398,6 @@ class TRPOController(harness.Controller):
     def fit(
         self,
         robot_factory: Callable[[], harness.Robot],
-        config: dict[str, Any],
         *,
         seed: int,
         workdir: Path,
@@ -499,16 +407,16 @@ class TRPOController(harness.Controller):
         from harness_plugins.models.nets import FMANN, FMLSTM
         from harness_plugins.robots.lstm_sim import LSTMSimulator
 
-        o = self.own
+        s = self.settings
         data = workdir / "dynamic.mcap"
         if not (workdir / "dynamic.done").exists():
             datasets.collect(
                 robot_factory(),
                 "dynamic",
-                o["samples"],
+                s.samples,
                 data,
                 seed=seed,
-                delta=o["delta"],
+                delta=s.delta,
                 resume=data.exists(),
                 progress=progress,
             )
@@ -517,14 +425,10 @@ class TRPOController(harness.Controller):
         for cls, name in ((FMANN, "fm-ann"), (FMLSTM, "fm-lstm")):
             if not (workdir / name / "meta.json").exists():
                 ds = ds or datasets.load(data)
-                cls(horizon=o["horizon"], epochs=o["fm_epochs"], seed=seed).fit(ds, progress=progress).save(
-                    workdir / name
-                )
-        sim = LSTMSimulator(str(workdir / "fm-lstm"), simple=str(workdir / "fm-ann"))
+                cls(horizon=s.horizon, epochs=s.fm_epochs, seed=seed).fit(ds, progress=progress).save(workdir / name)
+        sim = LSTMSimulator(model=str(workdir / "fm-lstm"), simple=str(workdir / "fm-ann"))
         spec = sim.spec
-        cfg = TRPOConfig(**{**asdict(self.trpo), "seed": seed + self.trpo.seed})
-        if cfg.steps <= 0:
-            cfg.steps = 3_000_000 if "mid" in spec.tracked_points else 750_000
+        cfg = s.replace(seed=seed + s.seed)
         core = self._core(sim, data, cfg, spec)
         pnet, curve = train(
             make_torchrl_env(core),
@@ -535,8 +439,7 @@ class TRPOController(harness.Controller):
         )
         save_tensors(workdir / "policy.pt", {f"policy.{k}": v for k, v in pnet.state_dict().items()})
         self.meta = {
-            "trpo": asdict(cfg),
-            "task": asdict(core.task.config),  # with the robot's defaults filled in
+            "trpo": cfg.to_dict(),
             "obs_mean": core.task.mean.tolist(),
             "obs_std": core.task.std.tolist(),
             "n_obs": core.task.obs_dim,
@@ -549,14 +452,11 @@ class TRPOController(harness.Controller):
         (workdir / "policy.json").write_text(json.dumps(self.meta, indent=2))
         return {k: v for k, v in self.meta.items() if k.endswith("_test") or k.startswith(("final", "train"))}
 
-    def _core(self, sim: Any, data: Path, cfg: TRPOConfig, spec: harness.RobotSpec) -> TrackingCore:
+    def _core(self, sim: Any, data: Path, cfg: TRPOSettings, spec: harness.RobotSpec) -> TrackingCore:
         ds = datasets.load(data)
         pos = torch.as_tensor(ds.positions, dtype=torch.float32)
-        task = Task(spec, pos.mean(0), pos.std(0), self.task_cfg)
-        defaults = robot_defaults(spec)
-        n_min = self.own["n_min"] or defaults["n_min"]
-        n_max = self.own["n_max"] or defaults["n_max"]
-        bank = trajectory_bank(spec, ds.tip, n_min, n_max, self.own["bank"], cfg.seed, include_rest=False)
+        task = Task(spec, pos.mean(0), pos.std(0), cfg)
+        bank = trajectory_bank(spec, ds.tip, cfg.n_min, cfg.n_max, cfg.bank, cfg.seed, include_rest=False)
         sim.reset(cfg.seed, batch_size=cfg.n_envs)
         return TrackingCore(sim, task, bank, cfg.n_envs, seed=cfg.seed)
 
@@ -565,13 +465,10 @@ class TRPOController(harness.Controller):
         d = Path(artifact_dir)
         self.meta = json.loads((d / "policy.json").read_text())
         spec = harness.RobotSpec.from_dict(self.meta["robot_spec"])
-        self.task = Task(
-            spec,
-            torch.tensor(self.meta["obs_mean"]),
-            torch.tensor(self.meta["obs_std"]),
-            TaskConfig(**self.meta["task"]),
-        )
-        cfg = TRPOConfig(**self.meta["trpo"])
+        # policies of older versions kept the task's settings apart
+        saved = {**self.meta.get("task", {}), **self.meta["trpo"]}
+        cfg = TRPOSettings.from_config({k: v for k, v in saved.items() if k in TRPOSettings.names()}, str(d))
+        self.task = Task(spec, torch.tensor(self.meta["obs_mean"]), torch.tensor(self.meta["obs_std"]), cfg)
         self.pnet = GaussianPolicyNet(self.meta["n_obs"], spec.n_actuators, cfg.hidden, cfg.init_log_std)
         tensors = load_tensors(d / "policy.pt")
         self.pnet.load_state_dict({k[len("policy.") :]: v for k, v in tensors.items()})

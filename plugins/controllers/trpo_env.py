@@ -37,7 +37,6 @@ shrink; Eq. 6.11 ``-(q ||dx||^2 + r ||dtau||^2)`` with dx in mm and dtau in % of
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -46,53 +45,27 @@ from torch import Tensor
 
 from harness import RobotSpec, UserError
 from harness import trajectories as trajs
-
-OBSERVATIONS = ("model1", "model2", "model3", "model4")
-REWARDS = ("eq6.8", "eq6.9", "eq6.10", "eq6.11")
-
-
-def robot_defaults(spec: RobotSpec) -> dict[str, Any]:
-    """The task settings that depend on the robot: the observation model and the episode
-    lengths N (uniform in [n_min, n_max])."""
-    am = "mid" in spec.tracked_points  # the AM-I-Support
-    return {"observation": "model4" if am else "model3", "n_min": 60, "n_max": 120}
-
-
-@dataclass
-class TaskConfig:
-    """Settings of the tracking task (each also a ``--set`` key of the trpo controller)."""
-
-    observation: str = ""
-    """Controller inputs, Table 6.4; empty picks the robot's default (``robot_defaults``)."""
-    reward: str = "eq6.8"
-    """Reward function, Eqs. 6.8-6.11."""
-    q: float = 1.0
-    """Eq. 6.11 weight on the squared tracking error (mm^2)."""
-    r: float = 0.0
-    """Eq. 6.11 weight on the squared actuation change (% of range)^2."""
-
-    def __post_init__(self) -> None:
-        if self.observation and self.observation not in OBSERVATIONS:
-            raise UserError(f"unknown observation {self.observation!r}; use one of {', '.join(OBSERVATIONS)}")
-        if self.reward not in REWARDS:
-            raise UserError(f"unknown reward {self.reward!r}; use one of {', '.join(REWARDS)}")
+from harness_plugins.controllers.settings import Observation, Reward, TaskSettings
 
 
 class Task:
     """Observation, action and reward of the tracking task for one robot spec."""
 
-    def __init__(self, spec: RobotSpec, pos_mean: Tensor, pos_std: Tensor, config: TaskConfig) -> None:
-        if not config.observation:
-            config = replace(config, observation=robot_defaults(spec)["observation"])
-        self.spec, self.config = spec, config
+    def __init__(self, spec: RobotSpec, pos_mean: Tensor, pos_std: Tensor, settings: TaskSettings) -> None:
+        self.spec, self.settings = spec, settings
         self.P = 3 * spec.n_points
         self.k = spec.n_actuators
         self.mean = pos_mean.to(torch.float32).reshape(self.P)
         self.std = pos_std.to(torch.float32).reshape(self.P).clamp_min(1e-6)
         self.low = torch.tensor(spec.actuation_low, dtype=torch.float32)
         self.high = torch.tensor(spec.actuation_high, dtype=torch.float32)
-        sizes = {"model1": 3 + self.P, "model2": 3 + 4 * self.P, "model3": 6 + self.P, "model4": 6 + self.P + self.k}
-        self.obs_dim = sizes[config.observation]
+        sizes = {
+            Observation.MODEL1: 3 + self.P,
+            Observation.MODEL2: 3 + 4 * self.P,
+            Observation.MODEL3: 6 + self.P,
+            Observation.MODEL4: 6 + self.P + self.k,
+        }
+        self.obs_dim = sizes[settings.observation]
 
     def actuation(self, action: Tensor) -> Tensor:
         """Device units from the policy's action."""
@@ -103,27 +76,27 @@ class Task:
         (newest first), the current target ``(B, 3)`` and the last actuation ``(B, k)``."""
         tip_mean, tip_std = self.mean[:3], self.std[:3]
         parts = [(target_next - tip_mean) / tip_std, (hist[:, 0] - self.mean) / self.std]
-        obs = self.config.observation
-        if obs == "model2":
+        obs = self.settings.observation
+        if obs is Observation.MODEL2:
             parts += [(hist[:, j] - self.mean) / self.std for j in (1, 2, 3)]
-        if obs in ("model3", "model4"):
+        if obs in (Observation.MODEL3, Observation.MODEL4):
             parts.append((target_now - hist[:, 0, :3]) / tip_std)
-        if obs == "model4":
+        if obs is Observation.MODEL4:
             parts.append(2 * (tau_prev - self.low) / (self.high - self.low) - 1)
         return torch.cat(parts, dim=1)
 
     def reward(self, err_mm: Tensor, prev_err_mm: Tensor, dtau: Tensor) -> Tensor:
         """Reward per batch element from this and the previous tracking error (mm)."""
-        kind = self.config.reward
-        if kind == "eq6.8":
+        kind = self.settings.reward
+        if kind is Reward.EQ6_8:
             return -err_mm
-        if kind == "eq6.9":
+        if kind is Reward.EQ6_9:
             bonus = torch.where(err_mm < 3.0, 1.0, torch.where(err_mm < 10.0, 0.25, 0.0))
             return -err_mm + bonus
-        if kind == "eq6.10":
+        if kind is Reward.EQ6_10:
             return torch.where(err_mm < prev_err_mm, -err_mm, torch.full_like(err_mm, -1.0))
         pct = dtau / (self.high - self.low) * 100.0
-        return -(self.config.q * err_mm**2 + self.config.r * (pct**2).sum(1))
+        return -(self.settings.q * err_mm**2 + self.settings.r * (pct**2).sum(1))
 
 
 def trajectory_bank(

@@ -14,7 +14,8 @@ import numpy as np
 import torch
 
 from harness import UserError, datasets, plugins
-from harness_plugins.controllers.trpo_env import Task, TaskConfig, TrackingCore, robot_defaults, trajectory_bank
+from harness_plugins.controllers.settings import TaskSettings
+from harness_plugins.controllers.trpo_env import Task, TrackingCore, trajectory_bank
 
 
 class TrackingGymEnv(gymnasium.Env):
@@ -24,9 +25,9 @@ class TrackingGymEnv(gymnasium.Env):
         robot: a harness robot (default ``i-support``), used unless ``model`` is given.
         model, simple, data: an ``fm-lstm`` artifact, an optional ``fm-ann`` for the
             first steps, and the babbling dataset they were fitted on (knots and scaling).
-        observation, reward: Table 6.4 model (default by robot) and Eq. 6.8-6.11 reward.
-        n_min, n_max: episode length range (default by robot, see ``robot_defaults``).
-        bank: how many random trajectories to draw at construction.
+        seed: seed of the trajectories and the episodes.
+        **task: the task's settings (``TaskSettings``: observation, reward, q, r, n_min,
+            n_max, bank; default 256 trajectories), over the robot's trpo defaults.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -37,21 +38,16 @@ class TrackingGymEnv(gymnasium.Env):
         model: str = "",
         simple: str = "",
         data: str = "",
-        observation: str = "",
-        reward: str = "eq6.8",
-        n_min: int = 0,
-        n_max: int = 0,
-        bank: int = 256,
         seed: int = 0,
+        **task: Any,
     ) -> None:
-        torch.set_num_threads(1)
         rng = np.random.default_rng(seed)
         if model:
             from harness_plugins.robots.lstm_sim import LSTMSimulator
 
             if not data:
                 raise UserError("the LSTM-simulator env needs data=DATASET.mcap (the babbling the model learned)")
-            backend: Any = LSTMSimulator(model, simple)
+            backend: Any = LSTMSimulator(model=model, simple=simple)
             ds = datasets.load(data)
             positions, knots, include_rest = ds.positions, ds.tip, False
         else:
@@ -69,13 +65,16 @@ class TrackingGymEnv(gymnasium.Env):
                 positions = np.tile(knots, (1, backend.spec.n_points))
             include_rest = True
         spec = backend.spec
+        # the task settings of trpo: the robot's defaults, then the keyword arguments
+        names = TaskSettings.names()
+        robot_defaults = {k: v for k, v in spec.training_defaults.get("trpo", {}).items() if k in names}
+        settings = TaskSettings.from_config({"bank": 256, **robot_defaults, **task}, owner="tracking env")
         pos = torch.as_tensor(positions, dtype=torch.float32)
-        self.task = Task(spec, pos.mean(0), pos.std(0), TaskConfig(observation=observation, reward=reward))
-        defaults = robot_defaults(spec)
-        n_min = n_min or defaults["n_min"]
-        n_max = n_max or defaults["n_max"]
-        traj_bank = trajectory_bank(spec, np.asarray(knots), n_min, n_max, bank, seed, include_rest=include_rest)
-        self.core = TrackingCore(backend, self.task, traj_bank, batch_size=1, seed=seed)
+        self.task = Task(spec, pos.mean(0), pos.std(0), settings)
+        bank = trajectory_bank(
+            spec, np.asarray(knots), settings.n_min, settings.n_max, settings.bank, seed, include_rest=include_rest
+        )
+        self.core = TrackingCore(backend, self.task, bank, batch_size=1, seed=seed)
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.task.obs_dim,), np.float32)
         self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (spec.n_actuators,), np.float32)
 

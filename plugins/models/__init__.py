@@ -5,15 +5,34 @@ from __future__ import annotations
 from harness import ModelRecord, hookimpl
 
 _M = "harness_plugins.models.nets"
+_S = "harness_plugins.models.settings"
 
 
 @hookimpl
 def harness_models() -> list[ModelRecord]:
     """IK, ID and FM networks."""
     return [
-        ModelRecord("ik-ann", f"{_M}:IKANN", "inverse kinematics: tip -> actuation, 64 tanh (§5.3)", "1"),
-        ModelRecord("id-ann", f"{_M}:IDANN", "inverse dynamics ANN: [x_t+1 .. x_t-T] -> tau_t (§5.4)", "1"),
-        ModelRecord("id-lstm", f"{_M}:IDLSTM", "inverse dynamics LSTM (§5.4, Table 5.1)", "1"),
-        ModelRecord("fm-ann", f"{_M}:FMANN", "forward model ANN, Eq. 6.1/6.3 (§6.2.1)", "1"),
-        ModelRecord("fm-lstm", f"{_M}:FMLSTM", "forward model LSTM, Eq. 6.6/6.7 (§6.2.2)", "1"),
+        ModelRecord(
+            "ik-ann",
+            f"{_M}:IKANN",
+            "inverse kinematics: tip -> actuation, 64 tanh (§5.3)",
+            "1",
+            settings=f"{_S}:IKSettings",
+        ),
+        ModelRecord(
+            "id-ann",
+            f"{_M}:IDANN",
+            "inverse dynamics ANN: [x_t+1 .. x_t-T] -> tau_t (§5.4)",
+            "1",
+            settings=f"{_S}:IDSettings",
+        ),
+        ModelRecord(
+            "id-lstm", f"{_M}:IDLSTM", "inverse dynamics LSTM (§5.4, Table 5.1)", "1", settings=f"{_S}:IDSettings"
+        ),
+        ModelRecord(
+            "fm-ann", f"{_M}:FMANN", "forward model ANN, Eq. 6.1/6.3 (§6.2.1)", "1", settings=f"{_S}:FMSettings"
+        ),
+        ModelRecord(
+            "fm-lstm", f"{_M}:FMLSTM", "forward model LSTM, Eq. 6.6/6.7 (§6.2.2)", "1", settings=f"{_S}:FMSettings"
+        ),
     ]

@@ -32,10 +32,12 @@ import torch
 from torch import Tensor, nn
 
 from harness import Model, RobotSpec, UserError
-from harness.artifacts import check_spec, load_tensors, read_meta, save_tensors, write_meta
+from harness.artifacts import META, check_spec, load_tensors, read_meta, save_tensors, write_meta
 from harness.progress import Progress
+from harness_plugins.models.settings import FMSettings, IDSettings, IKSettings, NetSettings, Scaling
 
 WEIGHTS = "weights.pt"
+MAX_WIDTH = 100_000  # inputs or outputs a meta.json may declare: beyond, it is not one of ours
 
 # ---------------------------------------------------------------------------- scalers
 
@@ -43,17 +45,19 @@ WEIGHTS = "weights.pt"
 class Scaler:
     """Standard (mean 0, std 1) or min-max (to [lo, hi]) scaling per feature."""
 
-    def __init__(self, kind: str = "standard", lo: float = -1.0, hi: float = 1.0) -> None:
-        if kind not in ("standard", "minmax"):
-            raise UserError(f"unknown scaler {kind!r}; use standard or minmax")
-        self.kind, self.lo, self.hi = kind, lo, hi
+    def __init__(self, kind: Scaling | str = Scaling.STANDARD, lo: float = -1.0, hi: float = 1.0) -> None:
+        try:
+            self.kind = Scaling(kind)
+        except ValueError:
+            raise UserError(f"unknown scaler {kind!r}; use {' or '.join(Scaling)}") from None
+        self.lo, self.hi = lo, hi
         self.shift = torch.zeros(0)
         self.scale = torch.ones(0)
 
     def fit(self, x: Tensor) -> Scaler:
         """Learn the statistics of ``x`` (rows are samples; extra leading dims are flattened)."""
         flat = x.reshape(-1, x.shape[-1])
-        if self.kind == "standard":
+        if self.kind is Scaling.STANDARD:
             self.shift = flat.mean(0)
             self.scale = flat.std(0).clamp_min(1e-9)
         else:
@@ -72,7 +76,7 @@ class Scaler:
         return {f"{prefix}.shift": self.shift, f"{prefix}.scale": self.scale}
 
     def describe(self) -> dict[str, Any]:
-        return {"kind": self.kind, "lo": self.lo, "hi": self.hi}
+        return {"kind": str(self.kind), "lo": self.lo, "hi": self.hi}
 
     @classmethod
     def restore(cls, desc: dict[str, Any], tensors: dict[str, Tensor], prefix: str) -> Scaler:
@@ -156,69 +160,47 @@ def chain_split(n_chains: int, n_test: int, val_fraction: float, seed: int) -> n
 # ---------------------------------------------------------------------------- the models
 
 
-DEFAULTS: dict[str, Any] = {
-    "horizon": 3,
-    "hidden": 64,
-    "epochs": 300,
-    "batch_size": 64,
-    "lr": 1e-3,
-    "patience": 25,
-    "scaler": "standard",
-    "seed": 0,
-    "block": 50,
-    "test_chains": 15,
-    "expand": True,
-}
-
-
 class NetModel(Model):
-    """What every model shares: config, scalers, the training loop, save and load."""
+    """What every model shares: settings, scalers, the training loop, save and load."""
 
     kind = ""
+    Settings: type[NetSettings] = NetSettings
     recurrent = False
     fractions: tuple[float, float, float] = (0.75, 0.10, 0.15)
-    uses_horizon = True
 
-    def __init__(self, **config: Any) -> None:
-        unknown = sorted(set(config) - set(DEFAULTS))
-        if unknown:
-            raise UserError(f"model {self.kind} has no setting {', '.join(unknown)}; known: {', '.join(DEFAULTS)}")
-        self.config = {**DEFAULTS, **config}
-        if int(self.config["horizon"]) < 0:
-            raise UserError("horizon must be >= 0")
+    def __init__(self, settings: NetSettings | None = None, **overrides: Any) -> None:
+        self.settings = self.Settings.build(settings, overrides)
         self.net: nn.Module | None = None
-        self.x_scaler = Scaler(self.config["scaler"])
-        self.y_scaler = Scaler(self.config["scaler"])
+        self.x_scaler = Scaler(self.settings.scaler)
+        self.y_scaler = Scaler(self.settings.scaler)
         self.spec: RobotSpec | None = None
         self.meta: dict[str, Any] = {}
 
     @property
     def horizon(self) -> int:
-        return int(self.config["horizon"]) if self.uses_horizon else 0
+        """T, the past steps the model sees (0 for a model without a horizon)."""
+        return int(getattr(self.settings, "horizon", 0))
 
-    # -- data -> (inputs, targets, base) tensors; subclasses define it
-    def windows(self, ds: Any, mask: np.ndarray) -> tuple[Tensor, Tensor, Tensor]:
+    # -- data -> (inputs, targets) tensors; subclasses define it
+    def windows(self, ds: Any, mask: np.ndarray) -> tuple[Tensor, Tensor]:
         raise NotImplementedError
 
     def _labels(self, ds: Any) -> np.ndarray:
-        return block_split(ds.chain, self.fractions, int(self.config["seed"]), int(self.config["block"]))
+        return block_split(ds.chain, self.fractions, self.settings.seed, self.settings.block)  # type: ignore[attr-defined]
 
     def _build(self, n_in: int, n_out: int) -> nn.Module:
-        h = int(self.config["hidden"])
+        h = self.settings.hidden
         return SeqLSTM(n_in, n_out, h) if self.recurrent else MLP(n_in, n_out, h)
 
-    def fit(self, dataset: Any, config: dict[str, Any] | None = None, progress: Any = None) -> NetModel:
+    def fit(self, dataset: Any, progress: Any = None) -> NetModel:
         """Fit on the training split with early stopping on the validation split; the
         test split's errors go into ``self.meta['test']``."""
-        if config:
-            self.config.update(config)
-        # small networks: one thread is fastest, and two fight each other on a busy box
-        torch.set_num_threads(1)
-        torch.manual_seed(int(self.config["seed"]))
+        cfg = self.settings
+        torch.manual_seed(cfg.seed)
         self.spec = dataset.spec
         labels = self._labels(dataset)
         sets = [self.windows(dataset, labels == i) for i in range(3)]
-        (x_tr, y_tr, _), (x_va, y_va, _), _ = sets
+        (x_tr, y_tr), (x_va, y_va), _ = sets
         if len(x_tr) < 10 or len(x_va) < 1:
             raise UserError(f"dataset too small for {self.kind} with horizon {self.horizon}: {len(x_tr)} windows")
         self.x_scaler.fit(x_tr)
@@ -227,12 +209,12 @@ class NetModel(Model):
         xs_va, ys_va = self.x_scaler.transform(x_va), self.y_scaler.transform(y_va)
         n_in = x_tr.shape[-1]
         self.net = self._build(n_in, y_tr.shape[-1])
-        opt = torch.optim.Adam(self.net.parameters(), lr=float(self.config["lr"]))
-        bs = int(self.config["batch_size"])
+        opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
+        bs = cfg.batch_size
         best, best_state, bad = math.inf, None, 0
         curve = []
-        gen = torch.Generator().manual_seed(int(self.config["seed"]))
-        epochs = int(self.config["epochs"])
+        gen = torch.Generator().manual_seed(cfg.seed)
+        epochs = cfg.epochs
         bar = Progress(epochs, f"fit {self.kind}", enabled=progress is not False)
         for epoch in range(epochs):
             self.net.train()
@@ -255,7 +237,7 @@ class NetModel(Model):
                 best_state = {k: v.clone() for k, v in self.net.state_dict().items()}
             else:
                 bad += 1
-                if bad >= int(self.config["patience"]):
+                if bad >= cfg.patience:
                     break
         bar.close()
         if best_state is not None:
@@ -266,7 +248,7 @@ class NetModel(Model):
             "kind": self.kind,
             # where the tracked points sit at rest (first sample of each chain): simulators start there
             "rest_positions": dataset.positions[starts].mean(axis=0).tolist(),
-            "config": dict(self.config),
+            "config": cfg.to_dict(),
             "horizon": self.horizon,
             "robot_spec": self.spec.to_dict(),
             "dataset_sha256": dataset.sha256(),
@@ -287,15 +269,14 @@ class NetModel(Model):
         with torch.no_grad():
             return self.y_scaler.inverse(self.net(self.x_scaler.transform(x)))
 
-    def evaluate_windows(self, x: Tensor, y: Tensor, base: Tensor) -> dict[str, float]:
+    def evaluate_windows(self, x: Tensor, y: Tensor) -> dict[str, float]:
         raise NotImplementedError
 
     def evaluate(self, dataset: Any) -> dict[str, float]:
         """Errors on every window of ``dataset`` (e.g. freshly collected data)."""
         if self.spec is not None:
             check_spec({"robot_spec": self.spec.to_dict()}, dataset.spec.to_dict(), f"model {self.kind}")
-        x, y, base = self.windows(dataset, np.ones(len(dataset), dtype=bool))
-        return self.evaluate_windows(x, y, base)
+        return self.evaluate_windows(*self.windows(dataset, np.ones(len(dataset), dtype=bool)))
 
     # -- persistence
     def save(self, directory: str | Path) -> None:
@@ -340,14 +321,25 @@ class NetModel(Model):
         if spec is not None:
             check_spec(meta, spec.to_dict(), f"model {d}")
         tensors = load_tensors(d / WEIGHTS)
-        m = cls(**meta["config"])
+        config = meta.get("config")
+        if not isinstance(config, dict):
+            raise UserError(f"{d / META}: 'config' must be a table of the model's settings")
+        # artifacts of older versions stored every model's settings: keep this model's
+        m = cls(cls.Settings.from_config({k: v for k, v in config.items() if k in cls.Settings.names()}, str(d)))
         m.meta = meta
-        m.spec = RobotSpec.from_dict(meta["robot_spec"])
-        m.net = m._build(int(meta["n_in"]), int(meta["n_out"]))
-        m.net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+        try:
+            m.spec = RobotSpec.from_dict(meta["robot_spec"])
+            n_in, n_out = int(meta["n_in"]), int(meta["n_out"])
+            if not (0 < n_in <= MAX_WIDTH and 0 < n_out <= MAX_WIDTH):
+                raise ValueError(f"n_in {n_in} / n_out {n_out} out of range")
+            m.net = m._build(n_in, n_out)
+            m.net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+            m.x_scaler = Scaler.restore(meta["scalers"]["x"], tensors, "x_scaler")
+            m.y_scaler = Scaler.restore(meta["scalers"]["y"], tensors, "y_scaler")
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise UserError(f"{d}: the weights do not match its meta.json ({first})") from None
         m.net.eval()
-        m.x_scaler = Scaler.restore(meta["scalers"]["x"], tensors, "x_scaler")
-        m.y_scaler = Scaler.restore(meta["scalers"]["y"], tensors, "y_scaler")
         return m
 
 
@@ -381,8 +373,7 @@ class ForwardModel(NetModel):
         t = _window_index(ds.chain, mask, T, 1)
         hist_x = np.stack([pos[t - j] for j in range(T + 1)], axis=1)  # (n, T+1, P), j=0 is x_t
         hist_u = np.stack([act[t - j] for j in range(T + 1)], axis=1)
-        x = self.features(_t(hist_x), _t(hist_u))
-        return x, _t(pos[t + 1] - pos[t]), _t(pos[t])
+        return self.features(_t(hist_x), _t(hist_u)), _t(pos[t + 1] - pos[t])
 
     def features(self, hist_x: Tensor, hist_u: Tensor) -> Tensor:
         """Network inputs from histories ``(n, T+1, P)`` and ``(n, T+1, k)``, newest first."""
@@ -393,7 +384,7 @@ class ForwardModel(NetModel):
         hist_x, hist_u = batch
         return hist_x[:, 0].to(torch.float32) + self.predict_raw(self.features(hist_x.float(), hist_u.float()))
 
-    def evaluate_windows(self, x: Tensor, y: Tensor, base: Tensor) -> dict[str, float]:
+    def evaluate_windows(self, x: Tensor, y: Tensor) -> dict[str, float]:
         pred = self.predict_raw(x)
         err = (pred - y).double() * 1000.0
         out = {}
@@ -410,6 +401,7 @@ class FMANN(ForwardModel):
     """Eq. 6.1 / 6.3: [x_t, tau_t, x_{t-1} .. x_{t-T}] through one hidden layer of 64 tanh."""
 
     kind = "fm-ann"
+    Settings = FMSettings
 
     def features(self, hist_x: Tensor, hist_u: Tensor) -> Tensor:
         return torch.cat([hist_x[:, 0], hist_u[:, 0], hist_x[:, 1:].reshape(len(hist_x), -1)], dim=1)
@@ -419,6 +411,7 @@ class FMLSTM(ForwardModel):
     """Eq. 6.6 / 6.7: the sequence [x_j, tau_j], j = t-T .. t, through an LSTM of 64."""
 
     kind = "fm-lstm"
+    Settings = FMSettings
     recurrent = True
 
     def features(self, hist_x: Tensor, hist_u: Tensor) -> Tensor:
@@ -429,7 +422,7 @@ class FMLSTM(ForwardModel):
 
 
 class _ActuationError:
-    def evaluate_windows(self, x: Tensor, y: Tensor, base: Tensor) -> dict[str, float]:
+    def evaluate_windows(self, x: Tensor, y: Tensor) -> dict[str, float]:
         spec = self.spec  # type: ignore[attr-defined]
         span = torch.tensor(spec.actuation_high, dtype=torch.float64) - torch.tensor(
             spec.actuation_low, dtype=torch.float64
@@ -444,20 +437,20 @@ class IKANN(_ActuationError, NetModel):
     training split expanded with mid-points."""
 
     kind = "ik-ann"
+    Settings = IKSettings
     fractions = (0.8, 0.1, 0.1)
-    uses_horizon = False
 
     def _labels(self, ds: Any) -> np.ndarray:
-        return block_split(ds.chain, self.fractions, int(self.config["seed"]), block=20)
+        return block_split(ds.chain, self.fractions, self.settings.seed, block=20)
 
-    def windows(self, ds: Any, mask: np.ndarray) -> tuple[Tensor, Tensor, Tensor]:
+    def windows(self, ds: Any, mask: np.ndarray) -> tuple[Tensor, Tensor]:
         x, u = ds.tip[mask], ds.actuation[mask]
-        if self.config["expand"] and self._is_train(mask, ds):
+        if self.settings.expand and self._is_train(mask, ds):  # type: ignore[attr-defined]
             # mid-points of successive samples that are both in this split (§5.3)
             i = np.flatnonzero(mask[:-1] & mask[1:] & (ds.chain[:-1] == ds.chain[1:]))
             x = np.concatenate([x, (ds.tip[i] + ds.tip[i + 1]) / 2])
             u = np.concatenate([u, (ds.actuation[i] + ds.actuation[i + 1]) / 2])
-        return _t(x), _t(u), _t(x)
+        return _t(x), _t(u)
 
     def _is_train(self, mask: np.ndarray, ds: Any) -> bool:
         return bool(np.array_equal(mask, self._labels(ds) == 0))
@@ -470,16 +463,18 @@ class IKANN(_ActuationError, NetModel):
 class InverseDynamics(_ActuationError, NetModel):
     """§5.4: tau_t from [x_{t+1}, x_t, .., x_{t-T}]; trajectories (chains) are held out whole."""
 
+    Settings = IDSettings
+
     def _labels(self, ds: Any) -> np.ndarray:
         n_chains = int(ds.chain.max()) + 1
-        per_chain = chain_split(n_chains, int(self.config["test_chains"]), 0.1, int(self.config["seed"]))
+        per_chain = chain_split(n_chains, self.settings.test_chains, 0.1, self.settings.seed)  # type: ignore[attr-defined]
         return per_chain[ds.chain.astype(int)]
 
-    def windows(self, ds: Any, mask: np.ndarray) -> tuple[Tensor, Tensor, Tensor]:
+    def windows(self, ds: Any, mask: np.ndarray) -> tuple[Tensor, Tensor]:
         T = self.horizon
         t = _window_index(ds.chain, mask, T, 1)
         seq = np.stack([ds.tip[t + 1 - j] for j in range(T + 2)], axis=1)  # x_{t+1}, x_t, .., x_{t-T}
-        return self.features(_t(seq)), _t(ds.actuation[t]), _t(ds.tip[t])
+        return self.features(_t(seq)), _t(ds.actuation[t])
 
     def features(self, seq: Tensor) -> Tensor:
         raise NotImplementedError

@@ -1,0 +1,14 @@
+"""The one array helper the core needs: whatever a plugin returns, as a float64 numpy array."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def to_numpy(x: Any) -> np.ndarray:
+    """A torch tensor (any device) or array-like as a float64 numpy array."""
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=np.float64)

@@ -1,0 +1,121 @@
+"""Settings of the first-party controllers (``--set key=value``).
+
+Light on purpose (no torch): ``harness plugins`` lists these without importing the
+controllers. A robot may declare its own defaults for any of them
+(``RobotSpec.training_defaults``); ``--set`` wins over both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+from harness import MAX_SEED, Settings, setting
+
+
+@dataclass(frozen=True)
+class StaticInverseSettings(Settings):
+    """``static-inverse`` has no settings: it plays the nominal twin's exact inverse."""
+
+
+@dataclass(frozen=True)
+class IKControllerSettings(Settings):
+    """``ik``: the chapter-5 pipeline up to the IK network."""
+
+    static_samples: int = setting(4000, "static babbling samples (Alg. 1, §5.2)", ge=100, le=1_000_000)
+    ik_epochs: int = setting(500, "most epochs of the IK network", ge=1, le=100_000)
+    chains: int | None = setting(
+        None, "babbling chains side by side; empty: 20 on a simulated robot, 1 on hardware", ge=1, le=1000
+    )
+
+
+@dataclass(frozen=True)
+class IDControllerSettings(IKControllerSettings):
+    """``id``: the chapter-5 pipeline, IK network then ID LSTM on IK-played splines."""
+
+    trajectories: int = setting(240, "random splines played through the IK network (§5.4)", ge=20, le=100_000)
+    horizon: int = setting(2, "T of the ID LSTM (Table 5.1's best is 2)", ge=0, le=50)
+    id_epochs: int = setting(300, "most epochs of the ID network", ge=1, le=100_000)
+    test_trajectories: int = setting(15, "splines held out for the ID test split (§5.4)", ge=1, le=10_000)
+
+
+class Observation(StrEnum):
+    """What the policy sees (thesis Table 6.4)."""
+
+    MODEL1 = "model1"
+    MODEL2 = "model2"
+    MODEL3 = "model3"
+    MODEL4 = "model4"
+
+
+class Reward(StrEnum):
+    """The reward of the tracking task (thesis Eqs. 6.8-6.11)."""
+
+    EQ6_8 = "eq6.8"
+    EQ6_9 = "eq6.9"
+    EQ6_10 = "eq6.10"
+    EQ6_11 = "eq6.11"
+
+
+@dataclass(frozen=True)
+class TaskSettings(Settings):
+    """The tracking task of Alg. 3 (also the gymnasium environments' settings)."""
+
+    observation: Observation = setting(Observation.MODEL3, "controller inputs, Table 6.4 (robots may set a default)")
+    reward: Reward = setting(Reward.EQ6_8, "reward function, Eqs. 6.8-6.11")
+    q: float = setting(1.0, "Eq. 6.11 weight on the squared tracking error (mm^2)", ge=0)
+    r: float = setting(0.0, "Eq. 6.11 weight on the squared actuation change ((% of range)^2)", ge=0)
+    n_min: int = setting(60, "fewest points of a training episode's spline", ge=5, le=100_000)
+    n_max: int = setting(120, "most points of a training episode's spline", ge=5, le=100_000)
+    bank: int = setting(1024, "random splines drawn for the training episodes", ge=1, le=1_000_000)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.n_max < self.n_min:
+            from harness import SettingError
+
+            raise SettingError(f"setting n_max ({self.n_max}) must be at least n_min ({self.n_min})")
+
+
+@dataclass(frozen=True)
+class TRPOSettings(TaskSettings):
+    """``trpo``: the chapter-6 pipeline and TRPO's hyperparameters (Tables 6.5 and 6.6; the
+    rest are stable-baselines' TRPO defaults, which the thesis most likely ran)."""
+
+    samples: int = setting(10_000, "dynamic babbling samples (Alg. 2, §6.1)", ge=100, le=10_000_000)
+    delta: float = setting(0.1, "babbling step as a fraction of the range (Alg. 2)", gt=0, le=1)
+    horizon: int = setting(3, "T of the forward models (Tables 6.2, 6.3)", ge=0, le=50)
+    fm_epochs: int = setting(300, "most epochs of each forward model", ge=1, le=100_000)
+    steps: int = setting(750_000, "environment steps of TRPO (robots set their own)", ge=1, le=1_000_000_000)
+    steps_per_batch: int = setting(1024, "timesteps per policy update (Table 6.6)", ge=2, le=10_000_000)
+    n_envs: int = setting(
+        32, "simulators stepped side by side (more is faster; fewer gives longer rollouts)", ge=1, le=65_536
+    )
+    gamma: float = setting(0.99, "discount (Table 6.6)", gt=0, le=1)
+    lam: float = setting(0.98, "GAE lambda (Table 6.6)", ge=0, le=1)
+    max_kl: float = setting(0.005, "trust-region radius on the mean KL (Table 6.6)", gt=0, le=10)
+    cg_iters: int = setting(10, "conjugate-gradient iterations for the natural gradient", ge=1, le=1000)
+    cg_damping: float = setting(1e-2, "damping added to the Fisher-vector product", ge=0, le=100)
+    fvp_subsample: int = setting(5, "Fisher-vector products use every n-th sample (stable-baselines: 5)", ge=1)
+    line_search_steps: int = setting(10, "steps the line search tries before keeping the old policy", ge=1, le=100)
+    rescale_to_boundary: bool = setting(
+        True, "first backtrack to the KL boundary measured at the full step instead of halving"
+    )
+    hidden: int = setting(64, "units per hidden layer of the policy and critic (2 layers, tanh)", ge=1, le=4096)
+    init_log_std: float = setting(-0.5, "initial log std of the actions (actions span [-1, 1])", ge=-20, le=5)
+    vf_lr: float = setting(1e-3, "critic learning rate (Adam)", gt=0, le=1)
+    vf_epochs: int = setting(5, "critic epochs over each batch", ge=0, le=1000)
+    vf_batch: int = setting(256, "critic minibatch size", ge=1, le=10_000_000)
+    reward_scale: float = setting(0.1, "rewards are multiplied by this for the critic and advantages", gt=0)
+    seed: int = setting(
+        0, "added to the training seed for the policy, the simulators and the episodes", ge=0, le=MAX_SEED
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.steps_per_batch % self.n_envs:
+            from harness import SettingError
+
+            raise SettingError(
+                f"setting steps_per_batch ({self.steps_per_batch}) must be a multiple of n_envs ({self.n_envs})"
+            )
