@@ -137,15 +137,20 @@ def _file_hash(path: Path) -> str:
     return h.hexdigest()
 
 
-def write_manifest(folder: Path) -> None:
-    """``SHA256SUMS``: the hash of every file under ``folder`` (sorted, relative paths)."""
-    files = sorted(p for p in folder.rglob("*") if p.is_file() and p.name != MANIFEST)
+def write_manifest(folder: Path, names: list[str] | None = None) -> None:
+    """``SHA256SUMS``: the hash of every file under ``folder`` (sorted, relative paths),
+    or of the files ``names`` only."""
+    if names is not None:
+        files = [folder / n for n in sorted(names)]
+    else:
+        files = sorted(p for p in folder.rglob("*") if p.is_file() and p.name != MANIFEST)
     lines = [f"{_file_hash(p)}  {p.relative_to(folder).as_posix()}" for p in files]
     _atomic.write_text(folder / MANIFEST, "\n".join(lines) + "\n")
 
 
-def verify_manifest(folder: Path) -> str | None:
-    """What does not match ``SHA256SUMS`` (None when everything does, or there is none)."""
+def verify_manifest(folder: Path, strict: bool = True) -> str | None:
+    """What does not match ``SHA256SUMS`` (None when everything does, or there is none);
+    ``strict`` also refuses files the manifest does not list."""
     manifest = folder / MANIFEST
     if not manifest.is_file():
         return None  # entries of older versions carry none; their key is still checked
@@ -154,7 +159,7 @@ def verify_manifest(folder: Path) -> str | None:
     except (ValueError, UnicodeDecodeError):
         return f"{MANIFEST} is malformed"
     present = {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file() and p.name != MANIFEST}
-    for name in sorted(present | set(listed)):
+    for name in sorted(present | set(listed) if strict else set(listed)):
         if name not in listed:
             return f"{name} is not in {MANIFEST}"
         if name not in present:

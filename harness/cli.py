@@ -457,9 +457,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_collect(args: argparse.Namespace) -> int:
-    from harness import datasets
+    from harness import _atomic, datasets
     from harness.runner import make_robot
 
+    _atomic.check_writable(args.out)
     robot, _ = make_robot(args.robot, _parse_sets(args.robot_sets, "--robot-set"))
     with robot:  # closed (left safe) whatever happens
         out = datasets.collect(

@@ -103,9 +103,10 @@ class Controller:
       ``(B, 3)``; return ``(B, k)`` in device units. The harness clips the result to the
       bounds and fails the case on NaN/inf: nothing invalid reaches a robot.
 
-    A trainable controller also implements ``fit(robot_factory, config, *, seed, workdir,
+    A trainable controller also implements ``fit(robot_factory, *, seed, workdir,
     progress) -> meta`` (write the artifact into ``workdir``, return JSON metadata) and
-    ``load(artifact_dir)``; ``harness.training.ensure`` caches what ``fit`` writes.
+    ``load(artifact_dir)``; ``harness.training.ensure`` caches what ``fit`` writes. Its
+    settings are its constructor's (``--set``), so ``fit`` takes none.
     ``requires`` lists robot capabilities the controller needs (for example
     ``("static_inverse",)``); other robots get a clear refusal.
     """
@@ -123,9 +124,9 @@ class Controller:
 class Model:
     """A learned map fitted on a dataset (IK, ID or FM).
 
-    - ``fit(dataset, config=None, progress=None) -> self``: train, normalisation included
-      (the scalers belong to the model and are saved with it). Settings come as the
-      factory's keyword arguments (``--set``); ``config`` may override them.
+    - ``fit(dataset, progress=None) -> self``: train, normalisation included (the scalers
+      belong to the model and are saved with it). Settings come through the factory
+      (``--set``), never through ``fit``.
     - ``predict(batch) -> tensor``: inputs in physical units, outputs in physical units.
     - ``save(directory)`` / ``load(directory)``: through ``harness.artifacts`` so that no
       artifact can run code when it is loaded.
@@ -133,7 +134,7 @@ class Model:
 
     kind: str = ""
 
-    def fit(self, dataset: Any, config: dict[str, Any] | None = None, progress: Any = None) -> Model:
+    def fit(self, dataset: Any, progress: Any = None) -> Model:
         """Fit the model on ``dataset``."""
         raise NotImplementedError
 

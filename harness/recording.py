@@ -240,7 +240,10 @@ def read_messages(
     from mcap.exceptions import McapError
 
     with open(path, "rb") as f:
-        reader = _open_reader(f, path, recover)
+        try:
+            reader = _open_reader(f, path, recover)
+        except (McapError, EOFError, ValueError, OSError) as exc:
+            raise UserError(f"{path} is truncated or damaged ({exc})") from None
         try:
             for _schema, channel, message in reader.iter_messages(topics=topics, log_time_order=not recover):
                 yield channel.topic, message.log_time, json.loads(message.data)
@@ -263,8 +266,8 @@ def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     from mcap.exceptions import McapError
 
     with open(path, "rb") as f:
-        reader = _open_reader(f, path, recover=False)
         try:
+            reader = _open_reader(f, path, recover=False)
             return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        except (McapError, EOFError, ValueError) as exc:
+        except (McapError, EOFError, ValueError, OSError) as exc:
             raise UserError(f"{path} is truncated or damaged ({exc})") from None

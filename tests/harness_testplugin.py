@@ -7,10 +7,12 @@ tested before (and independently of) the physical twins. Registered through
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
-from harness import Controller, ControllerRecord, Robot, RobotRecord, RobotSpec, hookimpl
+from harness import Controller, ControllerRecord, Robot, RobotRecord, RobotSpec, Settings, hookimpl, setting
 
 REST = (0.0, 0.0, -0.2)
 # Steady-state tip displacement per unit of normalised actuation (u / 100).
@@ -38,13 +40,20 @@ def arm_spec() -> RobotSpec:
     )
 
 
+@dataclass(frozen=True)
+class LagArmSettings(Settings):
+    alpha: float = setting(0.6, "fraction of the way to the goal covered per step", gt=0, le=1)
+    noise_mm: float = setting(0.0, "tracker noise per axis (mm)", ge=0, le=100)
+
+
 class LagArm(Robot):
     """tip_{t+1} = tip_t + alpha (rest + G u / 100 - tip_t) + noise."""
 
-    def __init__(self, alpha: float = 0.6, noise_mm: float = 0.0) -> None:
+    def __init__(self, settings: LagArmSettings | None = None, **overrides) -> None:
+        s = LagArmSettings.build(settings, overrides)
         self.spec = arm_spec()
-        self.alpha = alpha
-        self.noise_mm = noise_mm
+        self.alpha = s.alpha
+        self.noise_mm = s.noise_mm
         self._g = torch.tensor(GAIN, dtype=torch.float64)
         self._rest = torch.tensor(REST, dtype=torch.float64)
 
@@ -116,7 +125,9 @@ class HugeController(Controller):
 
 @hookimpl
 def harness_robots():
-    return [RobotRecord("test-arm", LagArm, "linear lag arm for tests", "1", ("static_inverse",))]
+    return [
+        RobotRecord("test-arm", LagArm, "linear lag arm for tests", "1", ("static_inverse",), settings=LagArmSettings)
+    ]
 
 
 @hookimpl

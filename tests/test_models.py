@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from harness import UserError, datasets, modeling
-from harness_plugins.models.nets import FMANN, FMLSTM, IDANN, IDLSTM, IKANN, block_split, load_any
+from harness_plugins.models.nets import FMANN, FMLSTM, IDANN, IDLSTM, IKANN, block_split
 from harness_testplugin import LagArm
 
 FAST = {"epochs": 150, "patience": 20, "batch_size": 128}
@@ -52,7 +52,7 @@ def test_save_load_gives_identical_predictions(dyn, tmp_path):
     m = FMLSTM(horizon=1, epochs=3).fit(dyn, progress=False)
     m.save(tmp_path / "m")
     hx, hu = torch.randn(5, 2, 3) * 0.01 + torch.tensor([0, 0, -0.2]), torch.rand(5, 2, 3) * 100
-    assert torch.equal(m.predict((hx, hu)), load_any(tmp_path / "m").predict((hx, hu)))
+    assert torch.equal(m.predict((hx, hu)), FMLSTM.load(tmp_path / "m").predict((hx, hu)))
 
 
 def test_a_tampered_artifact_is_refused(dyn, tmp_path):
@@ -60,11 +60,17 @@ def test_a_tampered_artifact_is_refused(dyn, tmp_path):
     m.save(tmp_path / "m")
     w = tmp_path / "m" / "weights.pt"
     w.write_bytes(pickle.dumps({"x": 1}, protocol=2))
-    with pytest.raises(UserError, match="does not match the hash"):
+    with pytest.raises(UserError, match="weights.pt does not match its hash"):
         FMANN.load(tmp_path / "m")
     meta = json.loads((tmp_path / "m" / "meta.json").read_text())
     meta["weights_sha256"] = __import__("hashlib").sha256(w.read_bytes()).hexdigest()
     (tmp_path / "m" / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(UserError, match="meta.json does not match its hash"):
+        FMANN.load(tmp_path / "m")  # the metadata is covered as well
+    # someone who rewrites every hash on purpose still cannot make the weights run code
+    from harness.artifacts import write_manifest
+
+    write_manifest(tmp_path / "m", ["meta.json", "weights.pt"])
     with pytest.raises(UserError, match="not a safe tensor file|does not hold"):
         FMANN.load(tmp_path / "m")
 

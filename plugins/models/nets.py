@@ -32,7 +32,16 @@ import torch
 from torch import Tensor, nn
 
 from harness import Model, RobotSpec, UserError
-from harness.artifacts import META, check_spec, load_tensors, read_meta, save_tensors, write_meta
+from harness.artifacts import (
+    META,
+    check_spec,
+    load_tensors,
+    read_meta,
+    save_tensors,
+    verify_manifest,
+    write_manifest,
+    write_meta,
+)
 from harness.progress import Progress
 from harness_plugins.models.settings import FMSettings, IDSettings, IKSettings, NetSettings, Scaling
 
@@ -301,6 +310,7 @@ class NetModel(Model):
                 "weights_sha256": _sha256(d / WEIGHTS),
             },
         )
+        write_manifest(d, [META, WEIGHTS])  # the metadata is covered too, not only the weights
 
     def _n_in(self) -> int:
         first = next(iter(self.net.parameters()))  # type: ignore[union-attr]
@@ -314,6 +324,9 @@ class NetModel(Model):
         """Load a saved model; refuse a tampered file or an artifact for another robot."""
         d = Path(directory)
         meta = read_meta(d)
+        problem = verify_manifest(d, strict=False)
+        if problem:
+            raise UserError(f"{d}: {problem} (damaged or edited; fit it again)")
         if meta.get("model") != cls.kind:
             raise UserError(f"{d} holds a {meta.get('model', 'unknown')} model, not {cls.kind}")
         if meta.get("weights_sha256") != _sha256(d / WEIGHTS):
@@ -497,14 +510,3 @@ class IDLSTM(InverseDynamics):
 
     def features(self, seq: Tensor) -> Tensor:
         return seq.flip(1)  # oldest first
-
-
-MODELS: dict[str, type[NetModel]] = {m.kind: m for m in (IKANN, IDANN, IDLSTM, FMANN, FMLSTM)}
-
-
-def load_any(directory: str | Path, spec: RobotSpec | None = None) -> NetModel:
-    """Load whichever model kind ``directory`` holds."""
-    kind = read_meta(directory).get("model")
-    if kind not in MODELS:
-        raise UserError(f"{directory} holds no known model (model = {kind!r})")
-    return MODELS[kind].load(directory, spec)
