@@ -113,19 +113,26 @@ def read_meta(directory: str | Path) -> dict[str, Any]:
         raise UserError(f"{p} is not valid JSON: {exc}") from None
 
 
+# What makes a trained artifact apply to a robot: the arm (actuators, bounds, tracked
+# points, rate, workspace, rest), not its name or whether it is the real one, so an
+# artifact trained on a twin drives the real arm built to the same spec (``--artifact``).
+_ARM_IGNORED = (*_SPEC_IGNORED, "name", "hardware", "extra")
+
+
 def check_spec(meta: dict[str, Any], spec: dict[str, Any], what: str = "artifact") -> None:
-    """Refuse an artifact trained for another robot spec."""
+    """Refuse an artifact trained for another arm (see ``_ARM_IGNORED``)."""
     theirs = meta.get("robot_spec")
-    if theirs is None:
-        raise UserError(f"{what} has no robot_spec in its metadata")
+    if not isinstance(theirs, dict):
+        raise UserError(f"{what} has no robot_spec table in its metadata")
 
-    def core(d: dict[str, Any]) -> str:
-        return _canonical({k: v for k, v in d.items() if k not in _SPEC_IGNORED})
+    def arm(d: dict[str, Any]) -> str:
+        return _canonical({k: v for k, v in d.items() if k not in _ARM_IGNORED})
 
-    if core(theirs) != core(spec):
+    if arm(theirs) != arm(spec):
         raise UserError(
-            f"{what} was trained for robot {theirs.get('name', '?')} with another spec than "
-            f"{spec.get('name', '?')}; retrain it for this robot"
+            f"{what} was trained for robot {theirs.get('name', '?')}, an arm with another spec than "
+            f"{spec.get('name', '?')}; train one for this robot ('harness train --controller ... --robot "
+            f"{spec.get('name', '?')}')"
         )
 
 

@@ -344,10 +344,8 @@ def _num(v: Any) -> float:
     return f
 
 
-def plot_error_bars(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_png: Path, title: str = "") -> Path:
-    """Mean ± std Euclidean error per case, one bar colour per run (cases matched by
-    trajectory, scenario and seed); a failed case is marked instead of a bar."""
-    plt = _pyplot()
+def _by_case(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]]) -> tuple[list[tuple[str, str, str]], list[dict]]:
+    """Every case key (trajectory, scenario, seed) in first-seen order, and each run's rows by key."""
     keys: list[tuple[str, str, str]] = []
     by_run: list[dict[tuple[str, str, str], dict[str, Any]]] = []
     for _label, rows in runs:
@@ -358,6 +356,28 @@ def plot_error_bars(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_pn
             if key not in keys:
                 keys.append(key)
         by_run.append(table)
+    return keys, by_run
+
+
+def _bars(ax: Any, table: dict, keys: list, pos: np.ndarray, width: float, colour: Any) -> float:
+    """One run's bars (mean ± std), a "failed" mark where its case failed; the top of the bars."""
+    means = np.array([_num(table.get(k, {}).get("e_mean_mm")) for k in keys])
+    stds = np.array([_num(table.get(k, {}).get("e_std_mm")) for k in keys])
+    ok = np.isfinite(means)
+    ax.bar(pos[ok], means[ok], width * 0.9, yerr=np.nan_to_num(stds[ok]), capsize=3, color=colour)
+    for p, k, good in zip(pos, keys, ok, strict=True):
+        if not good and k in table:
+            # x in data, y in axes: the mark is always in view
+            ax.text(p, 0.02, "failed", rotation=90, ha="center", va="bottom", fontsize=8, color="#c00000",
+                    transform=ax.get_xaxis_transform())  # fmt: skip
+    return float(np.nanmax(means[ok] + np.nan_to_num(stds[ok]))) if ok.any() else 0.0
+
+
+def plot_error_bars(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_png: Path, title: str = "") -> Path:
+    """Mean ± std Euclidean error per case, one bar colour per run (cases matched by
+    trajectory, scenario and seed); a failed case is marked instead of a bar."""
+    plt = _pyplot()
+    keys, by_run = _by_case(runs)
     scen = len({k[1] for k in keys}) > 1
     seed = len({k[2] for k in keys}) > 1
     labels = [case_label({"trajectory": k[0], "scenario": k[1], "seed": k[2]}, scenario=scen, seed=seed) for k in keys]
@@ -366,35 +386,9 @@ def plot_error_bars(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_pn
     fig, ax = plt.subplots(figsize=(max(5.0, 0.9 * len(keys) * max(1, n_runs * 0.6) + 2), 4.2))
     x = np.arange(len(keys))
     cmap = plt.get_cmap("tab10")
-    top = 0.0
-    for i, table in enumerate(by_run):
-        means = np.array([_num(table.get(k, {}).get("e_mean_mm")) for k in keys])
-        stds = np.array([_num(table.get(k, {}).get("e_std_mm")) for k in keys])
-        pos = x - 0.4 + width * (i + 0.5)
-        ok = np.isfinite(means)
-        ax.bar(
-            pos[ok],
-            means[ok],
-            width * 0.9,
-            yerr=np.nan_to_num(stds[ok]),
-            capsize=3,
-            color=cmap(i % 10),
-        )
-        if ok.any():
-            top = max(top, float(np.nanmax(means[ok] + np.nan_to_num(stds[ok]))))
-        for p, k, good in zip(pos, keys, ok, strict=True):
-            if not good and k in table:
-                ax.text(
-                    p,
-                    0.02,
-                    "failed",
-                    rotation=90,
-                    ha="center",
-                    va="bottom",
-                    fontsize=8,
-                    color="#c00000",
-                    transform=ax.get_xaxis_transform(),  # x in data, y in axes: always in view
-                )
+    top = max(
+        [0.0] + [_bars(ax, t, keys, x - 0.4 + width * (i + 0.5), width, cmap(i % 10)) for i, t in enumerate(by_run)]
+    )
     ax.set_xticks(x, labels, rotation=20 if len(keys) > 4 else 0, ha="right" if len(keys) > 4 else "center")
     ax.set_xlim(-0.6, len(keys) - 0.4)  # room for a case whose every run failed (no bar to autoscale on)
     ax.set_ylabel("Euclidean error ‖Δx‖ [mm], mean ± std")

@@ -122,7 +122,10 @@ def test_the_build_lock_makes_a_second_process_wait(tmp_path):
     assert float(waited) >= 0.9 and told == "1"
 
 
-def test_artifacts_for_another_robot_are_refused():
+def test_artifacts_for_another_arm_are_refused_but_not_for_another_name():
     check_spec({"robot_spec": {"name": "a", "n": 3}}, {"name": "a", "n": 3})
+    check_spec({"robot_spec": {"name": "a", "n": 3}}, {"name": "a-hw", "n": 3, "hardware": True, "extra": {"x": 1}})
     with pytest.raises(UserError, match="trained for robot a"):
         check_spec({"robot_spec": {"name": "a", "n": 3}}, {"name": "b", "n": 6})
+    with pytest.raises(UserError, match="no robot_spec table"):
+        check_spec({"robot_spec": "a"}, {"name": "a", "n": 3})

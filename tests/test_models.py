@@ -80,9 +80,11 @@ def test_an_artifact_for_another_robot_is_refused(dyn, tmp_path):
 
     m = FMANN(horizon=1, epochs=2).fit(dyn, progress=False)
     m.save(tmp_path / "m")
-    other = replace(dyn.spec, name="other-arm")
+    other = replace(dyn.spec, name="other-arm", n_actuators=2, actuation_low=(0.0, 0.0), actuation_high=(1.0, 1.0))
     with pytest.raises(UserError, match="trained for robot test-arm"):
         FMANN.load(tmp_path / "m", other)
+    # the same arm under another name (a real arm built to the twin's spec) is accepted
+    FMANN.load(tmp_path / "m", replace(dyn.spec, name="test-arm-hw", hardware=True))
     with pytest.raises(UserError, match="holds a fm-ann model, not fm-lstm"):
         FMLSTM.load(tmp_path / "m")
 
