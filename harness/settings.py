@@ -89,8 +89,12 @@ def _type_name(tp: Any) -> str:
     return name + ("?" if optional else "")
 
 
+def _number_text(v: float) -> str:
+    return str(int(v)) if float(v).is_integer() and abs(v) < 1e15 else f"{v:g}"
+
+
 def _bounds_text(bounds: dict[str, float]) -> str:
-    return " and ".join(f"{sym} {bounds[key]:g}" for key, sym, _ in _BOUNDS if key in bounds)
+    return " and ".join(f"{sym} {_number_text(bounds[key])}" for key, sym, _ in _BOUNDS if key in bounds)
 
 
 def known_type(tp: Any) -> bool:
@@ -234,7 +238,7 @@ def markdown_table(settings: type[Settings]) -> str:
     lines = ["| setting | type | default | allowed | meaning |", "| --- | --- | --- | --- | --- |"]
     for row in settings.describe():
         allowed = ", ".join(row.get("choices", [])) or row.get("range", "")
-        default = "" if row["default"] is None else row["default"]
+        default = "(none)" if row["default"] is None else f"`{row['default']}`"
         text = str(row["help"]).replace("|", "\\|")
-        lines.append(f"| `{row['name']}` | {row['type']} | `{default}` | {allowed} | {text} |")
+        lines.append(f"| `{row['name']}` | {row['type']} | {default} | {allowed} | {text} |")
     return "\n".join(lines)
