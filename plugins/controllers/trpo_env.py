@@ -2,15 +2,11 @@
 gymnasium environment, over the LSTM simulator or over any harness robot.
 
 **Episode** (Alg. 3): a random cubic spline of N points (N uniform in ``[n_min, n_max]``,
-60-120 for both arms) through 5 task-space points drawn from the babbling dataset.
-Alg. 3 gives the AM-I-Support 120-240 points (``--set n_min=120 n_max=240``), but in
-this twin's task space such episodes move at 4.2 cm/s (median; 99th percentile 10),
-slower than the standard suite's AM paths (9-11 cm/s), and a policy trained on them
-lags the faster benchmark by about one step; with 60-120 points the episodes cover
-those speeds (the I-Support's 60-120-point episodes, median 3.0 cm/s, already cover
-its 2.5-2.9 cm/s paths). In the simulator the position history is the trajectory's first
-T + 1 points and the actuation history zeros; the simple FM (``fm-ann``) predicts the
-first T steps, the LSTM the rest. On a robot (the twin) the episode starts at rest and
+60-120 by default for both arms, so that the episodes cover the benchmark's speeds; Alg.
+3 gives the AM-I-Support 120-240: ``docs/learning.md`` has the measurements) through 5
+task-space points drawn from the babbling dataset. In the simulator the position history
+is the trajectory's first T + 1 points and the actuation history zeros; the simple FM
+(``fm-ann``) predicts the first T steps, the LSTM the rest. On a robot (the twin) the episode starts at rest and
 the spline starts at the rest position, since a real arm cannot be placed on a path.
 For the AM-I-Support the mid-section is in the state (its history starts at rest in
 the simulator) and there are 6 actuations; the target and the reward are the tip's.
@@ -21,8 +17,8 @@ mean and std, errors divided by the tip's std:
 - ``model1``: [x_tar(t+1), x(t)]
 - ``model2``: [x_tar(t+1), x(t), x(t-1), x(t-2), x(t-3)]
 - ``model3``: [x_tar(t+1), x(t), e(t)] with e(t) = x_tar(t) - x_tip(t) (Alg. 3; the
-  I-Support's default)
-- ``model4``: model3 and tau(t-1) (scaled to [-1, 1]; the AM-I-Support's default: its
+  default, and the I-Support's)
+- ``model4``: model3 and tau(t-1) (scaled to [-1, 1]; the AM-I-Support declares it: its
   pneumatics are slow, and tau(t-1) tells where the pressures are heading)
 
 where x is the tip (I-Support) or tip and mid-section (AM-I-Support).
