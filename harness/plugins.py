@@ -32,7 +32,7 @@ from harness.hookspecs import (
 )
 
 GROUP = "harness"
-SELF_DIST = "harness"
+SELF_DIST = "soft-robot-harness"  # the distribution name (the import name is harness)
 
 KINDS: dict[str, tuple[str, type[Record]]] = {
     "robot": ("harness_robots", RobotRecord),

@@ -33,7 +33,7 @@ def test_plugins_json_lists_builtins_without_importing_torch():
     names = {(r["kind"], r["name"]) for r in rows}
     assert ("trajectory", "circle-v1") in names and ("suite", "standard") in names
     assert ("robot", "test-arm") not in names
-    assert {r["distribution"] for r in rows if r["name"] == "circle-v1"} == {"harness"}
+    assert {r["distribution"] for r in rows if r["name"] == "circle-v1"} == {"soft-robot-harness"}
 
 
 def test_suites_lists_standard():

@@ -122,6 +122,6 @@ def test_first_party_plugins_do_not_sit_in_a_generic_top_level_package():
     eps = {
         ep.name: ep.value
         for ep in __import__("importlib.metadata").metadata.entry_points(group="harness")
-        if ep.dist is not None and ep.dist.name == "harness"
+        if ep.dist is not None and ep.dist.name == "soft-robot-harness"
     }
     assert eps and all(v.startswith(("harness.", "harness_plugins")) for v in eps.values())
