@@ -577,6 +577,11 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"harness: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (`harness plugins | head`): stop quietly
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except OSError as exc:  # the machine refused (a permission, a full disk): one line, like bad input
         where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
         print(f"harness: error: {exc.strerror or exc}{where}", file=sys.stderr)
