@@ -12,7 +12,16 @@ from harness.hookspecs import (
     TrajectoryRecord,
     hookimpl,
 )
-from harness.interfaces import Controller, Model, Robot
+from harness.interfaces import (
+    ROBOT_CAPABILITIES,
+    Controller,
+    Model,
+    Robot,
+    SamplesReachable,
+    StaticInverse,
+    SteadyState,
+    TrainableController,
+)
 from harness.settings import SettingError, Settings, setting
 from harness.spec import MAX_CASE_SECONDS, MAX_SEED, MM_PER_M, NOMINAL, SCENARIO_FAMILIES, RobotSpec, Scenario
 
@@ -56,13 +65,18 @@ __all__ = [
     "Model",
     "ModelRecord",
     "PluginError",
+    "ROBOT_CAPABILITIES",
     "Robot",
     "RobotRecord",
+    "SamplesReachable",
     "RobotSpec",
     "Scenario",
     "SettingError",
     "Settings",
+    "StaticInverse",
+    "SteadyState",
     "SuiteRecord",
+    "TrainableController",
     "TrajectoryRecord",
     "UserError",
     "__version__",

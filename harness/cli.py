@@ -321,10 +321,7 @@ def _cmd_robots(args: argparse.Namespace) -> int:
 
     robot, _ = make_robot(args.name, _parse_sets(args.robot_sets, "--robot-set"))
     try:
-        describe = getattr(robot, "describe", None)
-        info: dict[str, Any] = {"spec": robot.spec.to_dict()}
-        if callable(describe):
-            info["calibration"] = describe()
+        info: dict[str, Any] = {"spec": robot.spec.to_dict(), "calibration": robot.describe()}
     finally:
         robot.close()
     if args.json:

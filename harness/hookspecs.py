@@ -38,8 +38,10 @@ class Record:
     version: str = "0"
     capabilities: tuple[str, ...] = ()
     settings: type | str | None = None
-    # Filled in by the plugin manager: which installed distribution provided it.
+    # Filled in by the plugin manager: which installed distribution and which plugin
+    # (entry-point name) provided it.
     distribution: str = field(default="", compare=False)
+    plugin: str = field(default="", compare=False)
 
     kind = "record"
 

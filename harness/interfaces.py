@@ -8,7 +8,9 @@ never imports torch). Shapes are batched: actuations ``(B, k)``, observations
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+import abc
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from harness.spec import NOMINAL, RobotSpec, Scenario
 
@@ -31,11 +33,22 @@ class Robot:
     - ``close()``: leave the robot safe (vent the chambers, release the port). It is
       always called, also after an error.
 
-    Optional capabilities:
-    - ``static_inverse(points) -> actuation``: the exact actuation that holds each tip
-      point ``(M, 3)`` in static equilibrium (twins only; used by ``static-inverse``).
-    - ``sample_reachable(n, generator) -> (n, 3)``: tip positions the robot can reach,
-      used to draw random trajectories inside the true task space instead of its box.
+    Optional capabilities, each a method and a tag in the robot's record
+    (``RobotRecord(capabilities=(...))``); a record that declares one the class lacks is
+    refused when the robot is built (``ROBOT_CAPABILITIES``):
+
+    - ``static_inverse`` (:class:`StaticInverse`): the exact actuation that holds each
+      tip point ``(M, 3)`` in static equilibrium (used by the ``static-inverse`` controller).
+    - ``sample_reachable`` (:class:`SamplesReachable`): ``n`` tip positions the robot can
+      reach, so random trajectories are drawn inside the true task space, not its box.
+    - ``steady_state`` (:class:`SteadyState`): the points held at rest under each
+      actuation row (used to scale observations of the tracking environments).
+
+    Free-form tags need no method: ``learned`` (a learned simulator; its spec names the
+    arm it imitates, and controllers for it train on that arm).
+
+    ``describe()`` returns measured calibration numbers for ``harness robots describe``
+    (nothing by default).
     """
 
     spec: RobotSpec
@@ -72,6 +85,10 @@ class Robot:
     def close(self) -> None:
         """Leave the robot safe; the default has nothing to release."""
 
+    def describe(self) -> dict[str, Any]:
+        """Measured calibration numbers (``harness robots describe``); none by default."""
+        return {}
+
     def _check_obs(self, obs: Any) -> None:
         expected = (self.batch_size, self.spec.n_points, 3)
         if tuple(getattr(obs, "shape", ())) != expected:
@@ -93,11 +110,42 @@ class Robot:
         self.close()
 
 
+@runtime_checkable
+class StaticInverse(Protocol):
+    """Capability ``static_inverse``: ``static_inverse(points (M, 3)) -> (M, k)`` device units."""
+
+    def static_inverse(self, points: Any) -> Any: ...
+
+
+@runtime_checkable
+class SamplesReachable(Protocol):
+    """Capability ``sample_reachable``: ``sample_reachable(n, generator) -> (n, 3)`` tip
+    positions in metres, drawn with the given ``numpy.random.Generator``."""
+
+    def sample_reachable(self, n: int, generator: np.random.Generator) -> np.ndarray: ...
+
+
+@runtime_checkable
+class SteadyState(Protocol):
+    """Capability ``steady_state``: ``steady_state(actuation (B, k)) -> (B, n_points, 3)``."""
+
+    def steady_state(self, actuation: Any) -> Any: ...
+
+
+ROBOT_CAPABILITIES: dict[str, tuple[type, str]] = {
+    "static_inverse": (StaticInverse, "static_inverse"),
+    "sample_reachable": (SamplesReachable, "sample_reachable"),
+    "steady_state": (SteadyState, "steady_state"),
+}
+"""Capability tag -> (the protocol a robot with it implements, its method)."""
+
+
 class Controller:
     """Maps what it sees to the next actuation.
 
-    - ``reset(spec, trajectory, seed)``: called once per case with the whole target
-      trajectory ``(N, 3)`` (numpy, metres). Open-loop controllers plan here.
+    - ``reset(spec, trajectory, seed, *, n_lead_in)``: called once per case with the whole
+      target trajectory ``(N, 3)`` (numpy, metres, base frame); its first ``n_lead_in``
+      points are the unscored lead-in from rest. Open-loop controllers plan here.
     - ``act(obs, target_next) -> actuation``: ``obs`` is the current observation
       ``(B, n_points, 3)``, ``target_next`` the tip target for the coming step
       ``(B, 3)``; return ``(B, k)`` in device units. The harness clips the result to the
@@ -113,12 +161,34 @@ class Controller:
 
     requires: tuple[str, ...] = ()
 
-    def reset(self, spec: RobotSpec, trajectory: np.ndarray, seed: int = 0) -> None:
+    def reset(self, spec: RobotSpec, trajectory: np.ndarray, seed: int = 0, *, n_lead_in: int = 0) -> None:
         """Prepare for a new trajectory; the default keeps nothing."""
 
     def act(self, obs: torch.Tensor, target_next: torch.Tensor) -> torch.Tensor:
         """Return the next actuation ``(B, k)``."""
         raise NotImplementedError
+
+
+class TrainableController(Controller, abc.ABC):
+    """A controller with a training pipeline; the harness trains it once per (settings,
+    robot spec, seed, versions) and caches the artifact.
+
+    - ``fit(robot_factory, *, seed, workdir, progress) -> meta``: build the artifact in
+      ``workdir`` (a folder that survives an interruption, so a pipeline that skips the
+      steps whose outputs exist resumes), using robots made by ``robot_factory()`` (close
+      each one), and return JSON-ready metadata (``*_test`` tables are printed by
+      ``harness train``). ``seed`` is the run's first seed.
+    - ``load(artifact_dir)``: load what ``fit`` wrote (also a folder given with
+      ``--artifact``); check its spec with ``harness.artifacts.check_spec`` in ``reset``.
+    """
+
+    @abc.abstractmethod
+    def fit(self, robot_factory: Any, *, seed: int, workdir: Path, progress: bool = True) -> dict[str, Any]:
+        """Train into ``workdir``; return metadata."""
+
+    @abc.abstractmethod
+    def load(self, artifact_dir: Path) -> None:
+        """Load a trained artifact."""
 
 
 class Model:
@@ -130,7 +200,13 @@ class Model:
     - ``predict(batch) -> tensor``: inputs in physical units, outputs in physical units.
     - ``save(directory)`` / ``load(directory)``: through ``harness.artifacts`` so that no
       artifact can run code when it is loaded.
+    - ``meta``: after ``fit``, the keys the harness reads (``MODEL_META``): ``test``, a
+      table of held-out errors (name -> number, ``n`` the number of test samples), and
+      ``epochs_run``, the epochs the fit ran; ``harness fit`` and ``harness models sweep``
+      refuse a model without them in one line.
     """
+
+    meta: dict[str, Any]
 
     kind: str = ""
 
@@ -150,3 +226,21 @@ class Model:
     def load(cls, directory: Any) -> Model:
         """Read a model written by ``save``."""
         raise NotImplementedError
+
+
+MODEL_META = {"test": "held-out errors, name -> number (n: how many test samples)", "epochs_run": "epochs run"}
+"""The ``Model.meta`` keys the harness reads after ``fit``, and what each holds."""
+
+
+def check_model_meta(model: Any, name: str) -> None:
+    """Refuse (one line) a fitted model whose ``meta`` lacks what the harness reads."""
+    from harness.errors import PluginError
+
+    meta = getattr(model, "meta", None)
+    if not isinstance(meta, dict):
+        raise PluginError(f"model {name!r}: after fit, model.meta must be a dict (keys: {', '.join(MODEL_META)})")
+    test = meta.get("test")
+    if not isinstance(test, dict) or not all(isinstance(v, (int, float)) for v in test.values()):
+        raise PluginError(f"model {name!r}: model.meta['test'] must be a dict of held-out errors (name -> number)")
+    if not isinstance(meta.get("epochs_run"), int):
+        raise PluginError(f"model {name!r}: model.meta['epochs_run'] must be the number of epochs the fit ran")

@@ -12,6 +12,7 @@ from typing import Any
 from harness import _atomic, datasets, plugins
 from harness._atomic import write_text
 from harness.errors import UserError
+from harness.interfaces import check_model_meta
 
 
 def make_model(name: str, config: dict[str, Any] | None = None) -> Any:
@@ -38,6 +39,7 @@ def fit(
     tmp = out.with_name(f".{out.name}.fitting")
     shutil.rmtree(tmp, ignore_errors=True)
     model.fit(ds, progress=progress)
+    check_model_meta(model, name)
     model.save(tmp)
     if out.exists():
         shutil.rmtree(out)
@@ -66,6 +68,7 @@ def sweep(
         for h in horizons:
             model = make_model(name, {**(config or {}), "horizon": h})
             model.fit(ds, progress=progress)
+            check_model_meta(model, name)
             test = model.meta["test"]
             row = {"model": name, "horizon": h, "n_test": test.get("n"), "epochs": model.meta["epochs_run"]}
             row.update({k: v for k, v in test.items() if k != "n"})

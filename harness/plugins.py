@@ -21,7 +21,7 @@ from typing import Any
 import pluggy
 
 from harness import hookspecs
-from harness.errors import PluginError
+from harness.errors import PluginError, UserError
 from harness.hookspecs import (
     ControllerRecord,
     ModelRecord,
@@ -61,23 +61,11 @@ class Registry:
         self._records: dict[str, dict[str, Record]] = {}
         for kind, (hook_name, record_type) in KINDS.items():
             by_name: dict[str, Record] = {}
-            hook = getattr(pm.hook, hook_name)
-            for impl in hook.get_hookimpls():
+            for impl in getattr(pm.hook, hook_name).get_hookimpls():
                 source = sources.get(id(impl.plugin), LoadedPlugin(impl.plugin_name, "", ""))
-                for rec in impl.function() or []:
-                    if not isinstance(rec, record_type):
-                        raise PluginError(
-                            f"plugin {source.name!r} returned {type(rec).__name__} from {hook_name}; "
-                            f"expected {record_type.__name__}"
-                        )
-                    rec = replace(rec, distribution=source.distribution or rec.distribution)
+                for rec in _records_of(impl, source, hook_name, record_type):
                     if rec.name in by_name:
-                        other = by_name[rec.name]
-                        raise PluginError(
-                            f"{kind} {rec.name!r} is registered twice: by distribution "
-                            f"{other.distribution or '?'} and by distribution {rec.distribution or '?'}; "
-                            "uninstall one or disable it with HARNESS_DISABLED_PLUGINS"
-                        )
+                        raise PluginError(_collision(kind, by_name[rec.name], rec))
                     by_name[rec.name] = rec
             self._records[kind] = dict(sorted(by_name.items()))
 
@@ -96,6 +84,53 @@ class Registry:
     def all_records(self) -> list[Record]:
         """Every record of every kind, kind by kind."""
         return [r for kind in KINDS for r in self._records[kind].values()]
+
+
+def _records_of(impl: Any, source: LoadedPlugin, hook_name: str, record_type: type[Record]) -> list[Record]:
+    """What one plugin's hook returned, checked, each record stamped with where it came from."""
+    try:
+        recs = impl.function() or []
+    except Exception as exc:
+        raise PluginError(f"plugin {source.name!r}: its {hook_name} hook raised {type(exc).__name__}: {exc}") from None
+    if not isinstance(recs, (list, tuple)):
+        raise PluginError(f"plugin {source.name!r}: {hook_name} must return a list of {record_type.__name__}")
+    out = []
+    for rec in recs:
+        if not isinstance(rec, record_type):
+            want = record_type.__name__
+            raise PluginError(f"plugin {source.name!r} returned {type(rec).__name__} from {hook_name}; expected {want}")
+        out.append(replace(rec, distribution=source.distribution or rec.distribution, plugin=source.name))
+    return out
+
+
+def _collision(kind: str, first: Record, second: Record) -> str:
+    """The message for two plugins registering one name, with the switch that settles it."""
+
+    def who(r: Record) -> str:
+        return f"plugin {r.plugin!r} (distribution {r.distribution or '?'})"
+
+    return (
+        f"{kind} {second.name!r} is registered twice: by {who(first)} and by {who(second)}; uninstall one, or "
+        f"skip one with HARNESS_DISABLED_PLUGINS={second.plugin} (or ={first.plugin})"
+    )
+
+
+def _check_hooks(pm: pluggy.PluginManager, plugin: Any, name: str) -> None:
+    """Refuse a plugin whose hooks would be silently ignored: a misspelt hook name
+    (pluggy's own validation) or a ``harness_*`` function without ``@harness.hookimpl``."""
+    try:
+        pm.check_pending()
+    except pluggy.PluginValidationError as exc:
+        known = ", ".join(sorted(n for n in dir(hookspecs) if n.startswith("harness_")))
+        where = getattr(plugin, "__name__", plugin)
+        raise PluginError(f"plugin {name!r} ({where}): {exc}; known hooks: {known}") from None
+    for attr in dir(plugin):
+        fn = getattr(plugin, attr, None)
+        if attr.startswith("harness_") and callable(fn) and not hasattr(fn, f"{hookspecs.PROJECT}_impl"):
+            raise PluginError(
+                f"plugin {name!r}: function {attr} in {getattr(plugin, '__name__', plugin)} is not marked "
+                "@harness.hookimpl, so the harness would never call it"
+            )
 
 
 def _env_list(var: str) -> list[str]:
@@ -121,13 +156,17 @@ def build_registry() -> Registry:
                 continue
             raise PluginError(
                 f"plugin name {ep.name!r} is used by distribution {prev.distribution} and by "
-                f"distribution {dist}; uninstall one or disable it with HARNESS_DISABLED_PLUGINS"
+                f"distribution {dist}; uninstall one (pip uninstall {dist})"
             )
         try:
             plugin = ep.load()
         except Exception as exc:  # a broken third-party plugin must not hide the others' names
-            raise PluginError(f"plugin {ep.name!r} from distribution {dist} failed to load: {exc}") from exc
+            raise PluginError(
+                f"plugin {ep.name!r} from distribution {dist} failed to load ({type(exc).__name__}: {exc}); "
+                f"fix it, or skip it with HARNESS_DISABLED_PLUGINS={ep.name}"
+            ) from None
         pm.register(plugin, name=ep.name)
+        _check_hooks(pm, plugin, ep.name)
         sources[id(plugin)] = LoadedPlugin(ep.name, dist, version)
 
     for modname in _env_list("HARNESS_PLUGINS"):
@@ -138,6 +177,7 @@ def build_registry() -> Registry:
         except ImportError as exc:
             raise PluginError(f"HARNESS_PLUGINS names {modname!r}, which cannot be imported: {exc}") from exc
         pm.register(plugin, name=modname)
+        _check_hooks(pm, plugin, modname)
         sources[id(plugin)] = LoadedPlugin(modname, f"module {modname}", "")
     return Registry(pm, sources)
 
@@ -204,31 +244,79 @@ def find(name: str) -> list[Record]:
     return hits
 
 
+def _load(record: Record, what: str, target: Any) -> Any:
+    """``record``'s factory or settings class, a one-line ``PluginError`` if it cannot be imported."""
+    try:
+        return record.load() if what == "factory" else record.load_settings()
+    except (ImportError, AttributeError) as exc:
+        raise PluginError(
+            f"{record.kind} {record.name!r} (plugin {record.plugin or '?'}): cannot load its {what} {target!r} "
+            f"({type(exc).__name__}: {exc}); check the import path in its record"
+        ) from None
+
+
 def instantiate(record: Record, config: dict[str, Any] | None = None) -> Any:
     """Build a plugin from its record with the ``--set`` settings ``config``.
 
     A record that names a settings dataclass gets them validated there (unknown key,
     wrong type, value out of range: one ``SettingError`` naming the plugin and the
     setting) and its factory is called with the validated object. Otherwise the factory
-    is called with ``config`` as keywords, unknown keys refused from its signature.
+    is called with ``config`` as keywords, unknown keys refused from its signature. A
+    factory that cannot be imported or raises (anything but a ``UserError``), and a robot
+    that lacks a capability its record declares, are each a one-line ``PluginError``.
     """
+    config = dict(config or {})
+    factory = _load(record, "factory", record.factory)
+    schema = _load(record, "settings", record.settings)
+    if schema is not None:
+        args: tuple = (schema.from_config(config, owner=f"{record.kind} {record.name}"),)
+        kwargs: dict[str, Any] = {}
+    else:
+        _check_keywords(record, factory, config)
+        args, kwargs = (), config
+    try:
+        obj = factory(*args, **kwargs)
+    except UserError:
+        raise
+    except Exception as exc:
+        raise PluginError(
+            f"{record.kind} {record.name!r} (plugin {record.plugin or '?'}): its factory raised "
+            f"{type(exc).__name__}: {exc} (plugins refuse bad settings with harness.UserError)"
+        ) from None
+    if record.kind == "robot":
+        check_capabilities(record, obj)
+    return obj
+
+
+def check_capabilities(record: Record, robot: Any) -> None:
+    """Refuse a robot that lacks a method a capability of its record promises."""
+    from harness.interfaces import ROBOT_CAPABILITIES
+
+    for cap in record.capabilities:
+        if cap not in ROBOT_CAPABILITIES:
+            continue  # a free-form tag (learned, hardware, ...)
+        contract, method = ROBOT_CAPABILITIES[cap]
+        if not isinstance(robot, contract):
+            raise PluginError(
+                f"robot {record.name!r} declares capability {cap!r} but {type(robot).__name__} has no "
+                f"{method}() (see harness.interfaces.{contract.__name__})"
+            )
+
+
+def _check_keywords(record: Record, factory: Any, config: dict[str, Any]) -> None:
+    """Refuse settings a factory without a settings class cannot take (from its signature)."""
     import inspect
 
-    config = dict(config or {})
-    factory = record.load()
-    schema = record.load_settings()
-    if schema is not None:
-        return factory(schema.from_config(config, owner=f"{record.kind} {record.name}"))
     try:
         sig = inspect.signature(factory)
     except (TypeError, ValueError):
-        sig = None
-    if sig is not None and not any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values()):
-        accepted = [n for n, p in sig.parameters.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
-        unknown = sorted(set(config) - set(accepted))
-        if unknown:
-            raise PluginError(
-                f"{record.kind} {record.name!r} has no setting {', '.join(map(repr, unknown))}; "
-                f"it accepts: {', '.join(accepted) or 'none'}"
-            )
-    return factory(**config)
+        return
+    if any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values()):
+        return
+    accepted = [n for n, p in sig.parameters.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    unknown = sorted(set(config) - set(accepted))
+    if unknown:
+        raise PluginError(
+            f"{record.kind} {record.name!r} has no setting {', '.join(map(repr, unknown))}; "
+            f"it accepts: {', '.join(accepted) or 'none'}"
+        )

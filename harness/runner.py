@@ -36,7 +36,7 @@ from harness import _atomic, metrics, plugins
 from harness import trajectories as trajs
 from harness._arrays import to_numpy
 from harness.errors import UserError
-from harness.interfaces import Controller, Robot
+from harness.interfaces import Controller, Robot, SamplesReachable
 from harness.progress import Progress
 from harness.recording import McapWriter, line_strip, pose_in_frame
 from harness.results import CaseResult, ResultsWriter, safe_name
@@ -241,7 +241,7 @@ def _start_case(
     except Exception as exc:
         raise CaseFailure(f"robot reset failed: {type(exc).__name__}: {exc}") from exc
     try:
-        controller.reset(robot.spec, trajectory.points.copy(), seed)
+        controller.reset(robot.spec, trajectory.points.copy(), seed, n_lead_in=trajectory.n_lead_in)
     except UserError:
         raise
     except Exception as exc:
@@ -492,7 +492,7 @@ def use_artifact(name: str, controller: Controller, artifact: Path) -> Path:
     meta = read_meta(artifact)
     if meta.get("kind") != "controller" or meta.get("name") != name:
         raise UserError(f"{artifact} holds no {name} artifact (it holds {meta.get('kind')} {meta.get('name')})")
-    controller.load(artifact)  # type: ignore[attr-defined]
+    controller.load(artifact)  # type: ignore[attr-defined]  # is_trainable checked it
     return artifact
 
 
@@ -629,7 +629,8 @@ def run(
         _check_scenarios(request.robot, spec, scenarios)
         controller = make_controller(request.controller, request.controller_config, spec)
         check_compatible(request.controller, controller, request.robot)
-        plan = build_plan(suite, request.resolved_seeds(), scenarios, spec, getattr(robot, "sample_reachable", None))
+        sampler = robot.sample_reachable if isinstance(robot, SamplesReachable) else None
+        plan = build_plan(suite, request.resolved_seeds(), scenarios, spec, sampler)
         run_dir = out_dir if out_dir is not None else default_run_dir(suite.name, request.controller, request.robot)
         created = claim_run_dir(run_dir)
         writer: ResultsWriter | None = None

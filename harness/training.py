@@ -1,9 +1,9 @@
 """Fitting a trainable controller's pipeline for a robot, through the artifact cache.
 
-A controller is trainable when it has ``fit(robot_factory, *, seed, workdir, progress)``
-(which writes its artifact into ``workdir`` and returns JSON metadata) and
-``load(artifact_dir)``. ``ensure`` loads a cached artifact or runs ``fit`` once and
-caches it, keyed by (controller, config, robot spec, seed, versions).
+A controller is trainable when it is a ``harness.TrainableController``: it has
+``fit(robot_factory, *, seed, workdir, progress)`` (which writes its artifact into
+``workdir`` and returns JSON metadata) and ``load(artifact_dir)``. ``ensure`` loads a
+cached artifact or runs ``fit`` once and caches it, keyed by (controller, config, robot spec, seed, versions).
 
 ``workdir`` survives an interruption (it lives in the cache under ``.work/``), so a
 pipeline that skips the steps whose outputs are already there resumes where it
@@ -18,13 +18,13 @@ from typing import Any
 
 from harness.artifacts import Cache, cache_key
 from harness.errors import UserError
-from harness.interfaces import Controller, Robot
+from harness.interfaces import Controller, Robot, TrainableController
 from harness.spec import RobotSpec
 
 
 def is_trainable(controller: Controller) -> bool:
-    """Whether ``controller`` declares a training pipeline."""
-    return callable(getattr(controller, "fit", None)) and callable(getattr(controller, "load", None))
+    """Whether ``controller`` has a training pipeline (is a ``TrainableController``)."""
+    return isinstance(controller, TrainableController)
 
 
 def versions() -> dict[str, str]:
@@ -84,7 +84,7 @@ def ensure(
             hit = None if force else cache.get(key)  # built by the process we waited for
             if hit is None:
                 hit = _build(controller, name, config, spec, robot_factory, seed, key, cache, log, progress)
-    controller.load(hit)  # type: ignore[attr-defined]
+    controller.load(hit)
     return hit
 
 
@@ -107,7 +107,7 @@ def _may_train(
 
 
 def _build(
-    controller: Controller,
+    controller: TrainableController,
     name: str,
     config: dict[str, Any],
     spec: RobotSpec,
@@ -123,7 +123,7 @@ def _build(
     resumed = any(work.iterdir())
     verb = "resuming" if resumed else "training"
     log(f"{verb} {name} for {spec.name} (seed {seed}); the artifact goes to {cache.path(key)}")
-    meta = controller.fit(robot_factory, seed=seed, workdir=work, progress=progress)  # type: ignore[attr-defined]
+    meta = controller.fit(robot_factory, seed=seed, workdir=work, progress=progress)
     base = {
         "kind": "controller",
         "name": name,

@@ -72,6 +72,12 @@ class LagArm(Robot):
         noise = torch.randn(self._tip.shape, generator=self._gen, dtype=torch.float64) * self._noise * 1e-3
         return (self._tip + noise)[:, None, :]
 
+    def static_inverse(self, points):
+        """The exact steady-state inverse (capability ``static_inverse``), clipped to the bounds."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        u = np.linalg.solve(GAIN, (pts - np.array(REST)).T).T * 100.0
+        return torch.as_tensor(np.clip(u, 0.0, 100.0))
+
     def _step(self, actuation):
         goal = self._rest + (actuation.to(torch.float64) / 100.0) @ self._g.T
         goal[:, 2] += self._sag
@@ -82,7 +88,7 @@ class LagArm(Robot):
 class InverseController(Controller):
     """Plays the exact static inverse of ``test-arm`` (least squares, clipped)."""
 
-    def reset(self, spec, trajectory, seed=0):
+    def reset(self, spec, trajectory, seed=0, *, n_lead_in=0):
         self._plan = np.clip(np.linalg.solve(GAIN, (trajectory - np.array(REST)).T).T * 100.0, 0, 100)
         self._t = 0
 
@@ -95,7 +101,7 @@ class InverseController(Controller):
 class NanController(Controller):
     """Returns NaN from step 5 on."""
 
-    def reset(self, spec, trajectory, seed=0):
+    def reset(self, spec, trajectory, seed=0, *, n_lead_in=0):
         self._t = 0
 
     def act(self, obs, target_next):
@@ -106,7 +112,7 @@ class NanController(Controller):
 class BoomController(Controller):
     """Raises on the circle (all of its last 100 targets at one radius) and works elsewhere."""
 
-    def reset(self, spec, trajectory, seed=0):
+    def reset(self, spec, trajectory, seed=0, *, n_lead_in=0):
         r = np.linalg.norm(trajectory[-100:, :2] - np.array(REST[:2]), axis=1)
         self._fail = bool(np.allclose(r, r[0]))
 

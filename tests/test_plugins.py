@@ -109,10 +109,15 @@ def test_unknown_names_list_the_known_ones():
 
 
 def test_instantiate_refuses_unknown_settings():
-    with pytest.raises(PluginError, match="has no setting 'wings'; it accepts: alpha, noise_mm"):
+    from harness import UserError
+
+    with pytest.raises(UserError, match="robot test-arm has no setting 'wings'; its settings: alpha, noise_mm"):
         plugins.instantiate(plugins.get_robot("test-arm"), {"wings": 2})
     robot = plugins.instantiate(plugins.get_robot("test-arm"), {"alpha": 0.5})
     assert robot.alpha == 0.5
+    # a plugin without a settings class: its factory's signature says what it takes
+    with pytest.raises(PluginError, match="has no setting 'gain'; it accepts: none"):
+        plugins.instantiate(plugins.get_controller("test-inverse"), {"gain": 2})
 
 
 def test_first_party_plugins_do_not_sit_in_a_generic_top_level_package():

@@ -88,7 +88,7 @@ def play_trajectories(robot: harness.Robot, plans: list[np.ndarray], out: Path, 
     return out
 
 
-class OpenLoop(harness.Controller):
+class OpenLoop(harness.TrainableController):
     """Shared pipeline and planning of ``ik`` and ``id``."""
 
     needs_id = False
@@ -157,7 +157,7 @@ class OpenLoop(harness.Controller):
         robot = robot_factory()
         try:
             spec = robot.spec
-            sampler = getattr(robot, "sample_reachable", None)
+            sampler = robot.sample_reachable if isinstance(robot, harness.SamplesReachable) else None
             n = s.trajectories  # type: ignore[attr-defined]
             targets = [
                 trajs.random_spline(
@@ -224,7 +224,7 @@ class OpenLoop(harness.Controller):
 class IKController(OpenLoop):
     """``ik``: tau_t = IK(x_tar[t+1]) (§5.3)."""
 
-    def reset(self, spec: harness.RobotSpec, trajectory: np.ndarray, seed: int = 0) -> None:
+    def reset(self, spec: harness.RobotSpec, trajectory: np.ndarray, seed: int = 0, *, n_lead_in: int = 0) -> None:
         self._check(spec)
         self._plan = self.ik.predict(torch.as_tensor(trajectory)).double()
         self._t = 0
@@ -236,7 +236,7 @@ class IDController(OpenLoop):
     needs_id = True
     Settings = IDControllerSettings
 
-    def reset(self, spec: harness.RobotSpec, trajectory: np.ndarray, seed: int = 0) -> None:
+    def reset(self, spec: harness.RobotSpec, trajectory: np.ndarray, seed: int = 0, *, n_lead_in: int = 0) -> None:
         self._check(spec)
         T = self.idm.horizon
         rest = np.asarray(spec.rest_position, dtype=np.float64)

@@ -28,7 +28,7 @@ class StaticInverse(harness.Controller):
         self._t = 0
         self._twins: dict[Any, Any] = {}  # building a twin solves equilibria: keep it
 
-    def reset(self, spec: harness.RobotSpec, trajectory: np.ndarray, seed: int = 0) -> None:
+    def reset(self, spec: harness.RobotSpec, trajectory: np.ndarray, seed: int = 0, *, n_lead_in: int = 0) -> None:
         """Build the nominal twin named by ``spec`` and solve its equilibrium along the trajectory."""
         import torch
 

@@ -378,7 +378,7 @@ def _save_checkpoint(path: Path, pnet: nn.Module, vnet: nn.Module, vopt: Any, st
 # ---------------------------------------------------------------------------- 4. controller
 
 
-class TRPOController(harness.Controller):
+class TRPOController(harness.TrainableController):
     """Closed loop: a TRPO policy trained in the LSTM simulator, played deterministically.
 
     Settings (``--set``): ``TRPOSettings`` (the pipeline, the task of Alg. 3 and TRPO's
@@ -475,7 +475,7 @@ class TRPOController(harness.Controller):
         self.pnet.eval()
 
     # ------------------------------------------------------------------ control
-    def reset(self, spec: harness.RobotSpec, trajectory: np.ndarray, seed: int = 0) -> None:
+    def reset(self, spec: harness.RobotSpec, trajectory: np.ndarray, seed: int = 0, *, n_lead_in: int = 0) -> None:
         if self.pnet is None or self.task is None:
             raise RuntimeError("trpo: not trained (the harness trains it before a run)")
         check_spec(self.meta, spec.to_dict(), "this trpo policy")

@@ -42,6 +42,7 @@ from torch import Tensor
 from harness import RobotSpec, UserError
 from harness import trajectories as trajs
 from harness_plugins.controllers.settings import Observation, Reward, TaskSettings
+from harness_plugins.robots.lstm_sim import LSTMSimulator
 
 
 class Task:
@@ -134,7 +135,7 @@ class TrackingCore:
         self.backend, self.task = backend, task
         self.points, self.lengths = bank
         self.B = batch_size
-        self.learned = hasattr(backend, "reset_history")
+        self.learned = isinstance(backend, LSTMSimulator)
         if not self.learned and batch_size != 1:
             raise UserError("a tracking task on a robot (not the simulator) runs one episode at a time")
         self.T = backend.T if self.learned else 0

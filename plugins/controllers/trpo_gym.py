@@ -13,6 +13,7 @@ import gymnasium
 import numpy as np
 import torch
 
+import harness
 from harness import UserError, datasets, plugins
 from harness_plugins.controllers.settings import TaskSettings
 from harness_plugins.controllers.trpo_env import Task, TrackingCore, trajectory_bank
@@ -52,11 +53,11 @@ class TrackingGymEnv(gymnasium.Env):
             positions, knots, include_rest = ds.positions, ds.tip, False
         else:
             backend = plugins.instantiate(plugins.get_robot(robot))
-            if not callable(getattr(backend, "sample_reachable", None)):
-                raise UserError(f"robot {robot} cannot tell reachable points (sample_reachable)")
+            if not isinstance(backend, harness.SamplesReachable):
+                raise UserError(f"robot {robot} cannot tell reachable points (capability sample_reachable)")
             knots = backend.sample_reachable(2000, rng)
-            steady = getattr(backend, "steady_state", None)
-            if callable(steady):
+            if isinstance(backend, harness.SteadyState):
+                steady = backend.steady_state
                 u = rng.uniform(
                     backend.spec.actuation_low, backend.spec.actuation_high, (2000, backend.spec.n_actuators)
                 )
