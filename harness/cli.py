@@ -161,6 +161,14 @@ def _add_info_commands(sub: Any) -> None:
     ps = pl_sub.add_parser("show", help="one plugin: description, capabilities, settings with type, default and help")
     ps.add_argument("name")
     ps.add_argument("--json", action="store_true", help="machine-readable output")
+    pc = pl_sub.add_parser("check", help="run the conformance kit on installed plugins (one line per finding)")
+    pc.add_argument("names", nargs="+", metavar="NAME", help="robots, controllers, models, trajectories or suites")
+    pc.add_argument("--robot", default="", help="robot a controller or trajectory is checked on (default i-support)")
+    pc.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="the plugin's settings")
+    pc.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot settings")
+    pc.add_argument("--data", type=_path, help="dataset a model is fitted on")
+    pc.add_argument("--train", action="store_true", help="train a trainable controller first (cached)")
+    pc.add_argument("--steps", type=_count(10, 100_000), default=200, help="steps of each robot rollout (200)")
     sub.add_parser("suites", help="list available suites")
 
     ca = sub.add_parser("cache", help="inspect or clear the artifact cache")
@@ -242,6 +250,8 @@ def _cmd_plugins(args: argparse.Namespace) -> int:
 
     if args.action == "show":
         return _show_plugins([plugins.describe(r) for r in plugins.find(args.name)], args.json)
+    if args.action == "check":
+        return _check_plugins(args)
     rows = plugins.listing()
     if args.json:
         print(json.dumps(rows, indent=2))
@@ -273,6 +283,28 @@ def _show_plugins(rows: list[dict[str, Any]], as_json: bool) -> int:
             detail = f"{s['type']}, default {s['default']!r}" + (f"; {allowed}" if allowed else "")
             print(f"    {s['name']} ({detail}): {s['help']}")
     return 0
+
+
+def _check_plugins(args: argparse.Namespace) -> int:
+    from harness import testing
+
+    bad = 0
+    for name in args.names:
+        findings = testing.plugin_findings(
+            name,
+            robot=args.robot,
+            settings=_parse_sets(args.sets, "--set"),
+            robot_settings=_parse_sets(args.robot_sets, "--robot-set"),
+            data=str(args.data) if args.data else "",
+            train=args.train,
+            steps=args.steps,
+        )
+        for label, finding in findings:
+            print(f"{label}: {finding}")
+        if not findings:
+            print(f"{name}: ok")
+        bad += len(findings)
+    return 1 if bad else 0
 
 
 def _cmd_suites(args: argparse.Namespace) -> int:

@@ -2,34 +2,80 @@
 
 Run it in your plugin's tests::
 
-    from harness.testing import check_robot, check_controller
+    from harness.testing import check_robot, check_controller, check_trajectory
     check_robot(MyRobot())
     check_controller(MyController(), MyRobot().spec)
 
-Each check raises :class:`ConformanceError` with a message saying what to fix.
+or from the command line on anything installed: ``harness plugins check NAME ...``. Each
+``check_*`` raises :class:`ConformanceError` listing what to fix; ``robot_findings`` and
+friends return the findings one by one (what ``harness plugins check`` prints).
+
+What is checked:
+
+- a robot: its spec; reset (shape, finite, at ``spec.rest_position``); ``steps`` steps
+  unbatched and batched (shape, finite, inside the workspace box, the same numbers for the
+  same seed); every scenario family it declares; the capabilities its record declares;
+  refusal of actuations with a wrong shape or NaN (``ValueError``); ``close()``.
+- a controller: shapes and finite outputs along a circle, the same actions for the same
+  seed, observations fed back as if tracked perfectly.
+- a trajectory: shape ``(N, 3)``, finite, inside the robot's workspace, the same points
+  for the same seed.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from harness._arrays import to_numpy
-from harness.interfaces import Controller, Robot
-from harness.spec import NOMINAL, RobotSpec
+from harness.interfaces import Controller, Robot, SamplesReachable, StaticInverse
+from harness.spec import NOMINAL, RobotSpec, Scenario
+
+# One scenario of each family, to play when a robot declares the family.
+SCENARIO_EXAMPLES = {
+    "nominal": "nominal",
+    "payload": "payload-25g",
+    "chamber-loss": "chamber-loss-1-30",
+    "stiffness": "stiffness-80",
+    "sensor-noise": "sensor-noise-0.5",
+    "frame-shift": "frame-shift-10",
+}
 
 
 class ConformanceError(AssertionError):
     """A plugin breaks the harness's interface contract."""
 
 
+class _Finding(Exception):
+    pass
+
+
 def _require(cond: bool, msg: str) -> None:
     if not cond:
-        raise ConformanceError(msg)
+        raise _Finding(msg)
 
 
-def _actuations(spec: RobotSpec, n: int, batch: int, seed: int) -> Any:
+def _collect(checks: list[Callable[[], None]]) -> list[str]:
+    """Run each check; the findings, one per failed check (a crash is a finding too)."""
+    out = []
+    for check in checks:
+        try:
+            check()
+        except _Finding as f:
+            out.append(str(f))
+        except Exception as exc:
+            out.append(f"{check.__name__.strip('_').replace('_', ' ')}: raised {type(exc).__name__}: {exc}")
+    return out
+
+
+def _raise(findings: list[str]) -> None:
+    if findings:
+        raise ConformanceError("; ".join(findings))
+
+
+def _actuations(spec: RobotSpec, n: int, batch: int, seed: int) -> list[Any]:
     import torch
 
     g = torch.Generator().manual_seed(seed)
@@ -38,53 +84,115 @@ def _actuations(spec: RobotSpec, n: int, batch: int, seed: int) -> Any:
     return [lo + (hi - lo) * torch.rand(batch, spec.n_actuators, generator=g, dtype=torch.float64) for _ in range(n)]
 
 
-def check_robot(robot: Robot, *, steps: int = 20, batch_size: int = 3, rest_tolerance_m: float = 0.005) -> None:
-    """Check a robot against the interface: spec, shapes, determinism, batching,
-    rest position, workspace and refusal of bad actuations."""
-    import torch
+# --------------------------------------------------------------------------- robots
 
-    _require(isinstance(robot, Robot), f"{type(robot).__name__} is not a harness.Robot")
+
+def robot_findings(
+    robot: Robot,
+    *,
+    steps: int = 200,
+    batch_size: int = 3,
+    rest_tolerance_m: float = 0.005,
+    capabilities: tuple[str, ...] = (),
+    scenarios: bool = True,
+) -> list[str]:
+    """Everything wrong with ``robot`` (see the module docstring); empty when it conforms.
+
+    ``capabilities`` are the tags its record declares (their methods are exercised)."""
+    if not isinstance(robot, Robot):
+        return [f"{type(robot).__name__} is not a harness.Robot"]
     spec = getattr(robot, "spec", None)
-    _require(isinstance(spec, RobotSpec), "robot.spec must be a harness.RobotSpec")
-    assert spec is not None
-    k, p = spec.n_actuators, spec.n_points
+    if not isinstance(spec, RobotSpec):
+        return ["robot.spec must be a harness.RobotSpec"]
+    p = spec.n_points
 
-    obs = robot.reset(seed=0, scenario=NOMINAL, batch_size=1)
-    o = to_numpy(obs)
-    _require(o.shape == (1, p, 3), f"reset returned shape {o.shape}, expected (1, {p}, 3)")
-    _require(bool(np.isfinite(o).all()), "reset returned NaN or inf")
-    rest = np.asarray(spec.rest_position)
-    err = float(np.linalg.norm(o[0, 0] - rest))
-    _require(
-        err <= rest_tolerance_m,
-        f"after reset the tip is {err * 1000:.1f} mm from spec.rest_position; the spec must say where rest is",
-    )
-
-    def rollout(seed: int, batch: int) -> np.ndarray:
-        robot.reset(seed=seed, scenario=NOMINAL, batch_size=batch)
+    def rollout(seed: int, batch: int, scenario: Scenario = NOMINAL, n: int = steps) -> np.ndarray:
+        robot.reset(seed=seed, scenario=scenario, batch_size=batch)
         out = []
-        for a in _actuations(spec, steps, batch, seed=1234):
+        for t, a in enumerate(_actuations(spec, n, batch, seed=1234)):
             ob = to_numpy(robot.step(a))
-            _require(ob.shape == (batch, p, 3), f"step returned shape {ob.shape}, expected ({batch}, {p}, 3)")
-            _require(bool(np.isfinite(ob).all()), "step returned NaN or inf for an actuation inside the bounds")
+            _require(ob.shape == (batch, p, 3), f"step {t} returned shape {ob.shape}, expected ({batch}, {p}, 3)")
+            _require(bool(np.isfinite(ob).all()), f"step {t} returned NaN or inf for an actuation inside the bounds")
             out.append(ob)
         return np.stack(out)
 
-    first, second = rollout(7, 1), rollout(7, 1)
-    _require(np.array_equal(first, second), "the same seed and actuations gave different observations")
+    def reset_at_rest() -> None:
+        o = to_numpy(robot.reset(seed=0, scenario=NOMINAL, batch_size=1))
+        _require(o.shape == (1, p, 3), f"reset returned shape {o.shape}, expected (1, {p}, 3)")
+        _require(bool(np.isfinite(o).all()), "reset returned NaN or inf")
+        err = float(np.linalg.norm(o[0, 0] - np.asarray(spec.rest_position)))
+        _require(
+            err <= rest_tolerance_m,
+            f"after reset the tip is {err * 1000:.1f} mm from spec.rest_position; the spec must say where rest is",
+        )
 
-    lo = np.asarray(spec.workspace_low) - 1e-3
-    hi = np.asarray(spec.workspace_high) + 1e-3
-    tips = first[:, :, 0, :].reshape(-1, 3)
-    _require(
-        bool(np.all((tips >= lo) & (tips <= hi))),
-        "the tip left spec.workspace_low/high under actuations inside the bounds; enlarge the workspace box",
-    )
+    def seeded_and_inside() -> None:
+        first, second = rollout(7, 1), rollout(7, 1)
+        same = np.array_equal(first, second)
+        _require(same, f"the same seed and actuations gave different observations ({steps} steps)")
+        lo = np.asarray(spec.workspace_low) - 1e-3
+        hi = np.asarray(spec.workspace_high) + 1e-3
+        tips = first[:, :, 0, :].reshape(-1, 3)
+        _require(
+            bool(np.all((tips >= lo) & (tips <= hi))),
+            "the tip left spec.workspace_low/high under actuations inside the bounds; enlarge the workspace box",
+        )
 
-    batched = rollout(7, batch_size)
-    _require(batched.shape[1] == batch_size, "batched rollout lost its batch dimension")
+    def batched() -> None:
+        if spec.hardware:
+            return  # a real arm runs one episode at a time
+        out = rollout(7, batch_size)
+        _require(out.shape[1] == batch_size, "a batched rollout lost its batch dimension")
+
+    def declared_scenarios() -> None:
+        if not scenarios:
+            return
+        for family in spec.scenarios:
+            example = SCENARIO_EXAMPLES.get(family)
+            _require(example is not None, f"no example scenario of family {family!r} to check")
+            rollout(3, 1, Scenario.parse(example), n=max(10, steps // 4))
+
+    def declared_capabilities() -> None:
+        _check_capabilities(robot, spec, capabilities)
+
+    def refuses_bad_actuations() -> None:
+        _refuses_bad_actuations(robot, spec)
+
+    def closes() -> None:
+        robot.close()
+        robot.close()  # twice is allowed: the harness closes in every finally
+
+    return _collect(
+        [reset_at_rest, seeded_and_inside, batched, declared_scenarios, declared_capabilities, refuses_bad_actuations]
+    ) + _collect([closes])
+
+
+def _check_capabilities(robot: Robot, spec: RobotSpec, capabilities: tuple[str, ...]) -> None:
+    rng = np.random.default_rng(0)
+    reach = None
+    if "sample_reachable" in capabilities:
+        _require(isinstance(robot, SamplesReachable), "capability sample_reachable declared, no sample_reachable()")
+        reach = np.asarray(robot.sample_reachable(8, rng), dtype=np.float64)  # type: ignore[union-attr]
+        ok = reach.shape == (8, 3) and bool(np.isfinite(reach).all())
+        _require(ok, "sample_reachable must return (n, 3) finite points")
+        lo, hi = np.asarray(spec.workspace_low), np.asarray(spec.workspace_high)
+        _require(bool(np.all((reach >= lo) & (reach <= hi))), "sample_reachable returned points outside the workspace")
+    if "static_inverse" in capabilities:
+        _require(isinstance(robot, StaticInverse), "capability static_inverse declared, no static_inverse()")
+        points = reach if reach is not None else np.asarray(spec.rest_position, dtype=np.float64)[None, :]
+        u = to_numpy(robot.static_inverse(points))  # type: ignore[union-attr]
+        k = spec.n_actuators
+        _require(u.shape == (len(points), k), f"static_inverse returned shape {u.shape}, expected ({len(points)}, {k})")
+        lo_u, hi_u = np.asarray(spec.actuation_low), np.asarray(spec.actuation_high)
+        inside = bool(np.isfinite(u).all() and np.all((u >= lo_u - 1e-9) & (u <= hi_u + 1e-9)))
+        _require(inside, "static_inverse returned actuations outside the bounds or NaN")
+
+
+def _refuses_bad_actuations(robot: Robot, spec: RobotSpec) -> None:
+    import torch
 
     robot.reset(seed=0, scenario=NOMINAL, batch_size=1)
+    k = spec.n_actuators
     for bad, what in (
         (torch.zeros(1, k + 1, dtype=torch.float64), "a wrong shape"),
         (torch.full((1, k), float("nan"), dtype=torch.float64), "NaN"),
@@ -92,43 +200,171 @@ def check_robot(robot: Robot, *, steps: int = 20, batch_size: int = 3, rest_tole
         try:
             robot.step(bad)
         except ValueError:
-            pass
+            continue
         except Exception as exc:
-            raise ConformanceError(
+            raise _Finding(
                 f"step raised {type(exc).__name__} for an actuation with {what}; it must raise ValueError"
-            ) from exc
-        else:
-            raise ConformanceError(f"step accepted an actuation with {what}; it must raise ValueError")
-    robot.close()
+            ) from None
+        raise _Finding(f"step accepted an actuation with {what}; it must raise ValueError")
 
 
-def check_controller(controller: Controller, spec: RobotSpec, *, trajectory: np.ndarray | None = None) -> None:
-    """Check a controller against the interface on a short circle (or ``trajectory``):
-    shapes, finite outputs, determinism for a seed."""
+def check_robot(robot: Robot, **kw: Any) -> None:
+    """Raise ``ConformanceError`` unless ``robot`` conforms (``robot_findings`` for the options)."""
+    _raise(robot_findings(robot, **kw))
+
+
+# --------------------------------------------------------------------------- controllers
+
+
+def controller_findings(controller: Controller, spec: RobotSpec, *, trajectory: np.ndarray | None = None) -> list[str]:
+    """Everything wrong with ``controller`` playing a short circle (or ``trajectory``) on ``spec``."""
     import torch
 
     from harness import trajectories
 
-    _require(isinstance(controller, Controller), f"{type(controller).__name__} is not a harness.Controller")
+    if not isinstance(controller, Controller):
+        return [f"{type(controller).__name__} is not a harness.Controller"]
     if trajectory is None:
         trajectory = trajectories.circle(spec, laps=1, points_per_lap=20)
     traj = np.asarray(trajectory, dtype=np.float64)
     rest = torch.tensor(spec.rest_position, dtype=torch.float64)
 
     def play(seed: int) -> np.ndarray:
-        controller.reset(spec, traj.copy(), seed)
+        controller.reset(spec, traj.copy(), seed, n_lead_in=0)
         obs = rest.repeat(1, spec.n_points, 1)
         out = []
         for t in range(len(traj)):
             a = to_numpy(controller.act(obs, torch.as_tensor(traj[t][None, :], dtype=torch.float64)))
-            _require(
-                a.shape == (1, spec.n_actuators), f"act returned shape {a.shape}, expected (1, {spec.n_actuators})"
-            )
+            k = spec.n_actuators
+            _require(a.shape == (1, k), f"act returned shape {a.shape} at step {t}, expected (1, {k})")
             _require(bool(np.isfinite(a).all()), f"act returned NaN or inf at step {t}")
             out.append(a)
             # Feed back the target as if tracked perfectly: closed-loop controllers see motion.
             obs = torch.as_tensor(traj[t], dtype=torch.float64).repeat(1, spec.n_points, 1)
         return np.concatenate(out)
 
-    a1, a2 = play(3), play(3)
-    _require(np.array_equal(a1, a2), "the same seed, trajectory and observations gave different actuations")
+    def seeded() -> None:
+        a1, a2 = play(3), play(3)
+        _require(np.array_equal(a1, a2), "the same seed, trajectory and observations gave different actuations")
+
+    return _collect([seeded])
+
+
+def check_controller(controller: Controller, spec: RobotSpec, *, trajectory: np.ndarray | None = None) -> None:
+    """Raise ``ConformanceError`` unless ``controller`` conforms on ``spec``."""
+    _raise(controller_findings(controller, spec, trajectory=trajectory))
+
+
+# --------------------------------------------------------------------------- trajectories
+
+
+def trajectory_findings(name: str, spec: RobotSpec, params: dict[str, Any] | None = None) -> list[str]:
+    """Everything wrong with trajectory ``name`` built for ``spec`` (default parameters)."""
+    from harness import trajectories
+
+    def builds() -> None:
+        a = trajectories.build(name, spec, params, seed=0, lead_in_s=0.0).points
+        b = trajectories.build(name, spec, params, seed=0, lead_in_s=0.0).points
+        _require(np.array_equal(a, b), "the same seed gave different points")
+
+    return _collect([builds])
+
+
+def check_trajectory(name: str, spec: RobotSpec, params: dict[str, Any] | None = None) -> None:
+    """Raise ``ConformanceError`` unless trajectory ``name`` builds for ``spec``."""
+    _raise(trajectory_findings(name, spec, params))
+
+
+# --------------------------------------------------------------------------- any installed plugin
+
+
+def plugin_findings(
+    name: str,
+    *,
+    robot: str = "",
+    settings: dict[str, Any] | None = None,
+    robot_settings: dict[str, Any] | None = None,
+    data: str = "",
+    train: bool = False,
+    steps: int = 200,
+) -> list[tuple[str, str]]:
+    """``(plugin, finding)`` for every plugin called ``name`` (what ``harness plugins check``
+    prints): a robot is built and checked; a controller plays on ``robot`` (a trainable one
+    needs a cached artifact, or ``train``); a model is fitted on the dataset ``data`` and
+    saved and loaded; a trajectory is built for ``robot``."""
+    from harness import plugins
+
+    out: list[tuple[str, str]] = []
+    for record in plugins.find(name):
+        label = f"{record.kind} {record.name}"
+        try:
+            found = _record_findings(record, robot, settings or {}, robot_settings or {}, data, train, steps)
+        except Exception as exc:  # a plugin that cannot even be built: that is the finding
+            found = [f"{type(exc).__name__}: {exc}"]
+        out += [(label, f) for f in found]
+    return out
+
+
+def _record_findings(
+    record: Any, robot: str, settings: dict, robot_settings: dict, data: str, train: bool, steps: int
+) -> list[str]:
+    from harness import plugins, runner
+
+    if record.kind == "robot":
+        built = plugins.instantiate(record, {**robot_settings, **settings})
+        return robot_findings(built, steps=steps, capabilities=tuple(record.capabilities))
+    if record.kind == "suite":
+        from harness import suite
+
+        suite.load(record.name)
+        return []
+    target, _ = runner.make_robot(robot or "i-support", robot_settings)
+    spec = target.spec
+    target.close()
+    if record.kind == "trajectory":
+        return trajectory_findings(record.name, spec, settings)
+    if record.kind == "model":
+        return _model_findings(record, settings, data)
+    return _controller_findings_trained(record.name, settings, robot or "i-support", robot_settings, spec, train)
+
+
+def _controller_findings_trained(
+    name: str, settings: dict, robot: str, robot_settings: dict, spec: RobotSpec, train: bool
+) -> list[str]:
+    from harness import runner, training
+    from harness.artifacts import Cache
+
+    controller = runner.make_controller(name, settings, spec)
+    runner.check_compatible(name, controller, robot)
+    if training.is_trainable(controller):
+        key = training.key_for(name, settings, spec, 0)
+        if not train and Cache().get(key) is None:
+            return [f"not trained for {robot}: pass --train to train it (seed 0) and check how it acts"]
+        _, factory = runner.make_robot(robot, robot_settings)
+        robots = runner.training_factory(robot, spec, factory)
+        training.ensure(controller, name, settings, spec, robots, log=lambda m: None)
+    return controller_findings(controller, spec)
+
+
+def _model_findings(record: Any, settings: dict, data: str) -> list[str]:
+    import tempfile
+    from pathlib import Path
+
+    from harness import datasets, plugins
+    from harness.interfaces import check_model_meta
+
+    if not data:
+        return ["a model is checked on a dataset: pass --data FILE.mcap (see 'harness collect')"]
+    model = plugins.instantiate(record, settings)
+    found = _collect([lambda: model.fit(datasets.load(data), progress=False)])
+    if found:
+        return found
+    try:
+        check_model_meta(model, record.name)
+    except Exception as exc:
+        return [str(exc)]
+    with tempfile.TemporaryDirectory() as tmp:
+        model.save(Path(tmp) / "m")
+        again = type(model).load(Path(tmp) / "m")
+        _same = getattr(again, "meta", {}).get("test") == model.meta.get("test")
+        return [] if _same else ["load() does not give back the saved model (its meta['test'] differs)"]

@@ -1,8 +1,9 @@
 import pytest
 import torch
 
-from harness.testing import ConformanceError, check_controller, check_robot
-from harness_testplugin import InverseController, LagArm, NanController
+from harness.cli import main
+from harness.testing import ConformanceError, check_controller, check_robot, check_trajectory, robot_findings
+from harness_testplugin import InverseController, LagArm, NanController, arm_spec
 
 
 def test_the_kit_passes_a_conforming_robot_and_controller():
@@ -33,9 +34,33 @@ class _AcceptsNan(LagArm):
         return self._step(a)  # but lets NaN through
 
 
+class _BreaksAtStep50(LagArm):
+    def _reset(self, seed, scenario, batch_size):
+        self._t = 0
+        return super()._reset(seed, scenario, batch_size)
+
+    def _step(self, actuation):
+        self._t += 1
+        out = super()._step(actuation)
+        return out * float("nan") if self._t > 50 else out
+
+
+class _PayloadBreaks(LagArm):
+    def _step(self, actuation):
+        out = super()._step(actuation)
+        return out[:, :, :2] if self._sag else out
+
+
 @pytest.mark.parametrize(
     "robot,needle",
-    [(_WrongShape(), "shape"), (_Random(), "same seed"), (_Wanders(), "workspace"), (_AcceptsNan(), "with NaN")],
+    [
+        (_WrongShape(), "shape"),
+        (_Random(), "same seed"),
+        (_Wanders(), "workspace"),
+        (_AcceptsNan(), "with NaN"),
+        (_BreaksAtStep50(), "step 50 returned NaN"),
+        (_PayloadBreaks(), "declared scenarios: raised ValueError: robot test-arm returned an observation of shape"),
+    ],
 )
 def test_the_kit_catches_broken_robots(robot, needle):
     # the base class itself refuses the wrong shape with a ValueError before the kit can
@@ -47,3 +72,27 @@ def test_the_kit_catches_broken_robots(robot, needle):
 def test_the_kit_catches_a_nan_controller():
     with pytest.raises(ConformanceError, match="NaN"):
         check_controller(NanController(), LagArm().spec)
+
+
+def test_every_finding_is_listed_not_only_the_first():
+    found = robot_findings(_AcceptsNan(), capabilities=("static_inverse",))
+    assert len(found) == 1 and "with NaN" in found[0]
+    assert len(robot_findings(_Wanders())) >= 1
+
+
+def test_a_trajectory_outside_the_workspace_is_a_finding():
+    check_trajectory("circle-v1", arm_spec())
+    with pytest.raises(ConformanceError, match="leaves the workspace"):
+        check_trajectory("circle-v1", arm_spec(), {"size": 0.5})
+
+
+def test_plugins_check_prints_one_line_per_finding_and_exits_1(capsys):
+    assert main(["plugins", "check", "test-arm", "test-inverse", "circle-v1", "--robot", "test-arm"]) == 0
+    assert capsys.readouterr().out.splitlines() == ["test-arm: ok", "test-inverse: ok", "circle-v1: ok"]
+    assert main(["plugins", "check", "test-nan", "test-boom", "--robot", "test-arm"]) == 1
+    assert capsys.readouterr().out.splitlines() == [
+        "controller test-nan: act returned NaN or inf at step 5",
+        "controller test-boom: seeded: raised RuntimeError: boom",
+    ]
+    assert main(["plugins", "check", "ik", "--robot", "test-arm"]) == 1
+    assert "not trained for test-arm: pass --train" in capsys.readouterr().out
