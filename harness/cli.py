@@ -112,7 +112,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 
 
 # Modules that add their own subcommands: each has ``register(subparsers) -> {name: handler}``.
-COMMAND_MODULES = ("harness.report",)
+COMMAND_MODULES = ("harness.report", "harness.compare")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -568,7 +568,7 @@ _HANDLERS: dict[str, Callable[[argparse.Namespace], int]] = {
     "models": _cmd_models,
 }
 # Commands that never build a robot or a network: they stay free of torch.
-_LIGHT = ("plugins", "suites", "cache", "report", "compare")
+_LIGHT = ("plugins", "suites", "cache", "report", "compare")  # check runs a suite: not light
 _INTERRUPTED = {
     "run": "every finished case is in the run directory",
     "rerun": "every finished case is in the run directory",

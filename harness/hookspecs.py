@@ -1,8 +1,9 @@
 """pluggy hook specifications: what a harness plugin can provide.
 
 A plugin is a module (or object) named by an entry point in group ``harness``; it
-implements any of these hooks with ``@harness.hookimpl``. Each hook returns a list of
-records, never instances, so that listing plugins imports nothing heavy.
+implements any of these hooks with ``@harness.hookimpl``. The ``harness_<kind>s`` hooks
+return lists of records, never instances, so that listing plugins imports nothing heavy;
+``harness_case_finished`` and ``harness_run_finished`` tell integrations about results.
 """
 
 from __future__ import annotations
@@ -123,3 +124,14 @@ def harness_trajectories() -> list[TrajectoryRecord]:
 @hookspec
 def harness_suites() -> list[SuiteRecord]:
     """Return the benchmark suites (TOML files) this plugin provides."""
+
+
+@hookspec
+def harness_case_finished(result: Any, run_dir: Any) -> None:
+    """Called after each case of a run is on disk, with its ``CaseResult`` and the run
+    directory (send it to an experiment tracker, a dashboard, ...)."""
+
+
+@hookspec
+def harness_run_finished(run_dir: Any, results: list[Any]) -> None:
+    """Called once a run has finished every case, with its directory and results."""

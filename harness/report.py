@@ -1,4 +1,4 @@
-"""``harness report`` (a self-contained HTML page) and ``harness compare`` (a Markdown table).
+"""``harness report``: a self-contained HTML page of one or more run directories.
 
 Both read only what a run directory holds: ``results.csv`` for the numbers (the
 contract a CI baseline keeps), ``results.json`` for the case logs, ``plots/`` for the
@@ -6,9 +6,8 @@ figures (drawn on the fly, outside the run directory, where a run has none), and
 ``config.toml`` / ``env.json`` as written. Cases of different runs are matched by
 (trajectory, scenario, seed).
 
-``compare`` follows asv's ``asv compare``: ``+`` the error grew by more than the
-threshold factor, ``-`` it shrank by more than it, ``!`` the case failed in the new run
-only, ``x`` the case is in one run only; a blank means no significant change.
+Several runs in one report get a comparison table whose ratios are coloured beyond the
+tolerance; ``harness compare`` (``harness.compare``) is the CI gate.
 """
 
 from __future__ import annotations
@@ -28,7 +27,7 @@ from typing import Any
 from harness.errors import UserError
 from harness.results import Key, case_key, format_key, load_results, safe_name
 
-DEFAULT_THRESHOLD = 1.1  # asv compare's default factor
+DEFAULT_TOLERANCE = 0.10
 
 
 def _ok(row: dict[str, Any] | None) -> bool:
@@ -51,70 +50,6 @@ def _fmt_mm(mean: float, std: float | None, unit: str = " mm") -> str:
     return s + unit
 
 
-# --------------------------------------------------------------------------- compare
-
-
-@dataclass
-class Comparison:
-    """One case of ``harness compare``: the Euclidean mean error before and after."""
-
-    key: Key
-    before: dict[str, Any] | None
-    after: dict[str, Any] | None
-    ratio: float | None
-    change: str  # "+", "-", "!", "x" or " "
-
-    @property
-    def worse(self) -> bool:
-        """Got worse beyond the threshold, or failed where it used to work."""
-        return self.change in ("+", "!")
-
-    @property
-    def missing(self) -> bool:
-        """In the base run but not in the new one (lost, or never run)."""
-        return self.before is not None and self.after is None
-
-
-def ratio(before: float, after: float) -> float:
-    """``after / before``; 1 when both are 0, inf when only ``before`` is."""
-    if before == 0:
-        return 1.0 if after == 0 else math.inf
-    return after / before
-
-
-def check_threshold(threshold: float) -> None:
-    """A threshold is a factor of at least 1 (1.1: flag changes beyond 10 %)."""
-    if not (threshold >= 1.0 and math.isfinite(threshold)):
-        raise UserError(f"--threshold must be a factor of at least 1 (e.g. 1.1), got {threshold}")
-
-
-def compare_rows(
-    base: Sequence[dict[str, Any]], new: Sequence[dict[str, Any]], threshold: float = DEFAULT_THRESHOLD
-) -> list[Comparison]:
-    """Match cases by key (base order, then cases only in ``new``) and mark each change."""
-    check_threshold(threshold)
-    b = {case_key(r): r for r in base}
-    n = {case_key(r): r for r in new}
-    keys = list(b) + [k for k in n if k not in b]
-    out = []
-    for key in keys:
-        before, after = b.get(key), n.get(key)
-        r: float | None = None
-        if before is None or after is None:
-            change = "x"
-        elif _ok(before) and _ok(after):
-            r = ratio(before["e_mean_mm"], after["e_mean_mm"])
-            change = "+" if r > threshold else "-" if r < 1.0 / threshold else " "
-        elif _ok(before):
-            change = "!"
-        elif _ok(after):
-            change = "-"  # it used to fail and now works
-        else:
-            change = " "
-        out.append(Comparison(key, before, after, r, change))
-    return out
-
-
 def _cell(row: dict[str, Any] | None) -> str:
     if row is None:
         return "n/a"
@@ -123,52 +58,11 @@ def _cell(row: dict[str, Any] | None) -> str:
     return _fmt_mm(row["e_mean_mm"], row.get("e_std_mm"), unit="mm")
 
 
-def _md(text: str) -> str:
-    return text.replace("|", "\\|")
-
-
-def compare_markdown(
-    base_dir: Path,
-    new_dir: Path,
-    threshold: float = DEFAULT_THRESHOLD,
-    *,
-    only_changed: bool = False,
-    allow_missing: bool = False,
-) -> tuple[str, list[Comparison]]:
-    """The Markdown of ``harness compare`` and every comparison (shown or not).
-
-    A case of the base run that the new run lacks counts as a regression (a run that
-    lost cases, or was cut short, must not pass a gate) unless ``allow_missing``."""
-    comps = compare_rows(load_results(base_dir), load_results(new_dir), threshold)
-    shown = [c for c in comps if c.change != " "] if only_changed else comps
-    lines = [
-        "| Change | Before | After | Ratio | Case |",
-        "|:------:|-------:|------:|------:|:-----|",
-    ]
-    for c in shown:
-        r = "n/a" if c.ratio is None else "inf" if math.isinf(c.ratio) else f"{c.ratio:.2f}"
-        lines.append(f"| {c.change} | {_cell(c.before)} | {_cell(c.after)} | {r} | {_md(format_key(c.key))} |")
-    worse = sum(c.worse for c in comps)
-    better = sum(c.change == "-" for c in comps)
-    missing = sum(c.missing for c in comps)
-    new_only = sum(c.change == "x" for c in comps) - missing
-    same = len(comps) - worse - better - missing - new_only
-    summary = (
-        f"Euclidean tracking error, mean ± std (Eq. 6.15). Before: `{_md(str(base_dir))}`; "
-        f"after: `{_md(str(new_dir))}`. Threshold ×{threshold:g}: {worse} worse, {better} better, "
-        f"{same} unchanged"
-        + (f", {missing} missing from the new run" if missing else "")
-        + (f", {new_only} only in the new run" if new_only else "")
-        + "."
-    )
-    lost = missing and not allow_missing
-    verdict = "ERRORS INCREASED." if worse else "CASES MISSING FROM THE NEW RUN." if lost else "No case got worse."
-    return "\n".join([*lines, "", summary, "", verdict]) + "\n", comps
-
-
-def regressed(comps: list[Comparison], allow_missing: bool = False) -> bool:
-    """What ``--fail-on-regression`` fails on: a case worse or failed, or missing unless allowed."""
-    return any(c.worse or (c.missing and not allow_missing) for c in comps)
+def _ratio(before: float, after: float) -> float:
+    """``after / before``; 1 when both are 0, inf when only ``before`` is."""
+    if before == 0:
+        return 1.0 if after == 0 else math.inf
+    return after / before
 
 
 # --------------------------------------------------------------------------- report
@@ -323,7 +217,7 @@ def _results_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
-def _comparison_table(runs: list[_Run], threshold: float) -> str:
+def _comparison_table(runs: list[_Run], tolerance: float) -> str:
     keys: list[Key] = []
     tables = []
     for run in runs:
@@ -340,8 +234,8 @@ def _comparison_table(runs: list[_Run], threshold: float) -> str:
             row = t.get(key)
             tds += f"<td>{_e(_cell(row))}</td>"
             if _ok(base) and _ok(row):
-                r = ratio(base["e_mean_mm"], row["e_mean_mm"])  # type: ignore[index]
-                cls = "worse" if r > threshold else "better" if r < 1 / threshold else ""
+                r = _ratio(base["e_mean_mm"], row["e_mean_mm"])  # type: ignore[index]
+                cls = "worse" if r > 1 + tolerance else "better" if r < 1 - tolerance else ""
                 tds += f'<td class="{cls}">{_e("inf" if math.isinf(r) else f"{r:.2f}")}</td>'
             else:
                 tds += "<td>n/a</td>"
@@ -378,7 +272,7 @@ def _run_section(run: _Run, multi: bool) -> str:
     return "\n".join(out)
 
 
-def render_html(runs: list[_Run], threshold: float = DEFAULT_THRESHOLD, overlay_png: bytes | None = None) -> str:
+def render_html(runs: list[_Run], tolerance: float = DEFAULT_TOLERANCE, overlay_png: bytes | None = None) -> str:
     """The report page: everything inline (CSS, base64 PNGs), every text escaped."""
     from harness import __version__
 
@@ -398,9 +292,9 @@ def render_html(runs: list[_Run], threshold: float = DEFAULT_THRESHOLD, overlay_
         parts.append("<h2>Comparison</h2>")
         parts.append(
             f'<p class="meta">Euclidean error per case; ratio to the first run ({_e(runs[0].label)}), '
-            f"flagged beyond ×{threshold:g}.</p>"
+            f"coloured beyond {100 * tolerance:g} %.</p>"
         )
-        parts.append(_comparison_table(runs, threshold))
+        parts.append(_comparison_table(runs, tolerance))
         if overlay_png:
             parts.append(_img(overlay_png, "Euclidean error per case, all runs"))
     parts += [_run_section(run, multi) for run in runs]
@@ -412,7 +306,7 @@ def write_report(
     run_dirs: Sequence[Path],
     out: Path | None = None,
     *,
-    threshold: float = DEFAULT_THRESHOLD,
+    tolerance: float = DEFAULT_TOLERANCE,
     progress: bool = True,
 ) -> Path:
     """Write ``report.html`` for one or more run directories; return its path.
@@ -425,7 +319,6 @@ def write_report(
 
     if not run_dirs:
         raise UserError("give at least one run directory")
-    check_threshold(threshold)
     runs = [_load_run(Path(p)) for p in run_dirs]
     for run, label in zip(runs, _labels([r.path for r in runs]), strict=True):
         run.label = label
@@ -447,7 +340,7 @@ def write_report(
                 [(r.label, r.rows) for r in runs], tmp_dir / "overlay.png", title="Euclidean error per case"
             )
             overlay = png.read_bytes()
-        page = render_html(runs, threshold, overlay)
+        page = render_html(runs, tolerance, overlay)
     out.parent.mkdir(parents=True, exist_ok=True)
     _atomic.write_text(out, page)
     return out
@@ -458,46 +351,21 @@ def write_report(
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from harness import _atomic
+    from harness.compare import parse_tolerance
 
     if args.out is not None:
         _atomic.check_writable(args.out)
-    path = write_report(args.run_dirs, args.out, threshold=args.threshold, progress=not args.quiet)
+    tolerance = parse_tolerance(args.tolerance)
+    path = write_report(args.run_dirs, args.out, tolerance=tolerance, progress=not args.quiet)
     print(f"report: {path}")
     return 0
 
 
-def _cmd_compare(args: argparse.Namespace) -> int:
-    text, comps = compare_markdown(
-        args.base, args.new, args.threshold, only_changed=args.only_changed, allow_missing=args.allow_missing
-    )
-    print(text, end="")
-    return 1 if args.fail_on_regression and regressed(comps, args.allow_missing) else 0
-
-
 def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
-    """Add ``report`` and ``compare`` to the ``harness`` subcommands; return their handlers."""
+    """Add ``report`` to the ``harness`` subcommands; return its handler."""
     rp = sub.add_parser("report", help="write a self-contained report.html for one or more run directories")
     rp.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR", help="run directories (the first is the base)")
     rp.add_argument("--out", type=Path, help="output file (default RUN_DIR/report.html, or ./report.html for several)")
-    rp.add_argument(
-        "--threshold", type=float, default=DEFAULT_THRESHOLD, help="ratio flagged in the comparison (default 1.1)"
-    )
+    rp.add_argument("--tolerance", default="10%", help="ratios coloured beyond this change (default 10%%)")
     rp.add_argument("--quiet", action="store_true", help="no progress lines")
-
-    cp = sub.add_parser("compare", help="Markdown table of the Euclidean error per case, base vs new (asv style)")
-    cp.add_argument("base", type=Path, metavar="BASE_RUN", help="the run to compare against")
-    cp.add_argument("new", type=Path, metavar="NEW_RUN", help="the new run")
-    cp.add_argument(
-        "--threshold",
-        type=float,
-        default=DEFAULT_THRESHOLD,
-        help="factor beyond which a change is flagged: + worse, - better (default 1.1)",
-    )
-    cp.add_argument(
-        "--fail-on-regression",
-        action="store_true",
-        help="exit 1 when a case got worse, failed, or is missing from the new run",
-    )
-    cp.add_argument("--allow-missing", action="store_true", help="cases missing from the new run are no regression")
-    cp.add_argument("--only-changed", action="store_true", help="list only the flagged cases")
-    return {"report": _cmd_report, "compare": _cmd_compare}
+    return {"report": _cmd_report}

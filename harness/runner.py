@@ -603,6 +603,19 @@ def _play(item: PlannedCase, request: RunRequest, robot: Robot, controller: Cont
     return result
 
 
+def notify(hook: str, **kwargs: Any) -> None:
+    """Call a result hook of every plugin; one that fails is reported in one line and the
+    run goes on (its results are on disk already)."""
+    for impl in getattr(plugins.registry().pm.hook, hook).get_hookimpls():
+        try:
+            impl.function(**kwargs)
+        except Exception as exc:
+            print(
+                f"harness: warning: plugin {impl.plugin_name!r}: {hook} raised {type(exc).__name__}: {exc}",
+                file=sys.stderr,
+            )
+
+
 def _progress_line(result: CaseResult, took: float) -> str:
     label = f"{result.trajectory} / {result.scenario} / seed {result.seed}"
     if not result.ok:
@@ -643,8 +656,10 @@ def run(
                 t0 = time.monotonic()
                 result = _play(item, request, robot, controller, run_dir)
                 writer.add(result)
+                notify("harness_case_finished", result=result, run_dir=run_dir)
                 bar.update(1, info=_progress_line(result, time.monotonic() - t0))
             bar.close()
+            notify("harness_run_finished", run_dir=run_dir, results=list(writer.results))
         except BaseException:
             started = writer is not None and (writer.results or any((run_dir / "cases").iterdir()))
             if not started:

@@ -1,4 +1,4 @@
-"""``harness report`` and ``harness compare``, and the Foxglove layout against a real log."""
+"""``harness report``, the results reader, and the Foxglove layout against a real log."""
 
 from __future__ import annotations
 
@@ -80,75 +80,6 @@ def _scaled(base: Path, dest: Path, factors: dict[str, float]) -> Path:
 
     _edit_csv(new, edit)
     return new
-
-
-@pytest.fixture
-def pair(base_run, tmp_path) -> tuple[Path, Path]:
-    """(base, new): the circle twice as bad, the star half, the infinity unchanged."""
-    return base_run, _scaled(base_run, tmp_path / "new", {"circle-v1": 2.0, "star-v1": 0.5})
-
-
-def _table(markdown: str) -> dict[str, list[str]]:
-    """Rows of the compare table by case, cells stripped."""
-    rows = {}
-    for line in markdown.splitlines():
-        if line.startswith("|") and "(nominal, seed" in line:
-            cells = [c.strip() for c in line.strip("|").split("|")]
-            rows[cells[4]] = cells
-    return rows
-
-
-# --------------------------------------------------------------------------- compare
-
-
-def test_compare_gives_the_ratio_and_marks_changes_like_asv(pair):
-    base, new = pair
-    text, comps = report.compare_markdown(base, new)
-    assert text.splitlines()[0] == "| Change | Before | After | Ratio | Case |"
-    rows = _table(text)
-    assert rows["circle-v1 (nominal, seed 0)"][0] == "+" and rows["circle-v1 (nominal, seed 0)"][3] == "2.00"
-    assert rows["star-v1 (nominal, seed 0)"][0] == "-" and rows["star-v1 (nominal, seed 0)"][3] == "0.50"
-    assert rows["infinity-v1 (nominal, seed 0)"][0] == "" and rows["infinity-v1 (nominal, seed 0)"][3] == "1.00"
-    before = report.load_results(base)[0]["e_mean_mm"]
-    assert rows["circle-v1 (nominal, seed 0)"][1].startswith(f"{before:.3f}")
-    assert [c.worse for c in comps] == [True, False, False]
-    assert "1 worse, 1 better, 1 unchanged" in text
-
-
-def test_the_threshold_decides_what_is_flagged(pair):
-    text, _ = report.compare_markdown(*pair, threshold=2.5)
-    assert all(cells[0] == "" for cells in _table(text).values())
-    text, comps = report.compare_markdown(*pair, threshold=1.1, only_changed=True)
-    assert len(_table(text)) == 2 and "infinity-v1 (nominal, seed 0)" not in _table(text)
-    assert sum(c.change != " " for c in comps) == 2 and len(comps) == 3
-    with pytest.raises(UserError, match="threshold"):
-        report.compare_markdown(*pair, threshold=0.9)
-
-
-def test_a_case_that_fails_now_is_a_regression_and_one_only_in_a_run_is_marked_x(base_run, tmp_path):
-    new = Path(shutil.copytree(base_run, tmp_path / "new"))
-
-    def edit(row):
-        if row["trajectory"] == "star-v1":
-            row.update(status="failed", error="boom", e_mean_mm="", e_std_mm="")
-        if row["trajectory"] == "infinity-v1":
-            row["seed"] = "7"
-
-    _edit_csv(new, edit)
-    text, comps = report.compare_markdown(base_run, new)
-    rows = _table(text)
-    assert rows["star-v1 (nominal, seed 0)"][:4] == ["!", rows["star-v1 (nominal, seed 0)"][1], "failed", "n/a"]
-    assert rows["infinity-v1 (nominal, seed 0)"][0] == "x" and rows["infinity-v1 (nominal, seed 7)"][0] == "x"
-    assert sum(c.worse for c in comps) == 1
-
-
-def test_compare_cli_prints_markdown_and_fails_on_regression_when_asked(pair):
-    base, new = map(str, pair)
-    out = sh("compare", base, new)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.startswith("| Change | Before | After | Ratio | Case |")
-    assert sh("compare", base, new, "--fail-on-regression").returncode == 1
-    assert sh("compare", new, base, "--fail-on-regression", "--threshold", "2.5").returncode == 0
 
 
 @pytest.mark.parametrize(
