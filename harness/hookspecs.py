@@ -96,9 +96,28 @@ class TrajectoryRecord(Record):
 
 @dataclass(frozen=True)
 class SuiteRecord(Record):
-    """A suite: ``factory`` is the path of a TOML file, or a callable returning one."""
+    """A suite: ``factory`` names its TOML file as ``"package:file.toml"`` (a file shipped
+    inside an importable package, the form to use in a distribution), a filesystem path,
+    or a callable returning a path."""
 
     kind = "suite"
+
+    def path(self) -> Any:
+        """The suite's TOML file (a ``pathlib.Path``)."""
+        from importlib import resources
+        from pathlib import Path
+
+        target = self.factory() if callable(self.factory) else self.factory
+        text = str(target)
+        package, sep, resource = text.partition(":")
+        if sep and package.replace(".", "").replace("_", "").isalnum() and not Path(text).exists():
+            try:
+                return Path(str(resources.files(package).joinpath(resource)))
+            except ModuleNotFoundError:
+                from harness.errors import PluginError
+
+                raise PluginError(f"suite {self.name!r} names package {package!r}, which cannot be imported") from None
+        return Path(text)
 
 
 @hookspec

@@ -188,11 +188,7 @@ def suite_files() -> dict[str, Path]:
     """The registered suites (``harness_suites`` hook): name -> TOML path."""
     from harness import plugins
 
-    out: dict[str, Path] = {}
-    for name, rec in plugins.registry().records("suite").items():
-        target = rec.factory() if callable(rec.factory) else rec.factory
-        out[name] = Path(target)
-    return out
+    return {name: rec.path() for name, rec in plugins.registry().records("suite").items()}  # type: ignore[attr-defined]
 
 
 def load(name_or_path: str | Path) -> Suite:

@@ -17,5 +17,6 @@ def harness_suites() -> list[SuiteRecord]:
     out = []
     for path in sorted(_HERE.glob("*.toml")):
         head = tomllib.loads(path.read_text()).get("suite", {})
-        out.append(SuiteRecord(name=path.stem, factory=str(path), description=head.get("description", ""), version="1"))
+        factory = f"{__name__}:{path.name}"  # a file inside this package, as a third party ships one
+        out.append(SuiteRecord(name=path.stem, factory=factory, description=head.get("description", ""), version="1"))
     return out

@@ -154,3 +154,28 @@ def test_a_controller_gets_the_lead_in_length(tmp_path):
 def test_settings_errors_are_user_errors_naming_the_plugin():
     with pytest.raises(UserError, match="controller trpo setting max_kl must be a number > 0"):
         plugins.instantiate(plugins.get_controller("trpo"), {"max_kl": -1})
+
+
+def test_result_hooks_see_every_case_and_a_failing_hook_loses_nothing(monkeypatch, tmp_path, capsys):
+    body = HEAD + textwrap.dedent(
+        """
+        SEEN = []
+
+        @hookimpl
+        def harness_case_finished(result, run_dir):
+            SEEN.append((result.trajectory, result.status, (run_dir / "results.csv").is_file()))
+
+        @hookimpl
+        def harness_run_finished(run_dir, results):
+            SEEN.append(("done", len(results)))
+            raise ConnectionError("tracker down")
+        """
+    )
+    _plugin(monkeypatch, tmp_path, "tracker_plugin", body)
+    code = main(["run", "suite", "--controller", "test-inverse", "--robot", "test-arm", "--out", str(tmp_path / "r"),
+                 "--quiet", "--no-plots"])  # fmt: skip
+    import tracker_plugin
+
+    assert code == 0
+    assert tracker_plugin.SEEN == [(t, "ok", True) for t in ("circle-v1", "infinity-v1", "star-v1")] + [("done", 3)]
+    assert "plugin 'tracker_plugin': harness_run_finished raised ConnectionError: tracker down" in capsys.readouterr().err
