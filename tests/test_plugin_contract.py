@@ -178,4 +178,5 @@ def test_result_hooks_see_every_case_and_a_failing_hook_loses_nothing(monkeypatc
 
     assert code == 0
     assert tracker_plugin.SEEN == [(t, "ok", True) for t in ("circle-v1", "infinity-v1", "star-v1")] + [("done", 3)]
-    assert "plugin 'tracker_plugin': harness_run_finished raised ConnectionError: tracker down" in capsys.readouterr().err
+    warning = "plugin 'tracker_plugin': harness_run_finished raised ConnectionError: tracker down"
+    assert warning in capsys.readouterr().err
