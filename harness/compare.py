@@ -5,8 +5,10 @@ case are its samples. A case is flagged as in asv's ``asv compare``:
 
 - ``+`` worse: the mean Euclidean error grew by more than the tolerance,
   ``max(tolerance x before, tolerance_mm)``, and, when both runs have two or more seeds,
-  significantly so (one-sided Mann-Whitney U test at ``alpha``; with one seed a side
-  there is no spread to test, and the tolerance alone decides);
+  significantly so (one-sided Welch t-test at ``alpha``; seeds that give identical
+  errors make the difference exact; with one seed a side there is no spread to test,
+  and the tolerance alone decides). Not a rank test, as asv uses: with the 3-5 seeds a
+  CI job affords, Mann-Whitney U cannot reach 5 % (3 against 3: p >= 0.05);
 - ``-`` better, the same the other way;
 - ``!`` a seed failed in the new run while every seed of the base run worked;
 - ``x`` the new run has fewer seeds of the case than the base run, or none (it was cut
@@ -172,13 +174,19 @@ def _judge(c: Comparison, tolerance: float, tolerance_mm: float, alpha: float) -
     if abs(diff) <= tol:
         return
     if len(b.values) >= 2 and len(a.values) >= 2:
-        from scipy import stats
-
-        side = "greater" if diff > 0 else "less"
-        c.p_value = float(stats.mannwhitneyu(a.values, b.values, alternative=side).pvalue)
+        c.p_value = _p_value(a.values, b.values, "greater" if diff > 0 else "less")
         if c.p_value >= alpha:
             return
     c.change = "+" if diff > 0 else "-"
+
+
+def _p_value(after: list[float], before: list[float], side: str) -> float:
+    """One-sided Welch t-test of ``after`` against ``before``; 0 when neither has spread."""
+    if statistics.pstdev(after) == 0 and statistics.pstdev(before) == 0:
+        return 0.0  # deterministic seeds: the difference is exact
+    from scipy import stats
+
+    return float(stats.ttest_ind(after, before, equal_var=False, alternative=side).pvalue)
 
 
 def compare_rows(

@@ -73,6 +73,32 @@ def test_an_installed_third_party_plugin_shows_up_and_runs_standard(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.count(" ok ") == 3
+    check = _harness(
+        ["plugins", "check", "example-point-arm", "example-proportional", "--robot", "example-point-arm"], target
+    )
+    assert check.returncode == 0 and check.stdout.splitlines() == ["example-point-arm: ok", "example-proportional: ok"]
+    assert "example-small" in _harness(["suites"], target).stdout  # a suite shipped inside the package
+    # the plugin's own tests, with the harness's pytest plugin (harness_run)
+    env = cli_env(HARNESS_PLUGINS="", HARNESS_CACHE_DIR=str(tmp_path / "cache"))
+    env["PYTHONPATH"] = str(target)
+    own = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-q",
+            "-p",
+            "no:cacheprovider",
+            str(REPO / "examples" / "harness-example-plugin" / "tests"),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    assert own.returncode == 0, own.stdout + own.stderr
+    assert "2 passed" in own.stdout
     # disabling it by entry-point name, or all third-party autoloading, hides it again
     assert "example-point-arm" not in _harness(["plugins"], target, HARNESS_DISABLED_PLUGINS="example").stdout
     hidden = _harness(["plugins"], target, HARNESS_DISABLE_PLUGIN_AUTOLOAD="1")

@@ -1,7 +1,9 @@
 """Hook implementations of the example plugin. Keep this module light: no torch here,
 so that ``harness plugins`` stays fast; the classes live in ``harness_example.arm``."""
 
-from harness import ControllerRecord, RobotRecord, hookimpl
+from harness import ControllerRecord, RobotRecord, SuiteRecord, hookimpl
+
+_S = "harness_example.settings"
 
 
 @hookimpl
@@ -12,7 +14,9 @@ def harness_robots():
             name="example-point-arm",
             factory="harness_example.arm:PointArm",
             description="a damped point mass pulled by three springs (example plugin)",
-            version="0.1.0",
+            version="0.2.0",
+            capabilities=("sample_reachable",),
+            settings=f"{_S}:PointArmSettings",
         )
     ]
 
@@ -25,6 +29,13 @@ def harness_controllers():
             name="example-proportional",
             factory="harness_example.arm:Proportional",
             description="feedback on the tip error (example plugin)",
-            version="0.1.0",
+            version="0.2.0",
+            settings=f"{_S}:ProportionalSettings",
         )
     ]
+
+
+@hookimpl
+def harness_suites():
+    """A suite shipped inside the package (see package-data in pyproject.toml)."""
+    return [SuiteRecord("example-small", "harness_example:suites/example-small.toml", "one small circle", "1")]

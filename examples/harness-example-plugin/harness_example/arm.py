@@ -1,14 +1,18 @@
 """A point-mass 'arm' and a proportional controller, to show the plugin interfaces.
 
 The tip is a point mass m hanging below its rest point, pulled toward
-rest + G u / 100 by a spring k with damping c (semi-implicit Euler, 100 substeps/s).
+rest + G u / 100 by a spring k with damping c (semi-implicit Euler, 10 substeps per
+control period).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from harness import Controller, Robot, RobotSpec
+
+from .settings import PointArmSettings, ProportionalSettings
 
 GAIN = torch.tensor([[0.04, -0.02, -0.02], [0.0, 0.0346, -0.0346], [-0.015, -0.015, -0.015]], dtype=torch.float64)
 REST = (0.0, 0.0, -0.25)
@@ -17,7 +21,8 @@ REST = (0.0, 0.0, -0.25)
 class PointArm(Robot):
     """Three actuators 0..100, tip only."""
 
-    def __init__(self, stiffness: float = 8.0, damping: float = 0.8, mass: float = 0.1) -> None:
+    def __init__(self, settings: PointArmSettings | None = None, **overrides) -> None:
+        self.settings = PointArmSettings.build(settings, overrides)
         self.spec = RobotSpec(
             name="example-point-arm",
             n_actuators=3,
@@ -29,7 +34,8 @@ class PointArm(Robot):
             trajectory_size=0.015,
             trajectory_depth=0.015,
         )
-        self.k, self.c, self.m = stiffness, damping, mass
+        s = self.settings
+        self.k, self.c, self.m = s.stiffness, s.damping, s.mass
         self._rest = torch.tensor(REST, dtype=torch.float64)
 
     def _reset(self, seed, scenario, batch_size):
@@ -46,17 +52,25 @@ class PointArm(Robot):
             self._x = self._x + h * self._v
         return self._x[:, None, :].clone()
 
+    def sample_reachable(self, n, generator):
+        """Capability ``sample_reachable``: steady states of random actuations."""
+        u = generator.uniform(0.0, 100.0, size=(n, 3))
+        return np.asarray(REST) + (u / 100.0) @ GAIN.numpy().T
+
 
 class Proportional(Controller):
     """u = u_ff(target) + gain * G^-1 (target - tip), feed-forward from the nominal map."""
 
-    def __init__(self, gain: float = 0.5) -> None:
-        self.gain = gain
+    def __init__(self, settings: ProportionalSettings | None = None, **overrides) -> None:
+        self.settings = ProportionalSettings.build(settings, overrides)
         self._ginv = torch.linalg.inv(GAIN)
         self._rest = torch.tensor(REST, dtype=torch.float64)
+
+    def reset(self, spec, trajectory, seed=0, *, n_lead_in=0):
+        pass  # nothing to plan: it reacts to each observation
 
     def act(self, obs, target_next):
         tip = obs[:, 0, :].to(torch.float64)
         ff = (target_next - self._rest) @ self._ginv.T * 100.0
         fb = (target_next - tip) @ self._ginv.T * 100.0
-        return ff + self.gain * fb
+        return ff + self.settings.gain * fb
