@@ -101,18 +101,27 @@ class RobotSpec:
 
 # Scenario grammar shared by every robot and suite, so `payload-25g` means the same
 # thing everywhere. Each family maps to a regex and the names of its parameters.
+# Two families are disturbances that arrive during a case, as an arm's own wear would:
+# ``payload-<g>g-at-<s>s`` hangs the weight s seconds after reset, and
+# ``chamber-leak-<i>-<pct>`` makes chamber i's force loss grow linearly from 0 to pct %
+# (over a duration the robot declares: a robot does not know how long the case is).
 SCENARIO_FAMILIES: dict[str, tuple[str, tuple[str, ...]]] = {
     "nominal": (r"nominal", ()),
     "payload": (r"payload-(?P<grams>\d+(?:\.\d+)?)g", ("grams",)),
+    "payload-at": (
+        r"payload-(?P<grams>\d+(?:\.\d+)?)g-at-(?P<seconds>\d+(?:\.\d+)?)s",
+        ("grams", "seconds"),
+    ),
     "chamber-loss": (r"chamber-loss-(?P<chamber>\d+)-(?P<percent>\d+(?:\.\d+)?)", ("chamber", "percent")),
+    "chamber-leak": (r"chamber-leak-(?P<chamber>\d+)-(?P<percent>\d+(?:\.\d+)?)", ("chamber", "percent")),
     "stiffness": (r"stiffness-(?P<percent>\d+(?:\.\d+)?)", ("percent",)),
     "sensor-noise": (r"sensor-noise-(?P<mm>\d+(?:\.\d+)?)", ("mm",)),
     "frame-shift": (r"frame-shift-(?P<mm>-?\d+(?:\.\d+)?)", ("mm",)),
 }
 
 SCENARIO_HELP = (
-    "nominal, payload-<grams>g, chamber-loss-<chamber>-<percent>, stiffness-<percent>, "
-    "sensor-noise-<mm>, frame-shift-<mm>"
+    "nominal, payload-<grams>g, payload-<grams>g-at-<seconds>s, chamber-loss-<chamber>-<percent>, "
+    "chamber-leak-<chamber>-<percent>, stiffness-<percent>, sensor-noise-<mm>, frame-shift-<mm>"
 )
 
 
