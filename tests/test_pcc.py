@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from harness_plugins.robots.pcc import PCCArm, arc_angle_and_length, arc_inverse
-from harness_plugins.robots.twins import AM_MODULE, I_SUPPORT_MODULE, _am_module
+from harness_plugins.robots.twins import AM_MODULE, I_SUPPORT_MODULE, am_module
 
 F64 = torch.float64
 
@@ -66,7 +66,7 @@ def test_smooth_through_the_straight_configuration() -> None:
 
 def test_end_rotation_is_a_rotation_and_chains_into_one_arc() -> None:
     """Two equal modules with equal q form one arc of twice the length (same curvature)."""
-    mod = _am_module(4e-5, 1.0, 1.0, 1.0)
+    mod = am_module(4e-5, 1.0, 1.0, 1.0)
     two = PCCArm([mod, mod])
     long = PCCArm([type(mod)(**{**mod.__dict__, "length": 2 * mod.length})])
     q = torch.tensor([0.025, -0.04, 0.03], dtype=F64)
@@ -119,7 +119,7 @@ def _free_run(arm: PCCArm, q: torch.Tensor, h: float, steps: int) -> tuple[torch
 def test_energy_is_conserved_without_damping(n_modules: int) -> None:
     """Damping and actuation off, released bent (Coriolis terms active): the total energy
     stays within 0.3 % of the energy that sloshes around, and the error is second order."""
-    mod = I_SUPPORT_MODULE if n_modules == 1 else _am_module(4.4e-5, 1.0, 0.0, 0.0)
+    mod = I_SUPPORT_MODULE if n_modules == 1 else am_module(4.4e-5, 1.0, 0.0, 0.0)
     arm = PCCArm([mod] * n_modules, damping_scale=0.0)
     q0 = torch.tensor([[0.04, -0.02, 0.02] * n_modules], dtype=F64)
     rest = arm.equilibrium(torch.zeros(1, arm.n_chambers, dtype=F64))

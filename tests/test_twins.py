@@ -11,6 +11,7 @@ import torch
 import harness
 from harness import plugins
 from harness.testing import check_robot
+from harness_plugins.robots import measurements
 from harness_plugins.robots.twins import AMISupport, ISupport
 
 F64 = torch.float64
@@ -132,12 +133,13 @@ def test_integrator_agrees_with_a_ten_times_finer_step() -> None:
         assert np.abs(_roll(coarse, U) - _roll(fine, U)).max() < 1e-3
 
 
-def test_divergence_raises_instead_of_returning_nan() -> None:
-    robot = ISupport(noise_mm=0.0, substeps=1, gravity=1e7)
+def test_divergence_raises_instead_of_returning_nan(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Whatever goes wrong inside the integrator, NaN never leaves the robot."""
+    robot = ISupport(noise_mm=0.0)
     robot.reset(0, harness.NOMINAL, 1)
-    with pytest.raises(FloatingPointError):
-        for _ in range(50):
-            robot.step(torch.full((1, 3), 100.0, dtype=F64))
+    monkeypatch.setattr(robot.arm, "substep", lambda q, v, p, h, dv=None, **kw: (q * float("nan"), v, v))
+    with pytest.raises(FloatingPointError, match="diverged"):
+        robot.step(torch.full((1, 3), 100.0, dtype=F64))
 
 
 # ---------------------------------------------------------------- scenarios
@@ -193,21 +195,21 @@ def test_i_support_task_space_is_about_15_by_15_by_10_cm(isup: ISupport) -> None
 
 def test_i_support_settles_within_two_seconds(isup: ISupport) -> None:
     """Alg. 1 pauses 2 s after each actuation for the oscillations to die out (§5.2)."""
-    assert 0.5 <= isup._settle_time(n=16) <= 2.0
+    assert 0.5 <= measurements.settle_time(isup, n=16) <= 2.0
 
 
 def test_i_support_static_inverse_at_10hz_misses_by_about_a_centimetre(isup: ISupport) -> None:
     """§5.5: the IK controller missed random trajectories by 10.6 mm; a twin with no
     dynamics would miss by ~1 mm, one that is not the I-Support by ~50 mm."""
-    err = isup.open_loop_error_mm(n_trajectories=6)
+    err = measurements.open_loop_error_mm(isup, n_trajectories=6)
     assert 8.0 < err < 15.0
 
 
 def test_am_module_elongation_and_bending_match_fig_2_4(am: AMISupport) -> None:
-    el, bend = am.module_extremes(0)
+    el, bend = measurements.module_extremes(am, 0)
     assert el == pytest.approx(47.0, abs=1.0)
     assert bend == pytest.approx(137.0, abs=2.0)
-    el2, bend2 = am.module_extremes(1)
+    el2, bend2 = measurements.module_extremes(am, 1)
     assert 0.9 < el2 / el < 0.99 and 0.9 < bend2 / bend < 0.99  # "slightly different" (Fig. 2.5)
 
 

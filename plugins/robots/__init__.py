@@ -1,39 +1,47 @@
-"""First-party robots: the physical twins of the thesis's two arms.
+"""First-party robots: the physical twins of the thesis's two arms and the learned simulator.
 
-Nothing here imports torch: the implementation lives in ``pcc.py`` (kinematics and
-dynamics) and ``twins.py`` (the robots), imported only when a twin is built.
+Nothing here imports torch: the records name their factories and settings by import
+path. The implementation: ``pcc.py`` (kinematics and dynamics), ``twins.py`` (the twins),
+``am_inverse.py`` (the AM-I-Support's
+static inverse), ``measurements.py`` (what ``describe()`` measures), ``settings.py``
+(the typed settings, also light), ``lstm_sim.py`` (the learned simulator).
 """
 
 from __future__ import annotations
 
 import harness
 
-_T = "harness_plugins.robots.twins"
+_P = "harness_plugins.robots"
+_S = f"{_P}.settings"
+_TWIN_CAPS = ("static_inverse", "sample_reachable")
 
 
 @harness.hookimpl
 def harness_robots() -> list[harness.RobotRecord]:
-    """The I-Support and AM-I-Support twins."""
+    """The I-Support and AM-I-Support twins and the LSTM simulator."""
     return [
         harness.RobotRecord(
             name="i-support",
-            factory=f"{_T}:ISupport",
+            factory=f"{_P}.twins:ISupport",
             description="I-Support twin (§2.1): 1 PCC module, 3 chambers, box digits 0-100, Lagrangian dynamics",
             version="1",
-            capabilities=("static_inverse", "sample_reachable"),
+            capabilities=_TWIN_CAPS,
+            settings=f"{_S}:ISupportSettings",
         ),
         harness.RobotRecord(
             name="am-i-support",
-            factory=f"{_T}:AMISupport",
+            factory=f"{_P}.twins:AMISupport",
             description="AM-I-Support twin (§2.2): 2 PCC modules, 6 chambers, % of 4 bar, tip + mid tracked",
             version="1",
-            capabilities=("static_inverse", "sample_reachable"),
+            capabilities=_TWIN_CAPS,
+            settings=f"{_S}:AMISupportSettings",
         ),
         harness.RobotRecord(
             name="lstm-sim",
-            factory="harness_plugins.robots.lstm_sim:LSTMSimulator",
+            factory=f"{_P}.lstm_sim:LSTMSimulator",
             description="learned simulator from a fitted fm-lstm (--robot-set model=DIR [simple=FM_ANN_DIR])",
             version="1",
             capabilities=("learned",),
+            settings=f"{_S}:LSTMSimSettings",
         ),
     ]

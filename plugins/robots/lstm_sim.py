@@ -23,6 +23,7 @@ import torch
 from torch import Tensor
 
 from harness import Robot, RobotSpec, Scenario, UserError
+from harness_plugins.robots.settings import LSTMSimSettings
 
 
 class _WindowLSTM:
@@ -85,23 +86,36 @@ class _WindowLSTM:
 
 
 class LSTMSimulator(Robot):
-    """A learned simulator built from an ``fm-lstm`` artifact (and an optional ``fm-ann``)."""
+    """A learned simulator built from an ``fm-lstm`` artifact (and an optional ``fm-ann``).
 
-    def __init__(self, model: str = "", simple: str = "", noise_mm: float = 0.0) -> None:
+    Settings: :class:`~harness_plugins.robots.settings.LSTMSimSettings` (``--robot-set``).
+    ``LSTMSimulator(model_dir, simple_dir)`` is accepted too: a string in place of the
+    settings is the ``model`` folder.
+    """
+
+    def __init__(
+        self, settings: LSTMSimSettings | str | None = None, simple: str | None = None, **overrides: Any
+    ) -> None:
         from harness_plugins.models.nets import FMANN, FMLSTM
 
+        if isinstance(settings, str):
+            overrides, settings = {"model": settings, **overrides}, None
+        if simple is not None:
+            overrides["simple"] = simple
+        self.settings = LSTMSimSettings.build(settings, overrides)
+        model, simple_dir = self.settings.model, self.settings.simple
         if not model:
             raise UserError("lstm-sim needs a fitted fm-lstm artifact: --robot-set model=DIR")
         self.fm = FMLSTM.load(model)
         base = self.fm.spec
         assert base is not None
-        self.simple = FMANN.load(simple, base) if simple else None
+        self.simple = FMANN.load(simple_dir, base) if simple_dir else None
         # Same spec as its source robot (controllers and artifacts are keyed by it); scenarios
         # the simulator can play are those that only touch the read-out.
         self.spec = RobotSpec.from_dict(
             {**base.to_dict(), "scenarios": [s for s in ("nominal", "sensor-noise", "frame-shift")]}
         )
-        self.noise_mm = noise_mm
+        self.noise_mm = self.settings.noise_mm
         self.T = self.fm.horizon
         self.P = 3 * self.spec.n_points
         self.rest = torch.tensor(self.fm.meta["rest_positions"], dtype=torch.float32)

@@ -35,9 +35,11 @@ rotation by ``theta`` about ``k = (Delta_y, -Delta_x, 0) / Delta``:
 Modules are chained: the points of module ``i+1`` are ``p_i(1) + R_i p_{i+1}(s)``, so the
 distal module's weight and inertia load the proximal one through the equations below.
 
-Dynamics (Lagrange). Each module's mass is lumped into ``n_masses`` equal point masses
-at ``s = 1/n, 2/n, ..., 1`` (the rings and the end plate); a payload adds to the last
-point. With the point Jacobians ``J_k = dp_k/dq``:
+Dynamics (Lagrange). Each module's mass is lumped into ``n_masses`` point masses at
+``s = 1/n, 2/n, ..., 1``: equal ones (``MassLayout.ENDS``, the clean twins: the rings and
+the end plate) or trapezoidal weights that put the centre of mass at mid-module
+(``MassLayout.UNIFORM``, the realistic twins); a payload adds to the last point. With the
+point Jacobians ``J_k = dp_k/dq``:
 
 .. math::
 
@@ -65,10 +67,16 @@ nonlinear forces (inertia, Coriolis, gravity, actuation) at ``q'``; stiffness an
 by the trapezoidal rule (Newmark average acceleration),
 ``(M + h/2 D + h^2/4 K) dv = h (A^T F - K q' - D v_n - f(q', v_n))``,
 ``v_{n+1} = v_n + dv``, ``q_{n+1} = q' + h/2 v_{n+1}``; the Coriolis term uses the
-mid-step velocity extrapolated from the previous step. It is second order, symplectic
-without damping (energy is conserved up to O(h^2) oscillation) and unconditionally
-stable on the stiff linear axial modes (up to ~150 rad/s on the AM-I-Support).
-The tests check that the default substep agrees with a 10x finer one.
+mid-step velocity extrapolated from the previous step. It is second order and, on a
+small enough step, conserves energy without damping (up to an O(h^2) oscillation). It
+is *not* unconditionally stable: the linear stiff part is implicit, but the
+velocity-dependent and gravity terms are explicit, and through them a poorly resolved,
+undamped mode (the AM-I-Support's axial modes reach ~150 rad/s) pumps energy until the
+arm diverges (undamped, the AM-I-Support diverges within 0.3 s at h = 20 ms, released
+bent). The twins therefore stress-test every non-default combination of their settings
+when they are built and refuse one that diverges; the tests check the defaults, energy
+conservation, second-order convergence and the distance to a 20x finer step under
+bang-bang inputs.
 """
 
 from __future__ import annotations
@@ -76,6 +84,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 
 import torch
 
@@ -84,6 +93,18 @@ G0 = 9.81
 _FD_H = 1e-6  # m, central-difference step for the point Jacobians
 _FD_E = 1e-3  # s, step for the second directional difference Jdot qdot
 _FD_H2 = 1e-4  # m, outer step where a derivative of an already differenced quantity is needed
+
+
+class MassLayout(StrEnum):
+    """Where a module's lumped masses sit along its arc (fraction ``s`` of the length)."""
+
+    ENDS = "ends"
+    """``n`` equal masses at ``s = 1/n .. 1`` (centre of mass at ``(n + 1) / 2n``: 0.625 for n = 4)."""
+    UNIFORM = "uniform"
+    """Trapezoidal weights of a uniform module: ``m/n`` at ``s = 1/n .. (n-1)/n``, ``m/2n`` at the end
+    and ``m/2n`` at the base (on the previous module's end; the first module's base is fixed). The
+    centre of mass is exactly at ``L/2`` and gravity's bending stiffness within 6 % (n = 4) of a
+    uniform module's, instead of 56 % above it."""
 
 
 @dataclass(frozen=True)
@@ -112,6 +133,8 @@ class Module:
     """beta: force drop-off per unit chamber strain (0: force exactly proportional to p)."""
     n_masses: int = 4
     """Number of lumped masses along the module."""
+    mass_layout: MassLayout = MassLayout.ENDS
+    """Where the lumped masses sit (see :class:`MassLayout`)."""
     chamber_angles_deg: tuple[float, ...] = (0.0, 120.0, 240.0)
     """Angular positions of the chambers around the backbone."""
 
@@ -142,7 +165,13 @@ class PCCArm:
         for i, mod in enumerate(self.modules):
             nl = mod.n_masses
             s.append(torch.arange(1, nl + 1, dtype=dt) / nl)
-            m += [mod.mass / nl] * nl
+            if mod.mass_layout is MassLayout.UNIFORM:
+                # Trapezoidal rule along the arc: exact centre of mass (see MassLayout).
+                if m:
+                    m[-1] += mod.mass / (2 * nl)  # this module's base is the previous one's end
+                m += [mod.mass / nl] * (nl - 1) + [mod.mass / (2 * nl)]
+            else:
+                m += [mod.mass / nl] * nl
             for ang in mod.chamber_angles_deg:
                 r = [0.0] * self.n
                 psi = math.radians(ang)
@@ -274,22 +303,41 @@ class PCCArm:
         return M, f, X0
 
     def substep(
-        self, q: Tensor, v: Tensor, p: Tensor, h: float, dv_prev: Tensor | None = None
+        self,
+        q: Tensor,
+        v: Tensor,
+        p: Tensor,
+        h: float,
+        dv_prev: Tensor | None = None,
+        *,
+        extra_force: Tensor | None = None,
+        extra_matrix: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, Tensor]:
         """One step of length h (drift-kick-drift, linear part trapezoidal).
 
         ``dv_prev`` is the previous step's velocity change: the Coriolis term is evaluated
         at the extrapolated mid-step velocity ``v + dv_prev / 2``, which keeps the scheme
         second order (at ``v`` alone, energy would creep up at O(h)). Returns (q, v, dv).
+
+        ``extra_force`` (generalised, ``(B, n)``) and ``extra_matrix`` (``(B, n, n)``) let
+        passive elements join the implicit solve: their mean force over the step is
+        ``extra_force - extra_matrix dv / h`` (friction and creep of the realistic twins).
         """
         # Drift half a step, evaluate the nonlinear forces there (second order, as leapfrog).
         qh = q + (0.5 * h) * v
         M, f, _ = self.dynamics(qh, v if dv_prev is None else v + 0.5 * dv_prev)
         Q = torch.matmul(self.chamber_forces(qh, p), self.A)
-        rhs = h * (Q - self.K * qh - self.D * v - f)
-        # Stiffness and damping by the trapezoidal rule (Newmark average acceleration):
-        # unconditionally stable on the stiff axial modes, no numerical damping.
-        dv = torch.linalg.solve(M + self._implicit(h), rhs.unsqueeze(-1)).squeeze(-1)
+        if extra_force is None and extra_matrix is None:
+            rhs = h * (Q - self.K * qh - self.D * v - f)
+            # Stiffness and damping by the trapezoidal rule (Newmark average acceleration):
+            # no numerical damping; stable on the stiff linear modes, not on their coupling
+            # through the explicit terms without enough damping (docs/robots.md).
+            dv = torch.linalg.solve(M + self._implicit(h), rhs.unsqueeze(-1)).squeeze(-1)
+        else:
+            extra = torch.zeros_like(q) if extra_force is None else extra_force
+            rhs = h * (Q - self.K * qh - self.D * v - f + extra)
+            lhs = M + self._implicit(h) if extra_matrix is None else M + self._implicit(h) + extra_matrix
+            dv = torch.linalg.solve(lhs, rhs.unsqueeze(-1)).squeeze(-1)
         v = v + dv
         return qh + (0.5 * h) * v, v, dv
 
