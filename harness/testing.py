@@ -41,6 +41,8 @@ SCENARIO_EXAMPLES = {
     "stiffness": "stiffness-80",
     "sensor-noise": "sensor-noise-0.5",
     "frame-shift": "frame-shift-10",
+    "chamber-leak": "chamber-leak-1-30",
+    "payload-at": "payload-25g-at-1s",
 }
 
 
