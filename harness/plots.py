@@ -187,6 +187,14 @@ def _error_note(log: CaseLog) -> str:
     return f"  ‖Δx‖ = {e.mean():.2f} ± {e.std():.2f} mm"
 
 
+def _titled(fig: Any, ax: Any, log: CaseLog, legend: str, out_png: Path) -> Path:
+    """Legend, the case's title with its error, and the file."""
+    ax.legend(loc=legend, fontsize=8)
+    ax.set_title(log.title + "\n" + _error_note(log).strip(), fontsize=9)
+    fig.tight_layout()
+    return _save(fig, out_png)
+
+
 def plot_case_3d(log: CaseLog, out_png: Path) -> Path:
     """Target and tip in 3D, in mm, base frame (thesis Fig. 6.19a/b)."""
     plt = _pyplot()
@@ -220,10 +228,7 @@ def plot_case_3d(log: CaseLog, out_png: Path) -> Path:
     for setter, m in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), mid, strict=True):
         setter(m - half, m + half)
     ax.set_box_aspect((1, 1, 1))
-    ax.legend(loc="upper left", fontsize=8)
-    ax.set_title(log.title + "\n" + _error_note(log).strip(), fontsize=9)
-    fig.tight_layout()
-    return _save(fig, out_png)
+    return _titled(fig, ax, log, "upper left", out_png)
 
 
 def plot_case_plane(log: CaseLog, out_png: Path) -> Path:
@@ -244,10 +249,7 @@ def plot_case_plane(log: CaseLog, out_png: Path) -> Path:
     ax.set_xlabel(xl)
     ax.set_ylabel(yl)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(log.title + "\n" + _error_note(log).strip(), fontsize=9)
-    fig.tight_layout()
-    return _save(fig, out_png)
+    return _titled(fig, ax, log, "upper right", out_png)
 
 
 def plot_case_errors(log: CaseLog, out_png: Path) -> Path:

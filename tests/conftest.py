@@ -51,3 +51,23 @@ def am():
     from harness_plugins.robots.twins import AMISupport
 
     return AMISupport(noise_mm=0.0)
+
+
+@pytest.fixture(scope="session")
+def base_run(tmp_path_factory) -> Path:
+    """One standard-suite run of the test arm, no figures, shared (tests copy it before
+    they change or write into it)."""
+    from harness import plugins, runner, suite
+    from harness.runner import RunRequest
+
+    mp = pytest.MonkeyPatch()
+    tmp = tmp_path_factory.mktemp("base")
+    mp.setenv("HARNESS_PLUGINS", "harness_testplugin")
+    mp.setenv("HARNESS_CACHE_DIR", str(tmp / "cache"))
+    plugins.reset_registry()
+    try:
+        req = RunRequest(suite=suite.load("standard"), controller="test-inverse", robot="test-arm")
+        return runner.run(req, tmp / "run", progress=False)[0]
+    finally:
+        mp.undo()
+        plugins.reset_registry()

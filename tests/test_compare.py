@@ -8,7 +8,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
-from test_report import _edit_csv, _scaled, base_run, sh  # noqa: F401  (base_run is a fixture)
+from test_report import _edit_csv, _scaled, sh
 
 from harness import compare
 from harness.errors import UserError
@@ -16,7 +16,7 @@ from harness.results import load_results
 
 
 @pytest.fixture
-def pair(base_run, tmp_path) -> tuple[Path, Path]:  # noqa: F811
+def pair(base_run, tmp_path) -> tuple[Path, Path]:
     """(base, new): the circle twice as bad, the star half, the infinity unchanged."""
     return base_run, _scaled(base_run, tmp_path / "new", {"circle-v1": 2.0, "star-v1": 0.5})
 
@@ -60,7 +60,7 @@ def test_the_tolerances_decide_what_is_flagged(pair):
             compare.parse_tolerance(bad)
 
 
-def test_a_failed_case_is_a_regression_and_a_missing_one_too_unless_allowed(base_run, tmp_path):  # noqa: F811
+def test_a_failed_case_is_a_regression_and_a_missing_one_too_unless_allowed(base_run, tmp_path):
     new = Path(shutil.copytree(base_run, tmp_path / "new"))
 
     def edit(row):
@@ -90,7 +90,7 @@ def test_a_failed_case_is_a_regression_and_a_missing_one_too_unless_allowed(base
 
 
 @pytest.mark.parametrize("kept", [0, 1])
-def test_an_empty_or_cut_short_run_fails_the_gate(base_run, tmp_path, kept):  # noqa: F811
+def test_an_empty_or_cut_short_run_fails_the_gate(base_run, tmp_path, kept):
     new = Path(shutil.copytree(base_run, tmp_path / "new"))
     lines = (new / "results.csv").read_text().splitlines()
     (new / "results.csv").write_text("\n".join(lines[: 1 + kept]) + "\n")  # the header, and `kept` cases
@@ -119,7 +119,7 @@ def _seeded(base: Path, dest: Path, values: dict[int, float]) -> Path:
     return new
 
 
-def test_with_several_seeds_only_a_significant_change_beyond_tolerance_is_flagged(base_run, tmp_path):  # noqa: F811
+def test_with_several_seeds_only_a_significant_change_beyond_tolerance_is_flagged(base_run, tmp_path):
     base = _seeded(base_run, tmp_path / "b", {0: 1.00, 1: 1.04, 2: 0.97, 3: 1.02, 4: 0.99})
     rerun = _seeded(base_run, tmp_path / "r", {5: 1.03, 6: 0.98, 7: 1.01, 8: 0.96, 9: 1.05})  # noise
     worse = _seeded(base_run, tmp_path / "w", {5: 1.13, 6: 1.08, 7: 1.11, 8: 1.06, 9: 1.15})  # 10 % worse
@@ -146,7 +146,7 @@ def test_junit_xml_has_one_test_case_per_suite_case(pair, tmp_path):
     assert failed == ["circle-v1 (nominal, seed 0)"]
 
 
-def test_check_runs_the_baselines_suite_and_gates(base_run, tmp_path):  # noqa: F811
+def test_check_runs_the_baselines_suite_and_gates(base_run, tmp_path):
     arm = ["--robot", "test-arm"]
     same = sh("check", str(base_run), "--controller", "test-inverse", *arm, "--out", str(tmp_path / "a"))
     assert same.returncode == 0, same.stderr

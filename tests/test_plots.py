@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import cli_env
 
-from harness import plots, plugins, runner, suite
+from harness import plots, runner, suite
 from harness.errors import UserError
 from harness.runner import RunRequest
 
@@ -24,21 +24,6 @@ def _run(out: Path, controller: str = "test-inverse") -> Path:
         RunRequest(suite=suite.load("standard"), controller=controller, robot="test-arm"), out, progress=False
     )
     return run_dir
-
-
-@pytest.fixture(scope="module")
-def base_run(tmp_path_factory) -> Path:
-    """One standard-suite run, shared (tests copy it before writing into it)."""
-    mp = pytest.MonkeyPatch()
-    tmp = tmp_path_factory.mktemp("base")
-    mp.setenv("HARNESS_PLUGINS", "harness_testplugin")
-    mp.setenv("HARNESS_CACHE_DIR", str(tmp / "cache"))
-    plugins.reset_registry()
-    try:
-        return _run(tmp / "run")
-    finally:
-        mp.undo()
-        plugins.reset_registry()
 
 
 @pytest.fixture

@@ -15,9 +15,8 @@ from pathlib import Path
 import pytest
 from conftest import cli_env
 
-from harness import plugins, report, runner, suite
+from harness import report
 from harness.errors import UserError
-from harness.runner import RunRequest
 
 ROOT = Path(__file__).resolve().parent.parent
 HARNESS = [sys.executable, "-m", "harness.cli"]
@@ -25,26 +24,6 @@ HARNESS = [sys.executable, "-m", "harness.cli"]
 
 def sh(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
     return subprocess.run([*HARNESS, *args], capture_output=True, text=True, env=cli_env(), cwd=cwd, timeout=120)
-
-
-@pytest.fixture(scope="module")
-def base_run(tmp_path_factory) -> Path:
-    """One standard-suite run without figures (tests copy it before changing it)."""
-    mp = pytest.MonkeyPatch()
-    tmp = tmp_path_factory.mktemp("base")
-    mp.setenv("HARNESS_PLUGINS", "harness_testplugin")
-    mp.setenv("HARNESS_CACHE_DIR", str(tmp / "cache"))
-    plugins.reset_registry()
-    try:
-        run_dir, _ = runner.run(
-            RunRequest(suite=suite.load("standard"), controller="test-inverse", robot="test-arm"),
-            tmp / "run",
-            progress=False,
-        )
-        return run_dir
-    finally:
-        mp.undo()
-        plugins.reset_registry()
 
 
 @pytest.fixture(scope="module")
