@@ -89,6 +89,64 @@ def _actuations(spec: RobotSpec, n: int, batch: int, seed: int) -> list[Any]:
 # --------------------------------------------------------------------------- robots
 
 
+class _RobotChecks:
+    """The checks of ``robot_findings``, one method each (each raises ``_Finding``)."""
+
+    def __init__(self, robot: Robot, spec: RobotSpec, steps: int, batch_size: int, rest_tolerance_m: float) -> None:
+        self.robot, self.spec, self.steps = robot, spec, steps
+        self.batch_size, self.rest_tolerance_m = batch_size, rest_tolerance_m
+
+    def rollout(self, seed: int, batch: int, scenario: Scenario = NOMINAL, n: int | None = None) -> np.ndarray:
+        spec, p = self.spec, self.spec.n_points
+        self.robot.reset(seed=seed, scenario=scenario, batch_size=batch)
+        out = []
+        for t, a in enumerate(_actuations(spec, self.steps if n is None else n, batch, seed=1234)):
+            ob = to_numpy(self.robot.step(a))
+            _require(ob.shape == (batch, p, 3), f"step {t} returned shape {ob.shape}, expected ({batch}, {p}, 3)")
+            _require(bool(np.isfinite(ob).all()), f"step {t} returned NaN or inf for an actuation inside the bounds")
+            out.append(ob)
+        return np.stack(out)
+
+    def reset_at_rest(self) -> None:
+        p = self.spec.n_points
+        o = to_numpy(self.robot.reset(seed=0, scenario=NOMINAL, batch_size=1))
+        _require(o.shape == (1, p, 3), f"reset returned shape {o.shape}, expected (1, {p}, 3)")
+        _require(bool(np.isfinite(o).all()), "reset returned NaN or inf")
+        err = float(np.linalg.norm(o[0, 0] - np.asarray(self.spec.rest_position)))
+        _require(
+            err <= self.rest_tolerance_m,
+            f"after reset the tip is {err * 1000:.1f} mm from spec.rest_position; the spec must say where rest is",
+        )
+
+    def seeded_and_inside(self) -> None:
+        first, second = self.rollout(7, 1), self.rollout(7, 1)
+        same = np.array_equal(first, second)
+        _require(same, f"the same seed and actuations gave different observations ({self.steps} steps)")
+        lo = np.asarray(self.spec.workspace_low) - 1e-3
+        hi = np.asarray(self.spec.workspace_high) + 1e-3
+        tips = first[:, :, 0, :].reshape(-1, 3)
+        _require(
+            bool(np.all((tips >= lo) & (tips <= hi))),
+            "the tip left spec.workspace_low/high under actuations inside the bounds; enlarge the workspace box",
+        )
+
+    def batched(self) -> None:
+        if self.spec.hardware:
+            return  # a real arm runs one episode at a time
+        out = self.rollout(7, self.batch_size)
+        _require(out.shape[1] == self.batch_size, "a batched rollout lost its batch dimension")
+
+    def declared_scenarios(self) -> None:
+        for family in self.spec.scenarios:
+            example = SCENARIO_EXAMPLES.get(family)
+            _require(example is not None, f"no example scenario of family {family!r} to check")
+            self.rollout(3, 1, Scenario.parse(example), n=max(10, self.steps // 4))
+
+    def closes(self) -> None:
+        self.robot.close()
+        self.robot.close()  # twice is allowed: the harness closes in every finally
+
+
 def robot_findings(
     robot: Robot,
     *,
@@ -106,53 +164,7 @@ def robot_findings(
     spec = getattr(robot, "spec", None)
     if not isinstance(spec, RobotSpec):
         return ["robot.spec must be a harness.RobotSpec"]
-    p = spec.n_points
-
-    def rollout(seed: int, batch: int, scenario: Scenario = NOMINAL, n: int = steps) -> np.ndarray:
-        robot.reset(seed=seed, scenario=scenario, batch_size=batch)
-        out = []
-        for t, a in enumerate(_actuations(spec, n, batch, seed=1234)):
-            ob = to_numpy(robot.step(a))
-            _require(ob.shape == (batch, p, 3), f"step {t} returned shape {ob.shape}, expected ({batch}, {p}, 3)")
-            _require(bool(np.isfinite(ob).all()), f"step {t} returned NaN or inf for an actuation inside the bounds")
-            out.append(ob)
-        return np.stack(out)
-
-    def reset_at_rest() -> None:
-        o = to_numpy(robot.reset(seed=0, scenario=NOMINAL, batch_size=1))
-        _require(o.shape == (1, p, 3), f"reset returned shape {o.shape}, expected (1, {p}, 3)")
-        _require(bool(np.isfinite(o).all()), "reset returned NaN or inf")
-        err = float(np.linalg.norm(o[0, 0] - np.asarray(spec.rest_position)))
-        _require(
-            err <= rest_tolerance_m,
-            f"after reset the tip is {err * 1000:.1f} mm from spec.rest_position; the spec must say where rest is",
-        )
-
-    def seeded_and_inside() -> None:
-        first, second = rollout(7, 1), rollout(7, 1)
-        same = np.array_equal(first, second)
-        _require(same, f"the same seed and actuations gave different observations ({steps} steps)")
-        lo = np.asarray(spec.workspace_low) - 1e-3
-        hi = np.asarray(spec.workspace_high) + 1e-3
-        tips = first[:, :, 0, :].reshape(-1, 3)
-        _require(
-            bool(np.all((tips >= lo) & (tips <= hi))),
-            "the tip left spec.workspace_low/high under actuations inside the bounds; enlarge the workspace box",
-        )
-
-    def batched() -> None:
-        if spec.hardware:
-            return  # a real arm runs one episode at a time
-        out = rollout(7, batch_size)
-        _require(out.shape[1] == batch_size, "a batched rollout lost its batch dimension")
-
-    def declared_scenarios() -> None:
-        if not scenarios:
-            return
-        for family in spec.scenarios:
-            example = SCENARIO_EXAMPLES.get(family)
-            _require(example is not None, f"no example scenario of family {family!r} to check")
-            rollout(3, 1, Scenario.parse(example), n=max(10, steps // 4))
+    c = _RobotChecks(robot, spec, steps, batch_size, rest_tolerance_m)
 
     def declared_capabilities() -> None:
         _check_capabilities(robot, spec, capabilities)
@@ -160,13 +172,8 @@ def robot_findings(
     def refuses_bad_actuations() -> None:
         _refuses_bad_actuations(robot, spec)
 
-    def closes() -> None:
-        robot.close()
-        robot.close()  # twice is allowed: the harness closes in every finally
-
-    return _collect(
-        [reset_at_rest, seeded_and_inside, batched, declared_scenarios, declared_capabilities, refuses_bad_actuations]
-    ) + _collect([closes])
+    checks = [c.reset_at_rest, c.seeded_and_inside, c.batched] + ([c.declared_scenarios] if scenarios else [])
+    return _collect([*checks, declared_capabilities, refuses_bad_actuations]) + _collect([c.closes])
 
 
 def _check_capabilities(robot: Robot, spec: RobotSpec, capabilities: tuple[str, ...]) -> None:
