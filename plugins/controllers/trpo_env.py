@@ -192,16 +192,18 @@ class TrackingCore:
     def observation(self) -> Tensor:
         return self.task.observe(self._target(1), self.hist, self._target(0), self.tau_prev)
 
+    def _advance(self, tau: Tensor) -> Tensor:
+        """The backend's next observation under ``tau``."""
+        if self.learned:
+            # the simulator's step without the public wrapper's per-call checks: this is the
+            # training hot loop, and the action mapping already bounds tau
+            return self.backend.advance(tau)
+        return self.backend.step(tau.double())
+
     def step(self, action: Tensor) -> tuple[Tensor, Tensor, Tensor, dict[str, Tensor]]:
         """Apply ``action`` ``(B, k)``; return (observation, reward, done, info)."""
         tau = self.task.actuation(action)  # finite and inside the bounds by construction
-        if self.learned:
-            # the simulator's own step, without the public wrapper's per-call checks: this
-            # is the training hot loop and the action mapping above already bounds tau
-            x = self.backend._step(tau)
-        else:
-            x = self.backend.step(tau.double())
-        x = x.reshape(self.B, self.task.P).to(torch.float32)
+        x = self._advance(tau).reshape(self.B, self.task.P).to(torch.float32)
         target = self._target(1)
         err_mm = (x[:, :3] - target).norm(dim=1) * 1000.0
         reward = self.task.reward(err_mm, self.err_prev, tau - self.tau_prev)

@@ -123,6 +123,10 @@ class LSTMSimulator(Robot):
             raise UserError(f"{model}: the model predicts {self.rest.numel()} coordinates, the spec tracks {self.P}")
         self._gen = torch.Generator()
         self._fast = _WindowLSTM(self.fm)
+        self.scale: Tensor | None = None
+        """Per batch element and coordinate ``(B, P)``: scale each prediction about the rest
+        position by it (None: no scaling). ``prediction`` holds the last unscaled one."""
+        self.prediction: Tensor | None = None
 
     def _reset(self, seed: int, scenario: Scenario, batch_size: int) -> Tensor:
         self._gen.manual_seed(seed)
@@ -164,6 +168,11 @@ class LSTMSimulator(Robot):
             x = x + torch.randn(x.shape, generator=self._gen) * (self._noise / 1000.0)
         return x
 
+    def advance(self, actuation: Tensor) -> Tensor:
+        """One step without the public ``step``'s per-call checks, for a caller that has
+        bounded the actuation already (the training hot loop); the same numbers as ``step``."""
+        return self._step(actuation)
+
     def _step(self, actuation: Tensor) -> Tensor:
         a = actuation.to(torch.float32)
         self.hu = torch.cat([a[:, None, :], self.hu[:, :-1]], dim=1)
@@ -178,6 +187,12 @@ class LSTMSimulator(Robot):
             self._bridge = (self._bridge - 1).clamp_min(0)
         if not bool(torch.isfinite(nxt).all()):
             raise RuntimeError("the forward model produced NaN or inf")
+        self.prediction = nxt
+        if self.scale is not None:
+            # a disturbance of the arm as thesis §6.4 trains on it: the prediction scaled
+            # about the rest position (each batch element and coordinate its own factor);
+            # the scaled position is what the next step's history holds
+            nxt = self.rest + self.scale * (nxt - self.rest)
         self.hx = torch.cat([nxt[:, None, :], self.hx[:, :-1]], dim=1)
         return self._observe()
 
