@@ -42,4 +42,11 @@ def harness_controllers() -> list[harness.ControllerRecord]:
             version="1",
             settings=f"{_S}:TRPOSettings",
         ),
+        harness.ControllerRecord(
+            name="trpo-robust",
+            factory="harness_plugins.controllers.trpo_robust:TRPORobustController",
+            description="closed loop: TRPO with delta_m, the forward model's prediction ratio, as an input (§6.4)",
+            version="1",
+            settings=f"{_S}:TRPORobustSettings",
+        ),
     ]

@@ -119,3 +119,47 @@ class TRPOSettings(TaskSettings):
             raise SettingError(
                 f"setting steps_per_batch ({self.steps_per_batch}) must be a multiple of n_envs ({self.n_envs})"
             )
+
+
+class DeltaFilter(StrEnum):
+    """How the controller smooths the measured delta_m before the policy sees it."""
+
+    NONE = "none"  # the ratio of this step (the thesis)
+    EMA = "ema"  # an exponential moving average over about filter_steps steps
+    WINDOW = "window"  # the least-squares scale over the last filter_steps steps
+
+
+@dataclass(frozen=True)
+class TRPORobustSettings(TRPOSettings):
+    """``trpo-robust``: TRPO with delta_m as an input (thesis §6.4, Fig. 6.7), and the
+    disturbance it measures simulated in training."""
+
+    variant: int = setting(
+        1, "§6.4 variant: 1 U(low, high) per episode; 2 the same and per-step jitter; 3 {1, delta_m}", ge=1, le=3
+    )
+    delta_low: float = setting(0.6, "variants 1, 2: the smallest delta_m of an episode", gt=0, le=5)
+    delta_high: float = setting(1.0, "variants 1, 2: the largest delta_m of an episode", gt=0, le=5)
+    per_axis: bool = setting(False, "variants 1, 2: draw each axis's delta_m on its own (else one for x, y, z)")
+    jitter: float = setting(0.1, "variant 2: the per-step change U(-jitter, jitter)", ge=0, le=1)
+    jitter_prob: float = setting(0.5, "variant 2: the chance of a change at each step", ge=0, le=1)
+    delta_m: float | None = setting(
+        None,
+        "variant 3: the disturbed delta_m (all axes); empty: measured on the arm (calibration_scenario)",
+        gt=0,
+        le=5,
+    )
+    calibration_scenario: str = setting(
+        "payload-25g", "variant 3: the disturbance whose delta_m is measured (Eq. 6.12)"
+    )
+    filter: DeltaFilter = setting(DeltaFilter.NONE, "how the measured delta_m is smoothed before the policy sees it")
+    filter_steps: int = setting(10, "the filter's length in steps (ema: time constant; window: steps)", ge=1, le=1000)
+    min_coordinate: float = setting(
+        0.1, "a coordinate closer to rest than this (in data stds) keeps the last ratio (no 0/0)", gt=0, le=10
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.delta_high < self.delta_low:
+            from harness import SettingError
+
+            raise SettingError(f"setting delta_high ({self.delta_high}) must be at least delta_low ({self.delta_low})")

@@ -386,10 +386,11 @@ class TRPOController(harness.TrainableController):
     leaves out (training steps and observation model on the twins).
     """
 
-    Settings = TRPOSettings
+    Settings: type[TRPOSettings] = TRPOSettings
+    n_extra = 0  # observation features a variant adds (trpo-robust: delta_m)
 
     def __init__(self, settings: TRPOSettings | None = None, **overrides: Any) -> None:
-        self.settings = TRPOSettings.build(settings, overrides)
+        self.settings = self.Settings.build(settings, overrides)
         self.pnet: GaussianPolicyNet | None = None
         self.task: Task | None = None
         self.meta: dict[str, Any] = {}
@@ -455,9 +456,13 @@ class TRPOController(harness.TrainableController):
     def _core(self, sim: Any, data: Path, cfg: TRPOSettings, spec: harness.RobotSpec) -> TrackingCore:
         ds = datasets.load(data)
         pos = torch.as_tensor(ds.positions, dtype=torch.float32)
-        task = Task(spec, pos.mean(0), pos.std(0), cfg)
+        task = Task(spec, pos.mean(0), pos.std(0), cfg, self.n_extra)
         bank = trajectory_bank(spec, ds.tip, cfg.n_min, cfg.n_max, cfg.bank, cfg.seed, include_rest=False)
         sim.reset(cfg.seed, batch_size=cfg.n_envs)
+        return self._make_core(sim, task, bank, cfg)
+
+    def _make_core(self, sim: Any, task: Task, bank: Any, cfg: TRPOSettings) -> TrackingCore:
+        """The training environment's episode logic (a variant changes it here)."""
         return TrackingCore(sim, task, bank, cfg.n_envs, seed=cfg.seed)
 
     def load(self, artifact_dir: Path) -> None:
@@ -467,8 +472,10 @@ class TRPOController(harness.TrainableController):
         spec = harness.RobotSpec.from_dict(self.meta["robot_spec"])
         # policies of older versions kept the task's settings apart
         saved = {**self.meta.get("task", {}), **self.meta["trpo"]}
-        cfg = TRPOSettings.from_config({k: v for k, v in saved.items() if k in TRPOSettings.names()}, str(d))
-        self.task = Task(spec, torch.tensor(self.meta["obs_mean"]), torch.tensor(self.meta["obs_std"]), cfg)
+        cfg = self.Settings.from_config({k: v for k, v in saved.items() if k in self.Settings.names()}, str(d))
+        mean, std = torch.tensor(self.meta["obs_mean"]), torch.tensor(self.meta["obs_std"])
+        self.settings = cfg  # how the policy was trained is how it acts
+        self.task = Task(spec, mean, std, cfg, self.n_extra)
         self.pnet = GaussianPolicyNet(self.meta["n_obs"], spec.n_actuators, cfg.hidden, cfg.init_log_std)
         tensors = load_tensors(d / "policy.pt")
         self.pnet.load_state_dict({k[len("policy.") :]: v for k, v in tensors.items()})
@@ -495,9 +502,17 @@ class TRPOController(harness.TrainableController):
         else:
             self._hist = torch.cat([x[:, None], self._hist[:, :-1]], dim=1)
         tgt = torch.as_tensor(target_next, dtype=torch.float32)
-        o = self.task.observe(tgt, self._hist, self._target_now, self._tau_prev)
+        o = self.task.observe(tgt, self._hist, self._target_now, self._tau_prev, self._features(x))
         with torch.no_grad():
             loc, _ = self.pnet(o)
         tau = self.task.actuation(loc)
+        self._acted(x, tau)
         self._target_now, self._tau_prev = tgt, tau
         return tau.double()
+
+    def _features(self, x: Tensor) -> Tensor | None:
+        """The observation features a variant adds, from the newest observation ``x (B, P)``."""
+        return None
+
+    def _acted(self, x: Tensor, tau: Tensor) -> None:
+        """What a variant records after acting (trpo-robust: its forward model's prediction)."""

@@ -48,8 +48,10 @@ from harness_plugins.robots.lstm_sim import LSTMSimulator
 class Task:
     """Observation, action and reward of the tracking task for one robot spec."""
 
-    def __init__(self, spec: RobotSpec, pos_mean: Tensor, pos_std: Tensor, settings: TaskSettings) -> None:
-        self.spec, self.settings = spec, settings
+    def __init__(
+        self, spec: RobotSpec, pos_mean: Tensor, pos_std: Tensor, settings: TaskSettings, n_extra: int = 0
+    ) -> None:
+        self.spec, self.settings, self.n_extra = spec, settings, n_extra
         self.P = 3 * spec.n_points
         self.k = spec.n_actuators
         self.mean = pos_mean.to(torch.float32).reshape(self.P)
@@ -62,15 +64,18 @@ class Task:
             Observation.MODEL3: 6 + self.P,
             Observation.MODEL4: 6 + self.P + self.k,
         }
-        self.obs_dim = sizes[settings.observation]
+        self.obs_dim = sizes[settings.observation] + n_extra  # extra: what a variant adds (trpo-robust: delta_m)
 
     def actuation(self, action: Tensor) -> Tensor:
         """Device units from the policy's action."""
         return self.low + (self.high - self.low) * ((action.to(torch.float32) + 1) / 2).clamp(0, 1)
 
-    def observe(self, target_next: Tensor, hist: Tensor, target_now: Tensor, tau_prev: Tensor) -> Tensor:
+    def observe(
+        self, target_next: Tensor, hist: Tensor, target_now: Tensor, tau_prev: Tensor, extra: Tensor | None = None
+    ) -> Tensor:
         """Observation from the next target ``(B, 3)``, the observed history ``(B, 4, P)``
-        (newest first), the current target ``(B, 3)`` and the last actuation ``(B, k)``."""
+        (newest first), the current target ``(B, 3)``, the last actuation ``(B, k)`` and
+        the ``n_extra`` features a variant adds ``(B, n_extra)``."""
         tip_mean, tip_std = self.mean[:3], self.std[:3]
         parts = [(target_next - tip_mean) / tip_std, (hist[:, 0] - self.mean) / self.std]
         obs = self.settings.observation
@@ -80,6 +85,9 @@ class Task:
             parts.append((target_now - hist[:, 0, :3]) / tip_std)
         if obs is Observation.MODEL4:
             parts.append(2 * (tau_prev - self.low) / (self.high - self.low) - 1)
+        if self.n_extra:
+            assert extra is not None and extra.shape[-1] == self.n_extra
+            parts.append(extra)
         return torch.cat(parts, dim=1)
 
     def reward(self, err_mm: Tensor, prev_err_mm: Tensor, dtau: Tensor) -> Tensor:
