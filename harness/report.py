@@ -217,6 +217,21 @@ def _results_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
+def _robustness_html(rows: list[dict[str, Any]]) -> str:
+    """Each scenario's error and its ratio to nominal (a run of several scenarios)."""
+    from harness.results import robustness_table
+
+    table = robustness_table(rows)
+    if table is None:
+        return ""
+    head, body = table
+    out = ["<h3>Robustness: mean error [mm] (ratio to nominal)</h3><table><tr>"]
+    out[0] += "".join(f'<th class="{"l" if i == 0 else ""}">{_e(h)}</th>' for i, h in enumerate(head)) + "</tr>"
+    for r in body:
+        out.append("<tr>" + f'<td class="l">{_e(r[0])}</td>' + "".join(f"<td>{_e(c)}</td>" for c in r[1:]) + "</tr>")
+    return "\n".join([*out, "</table>"])
+
+
 def _comparison_table(runs: list[_Run], tolerance: float) -> str:
     keys: list[Key] = []
     tables = []
@@ -251,6 +266,7 @@ def _run_section(run: _Run, multi: bool) -> str:
         f"<section><h2>{_e(run.label + ': ' if multi else '')}{_e(run.title)}</h2>",
         f'<p class="meta">{_e(run.path)} — {len(rows)} case(s), {n_ok} ok, {len(rows) - n_ok} failed</p>',
         _results_table(rows),
+        _robustness_html(rows),
     ]
     if run.suite_png:
         out.append(_img(run.suite_png, f"{run.title}: Euclidean error per case"))

@@ -130,13 +130,57 @@ def text_table(results: Iterable[CaseResult]) -> str:
     return "\n".join(lines)
 
 
+def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return out + ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in rows]
+
+
+def robustness_table(rows: Iterable[dict[str, Any]]) -> tuple[list[str], list[list[str]]] | None:
+    """Each scenario's mean Euclidean error per shape and its ratio to nominal, with a
+    mean over the shapes (robustness at a glance); None unless the run played nominal and
+    another scenario. ``rows`` are results rows (``CaseResult.row()`` or ``results.csv``)."""
+    cells: dict[tuple[str, str], list[float]] = {}
+    shapes: list[str] = []
+    scenarios: list[str] = []
+    for r in rows:
+        if r["trajectory"] not in shapes:
+            shapes.append(r["trajectory"])
+        if r["scenario"] not in scenarios:
+            scenarios.append(r["scenario"])
+        v = r.get("e_mean_mm")
+        if r.get("status") == "ok" and isinstance(v, float) and math.isfinite(v):
+            cells.setdefault((r["trajectory"], r["scenario"]), []).append(v)
+    if "nominal" not in scenarios or len(scenarios) < 2:
+        return None
+    scenarios = ["nominal"] + [s for s in scenarios if s != "nominal"]
+
+    def mean(vals: list[float] | None) -> float | None:
+        return sum(vals) / len(vals) if vals else None
+
+    def cell(v: float | None, nominal: float | None) -> str:
+        if v is None:
+            return "failed"
+        return f"{v:.2f}" + (f" (×{v / nominal:.2f})" if nominal and nominal > 0 else "")
+
+    out = []
+    for shape in [*shapes, "mean over shapes"]:
+        if shape == "mean over shapes":
+            per = {sc: [mean(cells.get((t, sc))) for t in shapes] for sc in scenarios}
+            means = {sc: (None if None in v else sum(v) / len(v)) for sc, v in per.items()}  # type: ignore[arg-type]
+        else:
+            means = {sc: mean(cells.get((shape, sc))) for sc in scenarios}
+        out.append([shape] + [cell(means[sc], means["nominal"]) for sc in scenarios])
+    return ["trajectory", *scenarios], out
+
+
 def markdown_summary(results: list[CaseResult], title: str = "") -> str:
-    """``summary.md``: the table and the failures."""
+    """``summary.md``: the table, robustness (a run of several scenarios) and the failures."""
     header, rows = table_rows(results)
-    out = [f"# {title}" if title else "# Results", ""]
-    out.append("| " + " | ".join(header) + " |")
-    out.append("|" + "---|" * len(header))
-    out += ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in rows]
+    out = [f"# {title}" if title else "# Results", "", *_md_table(header, rows)]
+    robust = robustness_table(r.row() for r in results)
+    if robust is not None:
+        out += ["", "## Robustness", "", "Mean Euclidean error (mm) and its ratio to nominal (over seeds).", ""]
+        out += _md_table(*robust)
     failed = [r for r in results if not r.ok]
     if failed:
         out += ["", "## Failures", ""]

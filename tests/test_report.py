@@ -199,3 +199,26 @@ def test_the_foxglove_layout_matches_what_a_run_log_holds(base_run):
             assert topic in channels, f"{panel_id}: {topic} is not in the log"
             assert isinstance(_value_at(first[topic], field), float | int), p["value"]
     assert isinstance(layout["layout"], dict)
+
+
+def test_a_run_of_several_scenarios_reads_robustness_at_a_glance(tmp_path):
+    from harness import runner
+    from harness import suite as suites
+    from harness.runner import RunRequest
+
+    req = RunRequest(
+        suite=suites.load("standard"), controller="test-inverse", robot="test-arm", scenarios=("nominal", "payload-25g")
+    )
+    run_dir, _ = runner.run(req, tmp_path / "r", progress=False)
+    summary = (run_dir / "summary.md").read_text()
+    assert "## Robustness" in summary
+    from harness.results import load_results
+
+    err = {(r["trajectory"], r["scenario"]): r["e_mean_mm"] for r in load_results(run_dir)}
+    line = next(x for x in summary.splitlines() if x.startswith("| circle-v1 |"))
+    shown = float(line.strip("|").split("|")[2].split("×")[1].rstrip(") "))
+    exact = err[("circle-v1", "payload-25g")] / err[("circle-v1", "nominal")]
+    assert abs(shown - exact) <= 0.005 and exact > 1  # the test arm sags under a weight
+    assert "| mean over shapes |" in summary
+    page = report.write_report([run_dir], progress=False).read_text()
+    assert "Robustness: mean error [mm] (ratio to nominal)" in page
