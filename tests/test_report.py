@@ -215,7 +215,8 @@ def test_a_run_of_several_scenarios_reads_robustness_at_a_glance(tmp_path):
     from harness.results import load_results
 
     err = {(r["trajectory"], r["scenario"]): r["e_mean_mm"] for r in load_results(run_dir)}
-    line = next(x for x in summary.splitlines() if x.startswith("| circle-v1 |"))
+    section = summary.split("## Robustness")[1]
+    line = next(x for x in section.splitlines() if x.startswith("| circle-v1 |"))
     shown = float(line.strip("|").split("|")[2].split("×")[1].rstrip(") "))
     exact = err[("circle-v1", "payload-25g")] / err[("circle-v1", "nominal")]
     assert abs(shown - exact) <= 0.005 and exact > 1  # the test arm sags under a weight
