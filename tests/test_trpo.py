@@ -292,3 +292,20 @@ def test_the_gymnasium_envs(sim_dir):
     twin = gymnasium.make("harness/ISupportTracking-v0", bank=2)
     obs, _ = twin.reset(seed=0)
     assert obs.shape == twin.observation_space.shape
+
+
+def test_running_normalisation_is_carried_by_the_trained_policy(tmp_path):
+    settings = {"samples": 2000, "fm_epochs": 20, "steps": 4096, "n_envs": 16, "bank": 32, "n_min": 30, "n_max": 60}
+    settings.update(obs_norm=True, reward_norm=True)
+    req = RunRequest(suite=suite.load("standard"), controller="trpo", robot="test-arm", controller_config=settings)
+    _, results = run(req, tmp_path / "run", progress=False)
+    assert [r.status for r in results] == ["ok"] * 3
+    from harness.artifacts import Cache
+
+    art = Cache().entries()[0]["path"]
+    ctl = TRPOController(**settings)
+    ctl.load(art)
+    assert ctl.pnet.normalized
+    assert not torch.allclose(ctl.pnet.obs_scale, torch.ones_like(ctl.pnet.obs_scale))
+    # the normalisation is the running statistics of what the policy saw in training
+    assert bool((ctl.pnet.obs_scale > 0).all()) and bool(torch.isfinite(ctl.pnet.obs_loc).all())

@@ -107,6 +107,9 @@ class TRPOSettings(TaskSettings):
     vf_epochs: int = setting(5, "critic epochs over each batch", ge=0, le=1000)
     vf_batch: int = setting(256, "critic minibatch size", ge=1, le=10_000_000)
     reward_scale: float = setting(0.1, "rewards are multiplied by this for the critic and advantages", gt=0)
+    obs_norm: bool = setting(False, "running normalisation of the observations (torchrl's VecNorm)")
+    reward_norm: bool = setting(False, "running normalisation of the rewards (torchrl's VecNorm)")
+    norm_decay: float = setting(0.9999, "decay of the running normalisation's statistics", gt=0, lt=1)
     seed: int = setting(
         0, "added to the training seed for the policy, the simulators and the episodes", ge=0, le=MAX_SEED
     )

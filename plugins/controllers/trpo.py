@@ -54,7 +54,11 @@ from harness_plugins.controllers.trpo_env import Task, TrackingCore, make_torchr
 
 
 class GaussianPolicyNet(nn.Module):
-    """obs -> (mean, std): 2 x ``hidden`` tanh, linear mean, state-independent log-std."""
+    """obs -> (mean, std): 2 x ``hidden`` tanh, linear mean, state-independent log-std.
+
+    ``obs_loc`` / ``obs_scale`` are the running observation normalisation of training
+    (``obs_norm``), applied when ``normalized``: in training the environment normalises
+    (torchrl's ``VecNorm``), and the trained policy carries the final statistics."""
 
     def __init__(self, n_obs: int, n_act: int, hidden: int, init_log_std: float) -> None:
         super().__init__()
@@ -62,12 +66,17 @@ class GaussianPolicyNet(nn.Module):
             nn.Linear(n_obs, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(), nn.Linear(hidden, n_act)
         )
         self.log_std = nn.Parameter(torch.full((n_act,), init_log_std))
+        self.register_buffer("obs_loc", torch.zeros(n_obs))
+        self.register_buffer("obs_scale", torch.ones(n_obs))
+        self.normalized = False
         # small last layer: the first actions sit near the middle of the range
         with torch.no_grad():
             self.mean[-1].weight.mul_(0.01)
             self.mean[-1].bias.zero_()
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        if self.normalized:
+            obs = (obs - self.obs_loc) / self.obs_scale
         loc = self.mean(obs)
         return loc, self.log_std.exp().expand_as(loc)
 
@@ -265,6 +274,18 @@ def advantages(gae: Any, batch: Any, reward_scale: float) -> Any:
     return batch.reshape(-1)
 
 
+def _normalize(env: Any, cfg: TRPOSettings) -> tuple[Any, Any]:
+    """``env`` behind torchrl's running normalisation (``VecNorm``) of the observations
+    and/or the rewards, as the settings ask; the transform (None without one)."""
+    keys = [key for key, on in (("observation", cfg.obs_norm), ("reward", cfg.reward_norm)) if on]
+    if not keys:
+        return env, None
+    from torchrl.envs import TransformedEnv, VecNorm
+
+    norm = VecNorm(in_keys=keys, decay=cfg.norm_decay, new_api=True, reduce_batch_dims=True)
+    return TransformedEnv(env, norm), norm
+
+
 def train(
     env: Any,
     cfg: TRPOSettings,
@@ -284,94 +305,111 @@ def train(
 
     # argument validation of torch.distributions costs more than the policy itself here
     torch.distributions.Distribution.set_default_validate_args(False)
-    n_obs = env.observation_spec["observation"].shape[-1]
-    n_act = env.action_spec.shape[-1]
-    actor, critic, pnet, vnet = make_agent(n_obs, n_act, cfg)
+    env, norm = _normalize(env, cfg)
+    actor, critic, pnet, vnet = make_agent(
+        env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1], cfg
+    )
     # fused: one kernel per Adam step, which takes a quarter off each critic fit here
     vopt = torch.optim.Adam(vnet.parameters(), lr=cfg.vf_lr, fused=True)
-    curve: list[dict[str, float]] = []
-    done_steps = 0
-    if checkpoint is not None and checkpoint.is_file():
-        state = torch.load(checkpoint, weights_only=True)
-        pnet.load_state_dict(state["policy"])
-        vnet.load_state_dict(state["critic"])
-        vopt.load_state_dict(state["critic_opt"])
-        done_steps = int(state["steps"])
-        curve = json.loads(bytes(state["curve"].tolist()).decode())
-        env.set_seed(cfg.seed + done_steps)
-    else:
-        env.set_seed(cfg.seed)
+    done_steps, curve = _restore(checkpoint, pnet, vnet, vopt, norm)
+    env.set_seed(cfg.seed + done_steps)
     remaining = cfg.steps - done_steps
-    if remaining <= 0:
-        return pnet, curve
-    gae = GAE(gamma=cfg.gamma, lmbda=cfg.lam, value_network=critic, average_gae=False)
-    n_batches = math.ceil(remaining / cfg.steps_per_batch)
-    collector = Collector(
-        env,
-        actor,
-        frames_per_batch=cfg.steps_per_batch,
-        total_frames=n_batches * cfg.steps_per_batch,
-        auto_register_policy_transforms=False,  # the policy is stateless: it needs no InitTracker
-    )
-    gen = torch.Generator().manual_seed(cfg.seed + done_steps)
-    bar = Progress(cfg.steps, "train trpo", enabled=progress)
-    bar.update(done_steps)
-    ep_err = float("nan")
-    t0 = time.perf_counter()
-    for i, batch in enumerate(collector):
-        batch = advantages(gae, batch, cfg.reward_scale)
-        adv = batch["advantage"].squeeze(-1)
-        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        obs, act = batch["observation"], batch["action"]
-        stats = trpo_update(pnet, obs, act, adv, cfg)
-        vloss = fit_critic(vnet, vopt, obs, batch["value_target"].squeeze(-1), cfg, gen)
-        done_steps += batch.numel()
-        finished = batch["next", "done"].squeeze(-1)
-        if finished.any() and ("next", "episode_error_mm") in batch.keys(include_nested=True):
-            ep_err = float(batch["next", "episode_error_mm"][finished].mean())
-        row = {
-            "step": done_steps,
-            "mean_episode_error_mm": ep_err,
-            "mean_reward": float(batch["next", "reward"].mean() / cfg.reward_scale),
-            "kl": stats["kl"],
-            "accepted": stats["accepted"],
-            "step_frac": stats["step_frac"],
-            "value_loss": vloss,
-            "action_std": float(pnet.log_std.detach().exp().mean()),
-            "wall_s": time.perf_counter() - t0,
-        }
-        curve.append(row)
-        bar.update(batch.numel(), info=f"episode error {ep_err:.2f} mm")
-        if checkpoint is not None and (i + 1) % checkpoint_every == 0:
-            _save_checkpoint(checkpoint, pnet, vnet, vopt, done_steps, curve)
-            if curve_path is not None:
-                write_curve(curve, curve_path)
-    bar.close()
-    collector.shutdown()
+    if remaining > 0:
+        gae = GAE(gamma=cfg.gamma, lmbda=cfg.lam, value_network=critic, average_gae=False)
+        n_batches = math.ceil(remaining / cfg.steps_per_batch)
+        collector = Collector(
+            env,
+            actor,
+            frames_per_batch=cfg.steps_per_batch,
+            total_frames=n_batches * cfg.steps_per_batch,
+            auto_register_policy_transforms=False,  # the policy is stateless: it needs no InitTracker
+        )
+        gen = torch.Generator().manual_seed(cfg.seed + done_steps)
+        bar = Progress(cfg.steps, "train trpo", enabled=progress)
+        bar.update(done_steps)
+        t0 = time.perf_counter() - (curve[-1]["wall_s"] if curve else 0.0)  # wall time counts across resumes
+        for i, batch in enumerate(collector):
+            batch = advantages(gae, batch, cfg.reward_scale)
+            adv = batch["advantage"].squeeze(-1)
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            obs, act = batch["observation"], batch["action"]
+            stats = trpo_update(pnet, obs, act, adv, cfg)
+            vloss = fit_critic(vnet, vopt, obs, batch["value_target"].squeeze(-1), cfg, gen)
+            done_steps += batch.numel()
+            curve.append(_curve_row(batch, curve, stats, vloss, pnet, cfg, done_steps, time.perf_counter() - t0))
+            bar.update(batch.numel(), info=f"episode error {curve[-1]['mean_episode_error_mm']:.2f} mm")
+            if checkpoint is not None and (i + 1) % checkpoint_every == 0:
+                _save_checkpoint(checkpoint, pnet, vnet, vopt, done_steps, curve, norm)
+                if curve_path is not None:
+                    write_curve(curve, curve_path)
+        bar.close()
+        collector.shutdown()
     if checkpoint is not None:
-        _save_checkpoint(checkpoint, pnet, vnet, vopt, done_steps, curve)
+        _save_checkpoint(checkpoint, pnet, vnet, vopt, done_steps, curve, norm)
     if curve_path is not None:
         write_curve(curve, curve_path)
+    if norm is not None and cfg.obs_norm:
+        obs_norm = norm.to_observation_norm()  # the policy carries the final statistics
+        obs_norm = obs_norm[0] if not hasattr(obs_norm, "loc") else obs_norm
+        pnet.obs_loc.copy_(obs_norm.loc.reshape(-1))
+        pnet.obs_scale.copy_(obs_norm.scale.reshape(-1))
+        pnet.normalized = True
     return pnet, curve
 
 
-def _save_checkpoint(path: Path, pnet: nn.Module, vnet: nn.Module, vopt: Any, steps: int, curve: list) -> None:
+def _curve_row(
+    batch: Any, curve: list, stats: dict, vloss: float, pnet: Any, cfg: TRPOSettings, steps: int, wall: float
+) -> dict[str, float]:
+    """One line of ``learning_curve.csv``: the update's statistics."""
+    finished = batch["next", "done"].squeeze(-1)
+    ep_err = curve[-1]["mean_episode_error_mm"] if curve else float("nan")
+    if finished.any() and ("next", "episode_error_mm") in batch.keys(include_nested=True):
+        ep_err = float(batch["next", "episode_error_mm"][finished].mean())
+    return {
+        "step": steps,
+        "mean_episode_error_mm": ep_err,
+        "mean_reward": float(batch["next", "reward"].mean() / cfg.reward_scale),
+        "kl": stats["kl"],
+        "accepted": stats["accepted"],
+        "step_frac": stats["step_frac"],
+        "value_loss": vloss,
+        "action_std": float(pnet.log_std.detach().exp().mean()),
+        "wall_s": wall,
+    }
+
+
+def _restore(checkpoint: Path | None, pnet: Any, vnet: Any, vopt: Any, norm: Any) -> tuple[int, list]:
+    """The steps done and the curve so far, the networks restored from ``checkpoint``."""
+    if checkpoint is None or not checkpoint.is_file():
+        return 0, []
+    state = torch.load(checkpoint, weights_only=True)
+    pnet.load_state_dict(state["policy"], strict=False)  # checkpoints of older versions lack obs_loc
+    vnet.load_state_dict(state["critic"])
+    vopt.load_state_dict(state["critic_opt"])
+    if norm is not None and "norm" in state:
+        norm.load_state_dict(state["norm"])
+    return int(state["steps"]), json.loads(bytes(state["curve"].tolist()).decode())
+
+
+def _save_checkpoint(
+    path: Path, pnet: nn.Module, vnet: nn.Module, vopt: Any, steps: int, curve: list, norm: Any = None
+) -> None:
     import io
 
     from harness._atomic import write_bytes
 
     buf = io.BytesIO()
     blob = torch.tensor(list(json.dumps(curve).encode()), dtype=torch.uint8)
-    torch.save(
-        {
-            "policy": pnet.state_dict(),
-            "critic": vnet.state_dict(),
-            "critic_opt": vopt.state_dict(),
-            "steps": steps,
-            "curve": blob,
-        },
-        buf,
-    )
+    state = {
+        "policy": pnet.state_dict(),
+        "critic": vnet.state_dict(),
+        "critic_opt": vopt.state_dict(),
+        "steps": steps,
+        "curve": blob,
+    }
+    if norm is not None:
+        state["norm"] = norm.state_dict()
+    torch.save(state, buf)
     write_bytes(path, buf.getvalue())
 
 
@@ -477,8 +515,11 @@ class TRPOController(harness.TrainableController):
         self.settings = cfg  # how the policy was trained is how it acts
         self.task = Task(spec, mean, std, cfg, self.n_extra)
         self.pnet = GaussianPolicyNet(self.meta["n_obs"], spec.n_actuators, cfg.hidden, cfg.init_log_std)
-        tensors = load_tensors(d / "policy.pt")
-        self.pnet.load_state_dict({k[len("policy.") :]: v for k, v in tensors.items()})
+        state = {k[len("policy.") :]: v for k, v in load_tensors(d / "policy.pt").items()}
+        for key, buffer in self.pnet.state_dict().items():
+            state.setdefault(key, buffer)  # policies of older versions had no observation normalisation
+        self.pnet.load_state_dict(state)
+        self.pnet.normalized = cfg.obs_norm
         self.pnet.eval()
 
     # ------------------------------------------------------------------ control
