@@ -249,7 +249,7 @@ def _cmd_plugins(args: argparse.Namespace) -> int:
     from harness import plugins
 
     if args.action == "show":
-        return _show_plugins([plugins.describe(r) for r in plugins.find(args.name)], args.json)
+        return _show_plugins([plugins.describe(r, parameters=True) for r in plugins.find(args.name)], args.json)
     if args.action == "check":
         return _check_plugins(args)
     rows = plugins.listing()
@@ -274,6 +274,13 @@ def _show_plugins(rows: list[dict[str, Any]], as_json: bool) -> int:
         print(f"{r['kind']} {r['name']} {r['version']} [{r['distribution']}]: {r['description']}")
         if r["capabilities"]:
             print(f"  capabilities: {', '.join(r['capabilities'])}")
+        if "error" in r:
+            print(f"  BROKEN: {r['error']}")
+            continue
+        for p in r.get("parameters", []):
+            print(f"  parameter {p['name']} ({p['type']}, default {p['default']!r})")
+        if r["kind"] == "trajectory":
+            continue
         if r["settings"] is None:
             print("  settings: not declared (the factory's keyword arguments)")
             continue
@@ -310,10 +317,12 @@ def _check_plugins(args: argparse.Namespace) -> int:
 def _cmd_suites(args: argparse.Namespace) -> int:
     from harness import suite
 
-    for name, path in sorted(suite.suite_files().items()):
-        s = suite.load_file(path)
+    for name, s, broken in suite.suite_listing():
+        if s is None:
+            print(f"{name}: BROKEN: {broken}")
+            continue
         cases = ", ".join(c.name for c in s.cases)
-        print(f"{name}: {s.description} [{cases}] ({path})")
+        print(f"{name}: {s.description} [{cases}] ({s.source})")
     return 0
 
 

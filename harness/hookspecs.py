@@ -107,17 +107,26 @@ class SuiteRecord(Record):
         from importlib import resources
         from pathlib import Path
 
+        from harness.errors import PluginError
+
         target = self.factory() if callable(self.factory) else self.factory
         text = str(target)
         package, sep, resource = text.partition(":")
-        if sep and package.replace(".", "").replace("_", "").isalnum() and not Path(text).exists():
+        where = f"suite {self.name!r} (plugin {self.plugin or '?'})"
+        path = Path(text)
+        if sep and package.replace(".", "").replace("_", "").isalnum() and not path.exists():
             try:
-                return Path(str(resources.files(package).joinpath(resource)))
+                path = Path(str(resources.files(package).joinpath(resource)))
             except ModuleNotFoundError:
-                from harness.errors import PluginError
-
-                raise PluginError(f"suite {self.name!r} names package {package!r}, which cannot be imported") from None
-        return Path(text)
+                raise PluginError(f"{where} names package {package!r}, which cannot be imported") from None
+            if not path.is_file():
+                raise PluginError(
+                    f"{where}: {resource!r} is not in package {package!r}; ship it as package data "
+                    "([tool.setuptools.package-data] in pyproject.toml)"
+                )
+        if not path.is_file():
+            raise PluginError(f"{where}: its file {text!r} does not exist")
+        return path
 
 
 @hookspec

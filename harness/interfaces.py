@@ -54,8 +54,11 @@ class Robot:
     spec: RobotSpec
     batch_size: int = 1
 
-    def reset(self, seed: int = 0, scenario: Scenario = NOMINAL, batch_size: int = 1) -> torch.Tensor:
-        """Start a new episode and return the first observation ``(B, n_points, 3)``."""
+    def reset(self, seed: int = 0, scenario: Scenario | str = NOMINAL, batch_size: int = 1) -> torch.Tensor:
+        """Start a new episode and return the first observation ``(B, n_points, 3)``;
+        ``scenario`` is a :class:`~harness.Scenario` or its id (``"payload-25g"``)."""
+        if isinstance(scenario, str):
+            scenario = Scenario.parse(scenario)
         if batch_size < 1:
             raise ValueError("batch_size must be at least 1")
         if self.spec.hardware and batch_size != 1:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import re
 from dataclasses import dataclass, replace
 from importlib import metadata
 from typing import Any
@@ -41,6 +42,10 @@ KINDS: dict[str, tuple[str, type[Record]]] = {
     "trajectory": ("harness_trajectories", TrajectoryRecord),
     "suite": ("harness_suites", SuiteRecord),
 }
+
+
+# What a plugin may call the things it registers: lowercase-hyphen ids.
+_ID = re.compile(r"^[a-z0-9][a-z0-9.-]*$")
 
 
 @dataclass(frozen=True)
@@ -78,7 +83,8 @@ class Registry:
         recs = self._records[kind]
         if name not in recs:
             known = ", ".join(recs) or "none installed"
-            raise PluginError(f"unknown {kind} {name!r}; known {kind}s: {known} (see 'harness plugins')")
+            plural = "trajectories" if kind == "trajectory" else f"{kind}s"
+            raise PluginError(f"unknown {kind} {name!r}; known {plural}: {known} (see 'harness plugins')")
         return recs[name]
 
     def all_records(self) -> list[Record]:
@@ -96,6 +102,11 @@ def _records_of(impl: Any, source: LoadedPlugin, hook_name: str, record_type: ty
         raise PluginError(f"plugin {source.name!r}: {hook_name} must return a list of {record_type.__name__}")
     out = []
     for rec in recs:
+        if isinstance(rec, record_type) and not (isinstance(rec.name, str) and _ID.match(rec.name)):
+            raise PluginError(
+                f"plugin {source.name!r}: {rec.kind} name {rec.name!r} is not a lowercase-hyphen id "
+                "(letters a-z, digits, '-' and '.', e.g. my-arm or line-v1)"
+            )
         if not isinstance(rec, record_type):
             want = record_type.__name__
             raise PluginError(f"plugin {source.name!r} returned {type(rec).__name__} from {hook_name}; expected {want}")
@@ -214,24 +225,48 @@ def get_model(name: str) -> ModelRecord:
     return registry().get("model", name)  # type: ignore[return-value]
 
 
-def describe(record: Record) -> dict[str, Any]:
+def describe(record: Record, parameters: bool = False) -> dict[str, Any]:
     """One record as ``{name, kind, version, distribution, description, capabilities,
-    settings}``; the settings rows come from its settings dataclass (no torch)."""
-    schema = record.load_settings()
-    return {
+    settings}``; the settings rows come from its settings dataclass (no torch). A settings
+    path that does not import is reported in ``error``, so one broken plugin never hides
+    the others. With ``parameters``, a trajectory also lists its generator's parameters
+    (name, type, default), which imports the generator's module."""
+    out: dict[str, Any] = {
         "name": record.name,
         "kind": record.kind,
         "version": record.version,
         "distribution": record.distribution,
         "description": record.description,
         "capabilities": list(record.capabilities),
-        "settings": schema.describe() if schema is not None else None,
+        "settings": None,
     }
+    try:
+        schema = _load(record, "settings", record.settings)
+        out["settings"] = schema.describe() if schema is not None else None
+        if parameters and record.kind == "trajectory":
+            out["parameters"] = _parameters(_load(record, "factory", record.factory))
+    except PluginError as exc:
+        out["error"] = str(exc)
+    return out
+
+
+def _parameters(factory: Any) -> list[dict[str, Any]]:
+    """A generator's keyword-only parameters (but seed and sampler): name, type, default."""
+    import inspect
+
+    rows = []
+    for name, p in inspect.signature(factory).parameters.items():
+        if p.kind is p.KEYWORD_ONLY and name not in ("seed", "sampler"):
+            tp = p.annotation if isinstance(p.annotation, str) else getattr(p.annotation, "__name__", str(p.annotation))
+            default = None if p.default is inspect.Parameter.empty else p.default
+            rows.append({"name": name, "type": tp, "default": default})
+    return rows
 
 
 def listing() -> list[dict[str, Any]]:
     """Every record, described (see ``describe``), kind by kind."""
     return [describe(r) for r in registry().all_records()]
+
 
 
 def find(name: str) -> list[Record]:
@@ -249,9 +284,10 @@ def _load(record: Record, what: str, target: Any) -> Any:
     try:
         return record.load() if what == "factory" else record.load_settings()
     except (ImportError, AttributeError) as exc:
+        form = "" if ":" in str(target) else ", written 'package.module:Attribute'"
         raise PluginError(
             f"{record.kind} {record.name!r} (plugin {record.plugin or '?'}): cannot load its {what} {target!r} "
-            f"({type(exc).__name__}: {exc}); check the import path in its record"
+            f"({type(exc).__name__}: {exc}); check the import path in its record{form}"
         ) from None
 
 

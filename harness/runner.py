@@ -566,9 +566,12 @@ def build_plan(
     for case in suite.cases:
         for seed in seeds:
             tseed = case.trajectory_seed if case.trajectory_seed is not None else seed
-            traj = trajs.build(
-                case.trajectory, spec, case.params, seed=tseed, sampler=sampler, lead_in_s=suite.lead_in_s
-            )
+            try:
+                traj = trajs.build(
+                    case.trajectory, spec, case.params, seed=tseed, sampler=sampler, lead_in_s=suite.lead_in_s
+                )
+            except UserError as exc:  # say which file and case: a suite can hold many
+                raise UserError(f"{suite.source or suite.name} case {case.name!r}: {exc}") from None
             for scenario in scenarios:
                 plan.append(PlannedCase(len(plan) + 1, case, seed, scenario, traj))
     return plan

@@ -191,6 +191,19 @@ def suite_files() -> dict[str, Path]:
     return {name: rec.path() for name, rec in plugins.registry().records("suite").items()}  # type: ignore[attr-defined]
 
 
+def suite_listing() -> list[tuple[str, Suite | None, str]]:
+    """Every registered suite: (name, the suite, "") or (name, None, what is broken)."""
+    from harness import plugins
+
+    out: list[tuple[str, Suite | None, str]] = []
+    for name, rec in sorted(plugins.registry().records("suite").items()):
+        try:
+            out.append((name, load_file(rec.path()), ""))  # type: ignore[attr-defined]
+        except UserError as exc:
+            out.append((name, None, str(exc)))
+    return out
+
+
 def load(name_or_path: str | Path) -> Suite:
     """A registered suite by name, or a suite file by path."""
     text = str(name_or_path)

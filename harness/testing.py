@@ -322,19 +322,31 @@ def _record_findings(
     if record.kind == "robot":
         built = plugins.instantiate(record, {**robot_settings, **settings})
         return robot_findings(built, steps=steps, capabilities=tuple(record.capabilities))
-    if record.kind == "suite":
-        from harness import suite
-
-        suite.load(record.name)
-        return []
     target, _ = runner.make_robot(robot or "i-support", robot_settings)
     spec = target.spec
     target.close()
+    if record.kind == "suite":
+        return _suite_findings(record.name, spec)
     if record.kind == "trajectory":
         return trajectory_findings(record.name, spec, settings)
     if record.kind == "model":
         return _model_findings(record, settings, data)
     return _controller_findings_trained(record.name, settings, robot or "i-support", robot_settings, spec, train)
+
+
+def _suite_findings(name: str, spec: RobotSpec) -> list[str]:
+    """Every case of suite ``name`` built for ``spec`` (a case that does not build is a finding)."""
+    from harness import suite, trajectories
+    from harness.errors import UserError
+
+    s = suite.load(name)
+    out = []
+    for case in s.cases:
+        try:
+            trajectories.build(case.trajectory, spec, case.params, seed=s.seeds[0], lead_in_s=s.lead_in_s)
+        except UserError as exc:
+            out.append(f"case {case.name!r} on {spec.name}: {exc}")
+    return out
 
 
 def _controller_findings_trained(

@@ -180,3 +180,30 @@ def test_result_hooks_see_every_case_and_a_failing_hook_loses_nothing(monkeypatc
     assert tracker_plugin.SEEN == [(t, "ok", True) for t in ("circle-v1", "infinity-v1", "star-v1")] + [("done", 3)]
     warning = "plugin 'tracker_plugin': harness_run_finished raised ConnectionError: tracker down"
     assert warning in capsys.readouterr().err
+
+
+def test_a_record_name_must_be_an_id_and_a_broken_settings_path_does_not_hide_the_listing(monkeypatch, tmp_path):
+    body = HEAD + "@hookimpl\ndef harness_robots():\n    return [RobotRecord('Bad_Name', 'x:y', 'bad', '1')]\n"
+    _plugin(monkeypatch, tmp_path, "badname_plugin", body)
+    with pytest.raises(PluginError, match="'Bad_Name' is not a lowercase-hyphen id"):
+        plugins.registry()
+    record = "RobotRecord('ok-arm', 'x:y', 'ok', '1', settings='no.such:Set')"
+    body = HEAD + f"@hookimpl\ndef harness_robots():\n    return [{record}]\n"
+    _plugin(monkeypatch, tmp_path, "badsettings_plugin", body)
+    rows = {r["name"]: r for r in plugins.listing()}
+    assert "cannot load its settings 'no.such:Set'" in rows["ok-arm"]["error"] and rows["test-arm"]["settings"]
+
+
+def test_a_suite_whose_file_is_not_shipped_names_the_plugin_and_the_fix(monkeypatch, tmp_path, capsys):
+    (tmp_path / "shipper").mkdir()
+    (tmp_path / "shipper" / "__init__.py").write_text(
+        HEAD.replace("RobotRecord", "SuiteRecord")
+        + "@hookimpl\ndef harness_suites():\n    return [SuiteRecord('lost', 'shipper:suites/lost.toml', 'x', '1')]\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("HARNESS_PLUGINS", "harness_testplugin,shipper")
+    plugins.reset_registry()
+    assert main(["suites"]) == 0
+    out = capsys.readouterr().out
+    assert "lost: BROKEN: suite 'lost' (plugin shipper): 'suites/lost.toml' is not in package 'shipper'" in out
+    assert "package-data" in out and "standard:" in out

@@ -43,10 +43,9 @@ class StaticInverse(harness.Controller):
         if key not in self._twins:
             # The nominal twin (default physics: the model the baseline "knows"), with the
             # actuation bounds of the robot it drives so that the plan uses the same range.
-            try:
-                twin = plugins.instantiate(rec, {"actuation_high": max(spec.actuation_high)})
-            except harness.PluginError:  # a twin without that setting
-                twin = plugins.instantiate(rec)
+            schema = rec.load_settings()
+            bounded = schema is not None and "actuation_high" in schema.names()
+            twin = plugins.instantiate(rec, {"actuation_high": max(spec.actuation_high)} if bounded else {})
             self._twins[key] = twin
         twin = self._twins[key]
         plan = torch.as_tensor(twin.static_inverse(np.asarray(trajectory, dtype=np.float64)), dtype=torch.float64)
