@@ -37,6 +37,9 @@ def cache_root() -> Path:
 # fewer scenarios than its source robot but is the same arm, and the defaults a robot
 # suggests to controllers are settings (keyed on their own), not the arm.
 _SPEC_IGNORED = ("scenarios", "training_defaults")
+# What an artifact may differ in and still fit: the same arm under another name (the real
+# arm and its twin), hardware or simulated, with other scenarios or free-form facts.
+_SPEC_IGNORED_FOR_USE = (*_SPEC_IGNORED, "name", "hardware", "extra")
 
 
 def _canonical(obj: Any) -> str:
@@ -104,13 +107,14 @@ def read_meta(directory: str | Path) -> dict[str, Any]:
 
 
 def check_spec(meta: dict[str, Any], spec: dict[str, Any], what: str = "artifact") -> None:
-    """Refuse an artifact trained for another robot spec."""
+    """Refuse an artifact trained for another arm. Name, hardware flag, scenarios and
+    ``extra`` are left out, so what was trained on a twin runs on its real arm."""
     theirs = meta.get("robot_spec")
     if theirs is None:
         raise UserError(f"{what} has no robot_spec in its metadata")
 
     def core(d: dict[str, Any]) -> str:
-        return _canonical({k: v for k, v in d.items() if k not in _SPEC_IGNORED})
+        return _canonical({k: v for k, v in d.items() if k not in _SPEC_IGNORED_FOR_USE})
 
     if core(theirs) != core(spec):
         raise UserError(
