@@ -56,6 +56,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting (repeatable)")
     p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
     p.add_argument("--no-train", action="store_true", help="fail instead of training when no artifact is cached")
+    p.add_argument("--artifact", type=Path, help="use this trained artifact (e.g. trained on the twin) instead of the cache")
     p.add_argument("--train", action="store_true", help="allow training on a hardware robot")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG figures into the run directory")
@@ -242,6 +243,7 @@ def _request_from_args(args: argparse.Namespace, suite_obj: Any) -> Any:
         scenarios=tuple(args.scenarios) if args.scenarios else None,
         train=not args.no_train,
         train_on_hardware=args.train,
+        artifact=args.artifact,
     )
 
 
@@ -309,6 +311,7 @@ def _cmd_rerun(args: argparse.Namespace) -> int:
         scenarios=tuple(run.get("scenarios", ())) or None,
         train=bool(run.get("train", True)),
         train_on_hardware=bool(run.get("train_on_hardware", False)),
+        artifact=Path(run["given_artifact"]) if run.get("given_artifact") else None,
     )
     run_dir, results = runner.run(request, args.out, progress=not args.quiet)
     return _finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)

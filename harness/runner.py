@@ -56,6 +56,7 @@ class RunRequest:
     scenarios: tuple[str, ...] | None = None
     train: bool = True
     train_on_hardware: bool = False
+    artifact: Path | None = None  # a trained artifact to use instead of the cache (--artifact)
 
     def resolved_seeds(self) -> tuple[int, ...]:
         return tuple(self.seeds) if self.seeds else self.suite.seeds
@@ -76,6 +77,7 @@ class RunRequest:
                 "scenarios": list(self.resolved_scenarios()),
                 "train": self.train,
                 "train_on_hardware": self.train_on_hardware,
+                **({"given_artifact": str(self.artifact)} if self.artifact is not None else {}),
                 "controller_config": dict(self.controller_config),
                 "robot_config": dict(self.robot_config),
             },
@@ -356,18 +358,21 @@ def run(
 
         from harness import training
 
-        artifact = training.ensure(
-            controller,
-            request.controller,
-            request.controller_config,
-            spec,
-            training_factory(request.robot, spec, robot_factory, echo),
-            seed=seeds[0],
-            allow_train=request.train,
-            allow_hardware=request.train_on_hardware,
-            log=echo,
-            progress=progress,
-        )
+        if request.artifact is not None:
+            artifact: Path | None = training.use_artifact(controller, request.controller, request.artifact, spec)
+        else:
+            artifact = training.ensure(
+                controller,
+                request.controller,
+                request.controller_config,
+                spec,
+                training_factory(request.robot, spec, robot_factory, echo),
+                seed=seeds[0],
+                allow_train=request.train,
+                allow_hardware=request.train_on_hardware,
+                log=echo,
+                progress=progress,
+            )
 
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "cases").mkdir(exist_ok=True)

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from harness.artifacts import Cache, cache_key
+from harness.artifacts import Cache, cache_key, check_spec, read_meta
 from harness.errors import UserError
 from harness.interfaces import Controller, Robot
 from harness.spec import RobotSpec
@@ -101,3 +101,16 @@ def ensure(
         )
     controller.load(hit)  # type: ignore[attr-defined]
     return hit
+
+
+def use_artifact(controller: Controller, name: str, artifact: Path, spec: RobotSpec) -> Path:
+    """Load a given trained artifact (``--artifact DIR``) instead of the cache's, e.g. one
+    trained on a twin for its real arm; one for another controller or arm is refused."""
+    if not is_trainable(controller):
+        raise UserError(f"controller {name} has nothing to train, so it takes no --artifact")
+    meta = read_meta(artifact)
+    if meta.get("kind") != "controller" or meta.get("name") != name:
+        raise UserError(f"{artifact} is not a trained {name} controller (it is {meta.get('kind')} {meta.get('name')})")
+    check_spec(meta, spec.to_dict(), f"artifact {artifact}")
+    controller.load(artifact)  # type: ignore[attr-defined]
+    return artifact
