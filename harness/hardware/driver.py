@@ -1,0 +1,267 @@
+"""The pressure box driver: the host side of ``harness.hardware.protocol`` over pyserial.
+
+The driver is the second of three guards (the harness clips every actuation to the
+spec's bounds, the driver refuses anything outside ``[0, limit]`` before a byte is
+written, the firmware caps again): :meth:`BoxDriver.set_all` takes integer digits only
+and raises :class:`UnsafeCommand` without writing when one is out of range. Every
+command waits for the box's acknowledgement, which echoes the digits it applied; no
+answer within ``ack_timeout_s`` (twice, for a set-all) is a stalled box (:class:`BoxStalled`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from harness.errors import UserError
+from harness.hardware.protocol import (
+    MAX_DIGIT,
+    MAX_LINE,
+    PROTOCOL_VERSION,
+    SEQ_MOD,
+    ProtocolError,
+    decode,
+    encode,
+    parse_uint,
+)
+
+_POLL_S = 0.002  # the serial read timeout: how often a wait for a reply looks at the clock
+
+
+class HardwareError(RuntimeError):
+    """A fault of the arm's hardware during a case (the case fails; the arm is vented)."""
+
+
+class BoxStalled(HardwareError):
+    """The box did not answer in time."""
+
+
+class BoxFault(HardwareError):
+    """The box refused a command, vented on its watchdog, or applied other digits."""
+
+
+class UnsafeCommand(ValueError):
+    """A command the driver refuses to write: not integers, or outside the allowed digits."""
+
+
+@dataclass(frozen=True)
+class BoxInfo:
+    """What the box said in its hello."""
+
+    protocol: int
+    channels: int
+    cap: int
+    watchdog_ms: int
+    firmware: str
+
+
+class BoxDriver:
+    """One pressure box on a serial port.
+
+    Args:
+        port: the serial device (``/dev/ttyACM0``, ``COM3``, or the rig's pseudo-terminal).
+        baud: line speed.
+        limit: the highest digit this host may ever send (the spec's upper bound in digits);
+            the box's own cap, reported by the hello, lowers it further.
+        ack_timeout_s: how long to wait for an acknowledgement before the box counts as stalled.
+        boot_s: how long the hello keeps trying (an Arduino resets when its port opens
+            and needs about two seconds to boot).
+        retries: how many times an unacknowledged set-all is sent again before the box
+            counts as stalled.
+    """
+
+    def __init__(
+        self,
+        port: str,
+        *,
+        baud: int = 115200,
+        limit: int = MAX_DIGIT,
+        ack_timeout_s: float = 0.05,
+        boot_s: float = 3.0,
+        retries: int = 1,
+    ) -> None:
+        if not port:
+            raise UserError("no serial port given for the pressure box: set --robot-set port=/dev/ttyACM0 (or PORT)")
+        import serial
+
+        self.port_name = port
+        self.limit = int(limit)
+        self.ack_timeout_s = float(ack_timeout_s)
+        self.boot_s = float(boot_s)
+        self.info: BoxInfo | None = None
+        self.retries = int(retries)
+        self.resent = 0
+        self.sent = 0
+        self._seq = 0
+        self._closed = False
+        self._buf = b""
+        try:
+            self._ser: Any = serial.Serial(port, baudrate=baud, timeout=_POLL_S, write_timeout=1.0)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise UserError(f"cannot open the pressure box's serial port {port}: {exc}") from None
+
+    # ------------------------------------------------------------------ lines
+    def _write(self, line: bytes) -> None:
+        import serial
+
+        try:
+            self._ser.write(line)
+            self._ser.flush()
+        except (serial.SerialException, OSError) as exc:  # a pulled cable, a port gone
+            raise BoxStalled(f"cannot write to the pressure box on {self.port_name}: {exc}") from None
+        self.sent += 1
+
+    def _read_line(self, deadline: float) -> bytes | None:
+        """One line before ``deadline`` (monotonic), or None; a partial line is kept for the next call."""
+        import serial
+
+        while True:
+            nl = self._buf.find(b"\n")
+            if nl >= 0:
+                line, self._buf = self._buf[: nl + 1], self._buf[nl + 1 :]
+                return line
+            if len(self._buf) > 4 * MAX_LINE:
+                self._buf = b""  # noise without newlines: drop it rather than grow
+            if time.monotonic() >= deadline:
+                return None
+            try:
+                # The port's timeout stays fixed (changing it reconfigures the tty each time).
+                self._buf += self._ser.read(max(1, self._ser.in_waiting))
+            except (serial.SerialException, OSError) as exc:
+                raise BoxStalled(f"cannot read from the pressure box on {self.port_name}: {exc}") from None
+
+    def _next_seq(self) -> int:
+        self._seq = (self._seq + 1) % SEQ_MOD
+        return self._seq
+
+    # ------------------------------------------------------------------ commands
+    def hello(self, channels_needed: int) -> BoxInfo:
+        """Vent and arm the box, check its protocol version and channel count."""
+        self._ser.reset_input_buffer()
+        self._buf = b""
+        deadline = time.monotonic() + self.boot_s
+        while time.monotonic() < deadline:
+            self._write(encode("H"))
+            retry = min(deadline, time.monotonic() + 0.25)
+            while (line := self._read_line(retry)) is not None:
+                try:
+                    tokens = decode(line)
+                except ProtocolError:
+                    continue  # boot noise, or the tail of an old line
+                if tokens[0] == "H" and len(tokens) == 6:
+                    info = BoxInfo(int(tokens[1]), int(tokens[2]), int(tokens[3]), int(tokens[4]), tokens[5])
+                    return self._accept(info, channels_needed)
+        raise UserError(
+            f"the pressure box on {self.port_name} does not answer the hello within {self.boot_s:g} s "
+            "(wrong port or baud rate, or firmware/harness_box not flashed)"
+        )
+
+    def _accept(self, info: BoxInfo, channels_needed: int) -> BoxInfo:
+        if info.protocol != PROTOCOL_VERSION:
+            raise UserError(
+                f"the box on {self.port_name} speaks protocol {info.protocol}, this harness speaks "
+                f"{PROTOCOL_VERSION}: flash firmware/harness_box from this version"
+            )
+        if info.channels < channels_needed:
+            raise UserError(
+                f"the box on {self.port_name} has {info.channels} channels; the arm needs {channels_needed}"
+            )
+        self.info = info
+        self.limit = min(self.limit, info.cap)
+        return info
+
+    def check(self, digits: Sequence[int]) -> list[int]:
+        """The digits padded to the box's channel count, or ``UnsafeCommand`` (nothing is written)."""
+        if self.info is None:
+            raise UnsafeCommand("the box has not answered a hello yet")
+        if len(digits) > self.info.channels:
+            raise UnsafeCommand(f"{len(digits)} digits for a box of {self.info.channels} channels")
+        out = []
+        for d in digits:
+            # bool is an int subclass and numpy ints are not ints: accept only true integers.
+            if isinstance(d, bool) or not hasattr(d, "__index__"):
+                raise UnsafeCommand(f"digit {d!r} is not an integer")
+            v = d.__index__()
+            if not 0 <= v <= self.limit:
+                raise UnsafeCommand(f"digit {v} is outside 0..{self.limit}")
+            out.append(v)
+        return out + [0] * (self.info.channels - len(out))
+
+    def set_all(self, digits: Sequence[int]) -> float:
+        """Set every chamber at once; return the acknowledgement's latency in seconds.
+
+        A command whose acknowledgement does not come in time is sent once more (a set-all
+        is idempotent, and a line can be lost to noise); a second silence is a stalled box.
+        """
+        full = self.check(digits)
+        t0 = time.monotonic()
+        for attempt in range(self.retries + 1):
+            seq = self._next_seq()
+            sent = time.monotonic()
+            self._write(encode("S", seq, *full))
+            try:
+                self._await_ack(seq, full, sent)
+                return time.monotonic() - t0
+            except BoxStalled:
+                if attempt == self.retries:
+                    raise
+                self.resent += 1
+        raise AssertionError("unreachable")
+
+    def vent(self) -> float:
+        """Every chamber to 0, acknowledged; return the latency."""
+        seq = self._next_seq()
+        t0 = time.monotonic()
+        self._write(encode("X", seq))
+        self._await_ack(seq, [0] * (self.info.channels if self.info else 0), t0, any_digits=self.info is None)
+        return time.monotonic() - t0
+
+    def _await_ack(self, seq: int, digits: list[int], t0: float, any_digits: bool = False) -> None:
+        deadline = t0 + self.ack_timeout_s
+        while True:
+            line = self._read_line(deadline)
+            if line is None:
+                raise BoxStalled(
+                    f"the pressure box on {self.port_name} did not acknowledge within "
+                    f"{self.ack_timeout_s * 1000:.0f} ms (stalled or disconnected)"
+                )
+            try:
+                tokens = decode(line)
+            except ProtocolError as exc:
+                raise BoxFault(f"garbled reply from the box: {exc}") from None
+            kind = tokens[0]
+            if kind == "W":
+                raise BoxFault("the box's watchdog vented the arm (no valid command reached it in time)")
+            if kind == "E":
+                code = tokens[2] if len(tokens) > 2 else "?"
+                raise BoxFault(f"the box refused command {seq}: {code}")
+            if kind != "A":
+                continue
+            try:
+                got_seq = parse_uint(tokens[1], SEQ_MOD - 1)
+                got = [parse_uint(t, MAX_DIGIT) for t in tokens[2:]]
+            except (IndexError, ValueError):
+                raise BoxFault(f"malformed acknowledgement {line!r}") from None
+            if got_seq != seq:
+                continue  # a late answer to an earlier command
+            if not any_digits and got != digits:
+                raise BoxFault(f"the box applied {got} instead of {digits}")
+            return
+
+    def close(self) -> None:
+        """Vent (best effort) and release the port; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self.info is not None:
+                self.vent()
+        except (HardwareError, OSError, ValueError):
+            pass  # the watchdog vents a box we cannot reach
+        finally:
+            try:
+                self._ser.close()
+            except OSError:
+                pass
