@@ -1,0 +1,80 @@
+// harness_box: firmware of the pressure box for the harness's hardware robots.
+//
+// Speaks the line protocol of docs/hardware.md (version 1; the state machine is in
+// box_protocol.h, tested on the host against the harness's reference). The digits 0-255
+// of each chamber drive its pressure regulator through writeChamber(); on the thesis's
+// box a DAC and an amplifier turn them into 0-5 V for 0-1.5 bar regulators (§2.1).
+//
+// Adapt the three settings below to the box, flash it, and check with
+// 'harness calibrate frame' or the serial monitor at BAUD ("H*.." asks for the hello:
+// send the line printed by python -c "from harness.hardware.protocol import encode; print(encode('H'))").
+//
+// Safety, in this order: (1) every chamber is 0 at power-up and stays 0 until a hello;
+// (2) a set-all with any digit above CAP is refused whole, and outputs are clamped to CAP
+// where they are written; (3) the protocol watchdog vents when no valid command arrived
+// for WATCHDOG_MS (a killed host process, a pulled cable), and the box stays vented until
+// the next hello; (4) on AVR boards the hardware watchdog resets a hung sketch, and a
+// reset starts at (1).
+
+#include "box_protocol.h"
+
+#if defined(__AVR__)
+#include <avr/wdt.h>
+#endif
+
+// ---- settings of this box -------------------------------------------------------------
+static const uint8_t CHANNELS = 3;          // 3 for the I-Support, 6 for the AM-I-Support
+static const uint8_t CAP = 255;             // highest digit ever applied (lower it to protect an arm)
+static const uint32_t WATCHDOG_MS = 500;    // vent after this long without a valid command
+static const uint32_t BAUD = 115200;
+// PWM pins by default (filter them with an RC to get a voltage); replace writeChamber()
+// for a DAC: the Due's DAC0/DAC1 (analogWrite(DAC0, d) with analogWriteResolution(8)),
+// or an external one such as an MCP4728 over I2C.
+static const uint8_t PINS[CHANNELS] = {3, 5, 6};
+// -----------------------------------------------------------------------------------------
+
+static BoxProtocol box(CHANNELS, CAP, WATCHDOG_MS, "harness-box-1.0");
+static uint8_t written[BOX_MAX_CHANNELS];
+
+static void writeChamber(uint8_t i, uint8_t digit) {
+  if (digit > CAP) digit = CAP;  // the last clamp, where the value leaves the firmware
+  analogWrite(PINS[i], digit);
+}
+
+static void writeOutputs() {
+  for (uint8_t i = 0; i < CHANNELS; i++) {
+    if (written[i] != box.outputs[i]) {
+      writeChamber(i, box.outputs[i]);
+      written[i] = box.outputs[i];
+    }
+  }
+}
+
+void setup() {
+#if defined(__AVR__)
+  wdt_disable();
+#endif
+  for (uint8_t i = 0; i < CHANNELS; i++) {
+    pinMode(PINS[i], OUTPUT);
+    writeChamber(i, 0);
+    written[i] = 0;
+  }
+  Serial.begin(BAUD);
+#if defined(__AVR__)
+  wdt_enable(WDTO_250MS);  // a sketch that hangs is reset, and a reset vents
+#endif
+}
+
+void loop() {
+#if defined(__AVR__)
+  wdt_reset();
+#endif
+  while (Serial.available() > 0) {
+    const char *reply = box.feed((char)Serial.read(), millis());
+    writeOutputs();  // apply before acknowledging: the ack says what the chambers get
+    if (reply[0]) Serial.print(reply);
+  }
+  const char *w = box.poll(millis());
+  writeOutputs();
+  if (w[0]) Serial.print(w);
+}
