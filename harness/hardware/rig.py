@@ -1,0 +1,471 @@
+"""The simulated rig: a fake pressure box on a pseudo-terminal driving a twin in real time,
+and a fake motion-capture system streaming the twin's tracked points.
+
+For tests and for a lab to rehearse: the hardware robot talks to the rig exactly as to
+the real arm (the same driver, protocol, watchdog, tracker client, frames and pacing).
+
+- **Box** (:class:`FakeBox`): :class:`harness.hardware.protocol.BoxLogic` behind a
+  pseudo-terminal; the robot opens its slave side as a serial port. It records every
+  byte it receives (``received``) and every event (applied digits, vents, watchdog
+  trips, refusals) with its time, and can emulate the serial line's byte time (``baud``)
+  or stall (stop answering and applying: a hung or unplugged box).
+- **Arm**: the twin, obtained through the plugin registry (``harness.plugins``), steps one
+  control period per set-all command, from the command's arrival, so its periods are
+  phase-locked to the host's; when no command arrives for 1.5 periods it steps on its own
+  clock with what the box holds (a real arm keeps moving, and relaxes once the watchdog
+  vents), and a vent steps it at once. A second, different command less than half a
+  period after one takes effect a period after the first (the twin only steps whole
+  periods); the same command again changes nothing. Box digits become the twin's device
+  units through ``units_per_digit``.
+- **Tracker** (:class:`FakeTracker`): a NatNet server (``harness.hardware.natnet``) on
+  localhost at ``rate_hz``. Each frame shows the arm at ``now - latency`` (plus
+  uniform ``jitter``), linearly interpolated between the twin's step ends, moved into
+  the tracker's frame by ``frame_offset`` (the base frame's pose in the tracker frame);
+  a fraction ``drop_rate`` of frames is not sent (in bursts of ``drop_burst``).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import select
+import socket
+import threading
+import time
+import tty
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from harness.hardware import natnet
+from harness.hardware.frames import FrameTransform
+from harness.hardware.protocol import BoxLogic
+
+# Box full scale (bar at digit 255) of the thesis's arms: the I-Support's regulators hold
+# 0-1.5 bar (§2.1); the AM-I-Support's modules work over 0-4 bar (§2.2).
+FULL_SCALE_BAR = {"i-support": 1.5, "am-i-support": 4.0}
+BAR = 1.0e5
+
+
+class FakeBox:
+    """:class:`BoxLogic` on a pseudo-terminal, in its own thread.
+
+    ``on_command(digits, now, kind)`` is called (in the box thread, after the reply went
+    out) for every set-all applied and every vent, hello or watchdog trip (``kind`` says
+    which); ``poll(now)`` every few ms.
+    """
+
+    def __init__(
+        self,
+        channels: int,
+        *,
+        cap: int = 255,
+        watchdog_s: float = 0.5,
+        baud: int | None = 115200,
+        on_command: Callable[[list[int], float, str], None] | None = None,
+        poll: Callable[[float], None] | None = None,
+    ) -> None:
+        self.logic = BoxLogic(channels=channels, cap=cap, watchdog_s=watchdog_s, firmware="harness-rig-1")
+        self.baud = baud
+        self.on_command = on_command
+        self.on_poll = poll
+        self.received = bytearray()  # every byte the host wrote, in order
+        self.lines: list[tuple[float, bytes]] = []  # every complete line with its arrival time
+        self.stalled = False  # True: the link is cut (no byte reaches the logic, no reply leaves)
+        self.max_gap_s = 0.0  # the longest the box loop went without looking at its line (a busy machine)
+        self._lock = threading.Lock()
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no line discipline: bytes pass as they are
+        self.port = os.ttyname(self._slave)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="fake-box", daemon=True)
+
+    def start(self) -> FakeBox:
+        self._thread.start()
+        return self
+
+    def _byte_time(self, n: int) -> None:
+        if self.baud:
+            time.sleep(n * 10.0 / self.baud)  # 8N1: ten bits per byte
+
+    def _run(self) -> None:
+        pending = b""
+        last = time.monotonic()
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self._master], [], [], 0.002)
+            t = time.monotonic()
+            self.max_gap_s, last = max(self.max_gap_s, t - last), t
+            if ready:
+                try:
+                    chunk = os.read(self._master, 4096)
+                except OSError:  # no slave open at the moment (the host closed its port)
+                    chunk = b""
+                    time.sleep(0.002)
+                with self._lock:
+                    self.received += chunk
+                if not self.stalled and chunk:
+                    self._byte_time(len(chunk))  # the bytes take this long to arrive at the box
+                    self._feed(chunk)
+                    pending += chunk
+                    *done, pending = pending.split(b"\n")
+                    now = time.monotonic()
+                    self.lines.extend((now, line + b"\n") for line in done)
+            # The watchdog runs on the box's side of the line, stalled link or not.
+            with self._lock:
+                w = self.logic.poll(time.monotonic())
+            if w:
+                self._reply(w)
+                if self.on_command is not None:
+                    self.on_command(list(self.logic.outputs), time.monotonic(), "trip")
+            if self.on_poll is not None:
+                self.on_poll(time.monotonic())
+
+    def _feed(self, chunk: bytes) -> None:
+        now = time.monotonic()
+        with self._lock:
+            n_events = len(self.logic.events)
+            reply = self.logic.feed(chunk, now)
+            applied = [e for e in self.logic.events[n_events:] if e.kind in ("set", "vent", "hello")]
+        if reply:
+            self._reply(reply)
+        if self.on_command is not None:
+            for e in applied:
+                self.on_command(list(e.digits), now, e.kind)
+
+    def _reply(self, data: bytes) -> None:
+        if self.stalled:
+            return
+        self._byte_time(len(data))
+        try:
+            os.write(self._master, data)
+        except OSError:
+            pass
+
+    def events(self, kind: str | None = None) -> list[Any]:
+        """The box's events so far (optionally of one kind)."""
+        with self._lock:
+            return [e for e in self.logic.events if kind is None or e.kind == kind]
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(1.0)
+        for fd in (self._master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class FakeTracker:
+    """A NatNet 3.0 server on localhost streaming named rigid bodies from ``pose_at(t)``."""
+
+    def __init__(
+        self,
+        bodies: tuple[str, ...],
+        pose_at: Callable[[float], np.ndarray | None],
+        *,
+        rate_hz: float = 100.0,
+        latency_s: float = 0.0,
+        jitter_s: float = 0.0,
+        drop_rate: float = 0.0,
+        drop_burst: int = 1,
+        frame_offset: FrameTransform | None = None,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        seed: int = 0,
+    ) -> None:
+        self.bodies = bodies
+        self.pose_at = pose_at
+        self.rate_hz = float(rate_hz)
+        self.latency_s = float(latency_s)
+        self.jitter_s = float(jitter_s)
+        self.drop_rate = float(drop_rate)
+        self.drop_burst = max(1, int(drop_burst))
+        # frame_offset is the base frame's pose in the tracker frame: tracker = offset(base).
+        self.to_tracker = frame_offset or FrameTransform()
+        self._rng = random.Random(seed)
+        self._cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._cmd.bind((host, port))
+        self.address = self._cmd.getsockname()
+        self.data_port = _free_udp_port(host)
+        self.subscribers: list[tuple[str, int]] = []
+        self.sent = 0
+        self.dropped = 0
+        self.frame_number = 0
+        self._drop_left = 0
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, name="fake-tracker", daemon=True)
+
+    def start(self) -> FakeTracker:
+        self._thread.start()
+        return self
+
+    def drop_next(self, n: int) -> None:
+        """Do not send the next ``n`` frames (a test's occlusion or network loss)."""
+        with self._lock:
+            self._drop_left += int(n)
+
+    def _serve_commands(self) -> None:
+        while True:
+            try:
+                ready, _, _ = select.select([self._cmd], [], [], 0)
+                if not ready:
+                    return
+                packet, addr = self._cmd.recvfrom(natnet.MAX_PACKET)
+                msg_id, _ = natnet.split(packet)
+            except (OSError, ValueError):
+                return
+            if msg_id in (natnet.NAT_CONNECT, natnet.NAT_KEEPALIVE):
+                # A connect subscribes the data port the server info names (where the
+                # motioncapture package listens); a keep-alive subscribes the socket it came
+                # from (the loopback client), never before its model definition arrived.
+                sub = (addr[0], self.data_port) if msg_id == natnet.NAT_CONNECT else (addr[0], addr[1])
+                if sub not in self.subscribers:
+                    self.subscribers.append(sub)
+                del self.subscribers[:-16]
+                if msg_id == natnet.NAT_CONNECT:
+                    self._cmd.sendto(natnet.pack_server_info(self.data_port), addr)
+            elif msg_id == natnet.NAT_REQUEST_MODELDEF:
+                self._cmd.sendto(natnet.pack_modeldef(list(enumerate(self.bodies, start=1))), addr)
+
+    def _run(self) -> None:
+        period = 1.0 / self.rate_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            self._serve_commands()
+            now = time.monotonic()
+            if now < next_t:
+                time.sleep(min(next_t - now, 0.002))
+                continue
+            next_t = max(next_t + period, now - period)  # no burst after a stall
+            self._frame(now)
+
+    def _frame(self, now: float) -> None:
+        self.frame_number += 1
+        with self._lock:
+            drop = self._drop_left > 0
+            if drop:
+                self._drop_left -= 1
+        if not drop and self.drop_rate > 0 and self._rng.random() < self.drop_rate / self.drop_burst:
+            drop = True
+            with self._lock:
+                self._drop_left += self.drop_burst - 1
+        if drop:
+            self.dropped += 1
+            return
+        captured = now - self.latency_s - (self._rng.uniform(0.0, self.jitter_s) if self.jitter_s else 0.0)
+        points = self.pose_at(captured)
+        if points is None:
+            return
+        points = self.to_tracker.apply(points)
+        bodies = [natnet.BodyPose(i, tuple(float(v) for v in p)) for i, p in enumerate(points, start=1)]
+        packet = natnet.pack_frame(self.frame_number, bodies, int(captured * 1e9), time.monotonic_ns())
+        for sub in list(self.subscribers):
+            try:
+                self._cmd.sendto(packet, sub)
+            except OSError:
+                pass
+        self.sent += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(1.0)
+        self._cmd.close()
+
+
+def _free_udp_port(host: str) -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((host, 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@dataclass
+class RigOptions:
+    """How the simulated rig behaves (``harness rig`` flags)."""
+
+    robot: str = "i-support"
+    robot_config: dict[str, Any] = field(default_factory=dict)
+    seed: int = 0
+    watchdog_s: float = 0.5
+    cap: int = 255
+    baud: int | None = 115200
+    full_scale_bar: float | None = None  # default: FULL_SCALE_BAR[robot]
+    rate_hz: float = 100.0
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    drop_rate: float = 0.0
+    drop_burst: int = 1
+    frame_offset: FrameTransform | None = None
+    body_names: dict[str, str] = field(default_factory=dict)  # tracked point -> rigid-body name (default: same)
+    tracker_port: int = 0
+
+
+class Rig:
+    """The twin behind a fake box and a fake tracker (see the module docstring).
+
+    ``Rig(options).start()``; ``port`` and ``tracker_address`` are what a hardware robot
+    needs; ``close()`` stops everything. Also a context manager.
+    """
+
+    def __init__(self, options: RigOptions | None = None) -> None:
+        import torch
+
+        from harness import plugins
+        from harness.errors import UserError
+        from harness.interfaces import Robot
+        from harness.spec import NOMINAL
+
+        self.options = o = options or RigOptions()
+        twin = plugins.instantiate(plugins.get_robot(o.robot), o.robot_config)
+        if not isinstance(twin, Robot) or twin.spec.hardware:
+            raise UserError(f"the rig simulates a twin; {o.robot} is not one")
+        self.twin = twin
+        self.spec = twin.spec
+        full_scale = o.full_scale_bar if o.full_scale_bar is not None else FULL_SCALE_BAR.get(o.robot)
+        pa_per_unit = self.spec.extra.get("pa_per_unit")
+        if full_scale is None or pa_per_unit is None:
+            raise UserError(f"the rig needs the box's full scale for {o.robot}: pass --full-scale-bar")
+        # digit d drives d/255 of the full scale; the twin takes pressure / pa_per_unit.
+        self.units_per_digit = full_scale * BAR / 255.0 / float(pa_per_unit)
+        self._torch = torch
+        self._k = self.spec.n_actuators
+        self._lock = threading.Lock()
+        obs = twin.reset(seed=o.seed, scenario=NOMINAL, batch_size=1)
+        first = obs[0].detach().cpu().numpy().astype(np.float64)
+        now = time.monotonic()
+        self._knots: list[tuple[float, np.ndarray]] = [(now, first)]
+        self._held = [0] * self._k
+        self._last_tick = now
+        self._free = True
+        self._pending = False
+        self._hard = False
+        self.ticks = 0
+        self.self_ticks = 0
+        self.max_tick_s = 0.0  # the slowest twin step
+        self.box = FakeBox(
+            self._k, cap=o.cap, watchdog_s=o.watchdog_s, baud=o.baud, on_command=self._command, poll=self._poll
+        )
+        bodies = tuple(o.body_names.get(p, p) for p in self.spec.tracked_points)
+        self.tracker = FakeTracker(
+            tuple(bodies),
+            self.pose_at,
+            rate_hz=o.rate_hz,
+            latency_s=o.latency_s,
+            jitter_s=o.jitter_s,
+            drop_rate=o.drop_rate,
+            drop_burst=o.drop_burst,
+            frame_offset=o.frame_offset,
+            port=o.tracker_port,
+            seed=o.seed,
+        )
+
+    # ------------------------------------------------------------------ life
+    def start(self) -> Rig:
+        self.box.start()
+        self.tracker.start()
+        return self
+
+    def close(self) -> None:
+        self.tracker.close()
+        self.box.close()
+        self.twin.close()
+
+    def __enter__(self) -> Rig:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def port(self) -> str:
+        """The pseudo-terminal to open as the box's serial port."""
+        return self.box.port
+
+    @property
+    def tracker_address(self) -> tuple[str, int]:
+        """(host, port) of the fake tracker's command port."""
+        return self.tracker.address[0], self.tracker.address[1]
+
+    def robot_settings(self) -> dict[str, Any]:
+        """``--robot-set`` values that point a hardware robot at this rig (loopback tracker)."""
+        host, port = self.tracker_address
+        return {"port": self.port, "tracker": "loopback", "tracker_host": host, "tracker_port": port}
+
+    # ------------------------------------------------------------------ physics
+    def _command(self, digits: list[int], now: float, kind: str) -> None:
+        """Phase-lock the twin's periods to the host's commands (see the class docstring)."""
+        digits = list(digits[: self._k])
+        with self._lock:
+            changed, self._held = digits != self._held, digits
+        if kind != "set":  # a vent, a hello or a trip: the chambers empty now
+            self._tick(now, hard=False)
+            return
+        recent = now - self._last_tick < 0.5 * self.spec.dt
+        if not recent or (changed and not self._hard):
+            self._tick(now, hard=True)  # the usual case: one command, one period from its arrival
+        elif changed:
+            self._pending = True  # a burst right after a command: it takes effect one period later
+        # (the same command again right after a tick changes nothing)
+
+    def _poll(self, now: float) -> None:
+        dt = self.spec.dt
+        # Nobody commands: the arm keeps moving under what the box holds, period by period.
+        due = self._last_tick + (dt if (self._free or self._pending) else 1.5 * dt)
+        if now >= due:
+            pending = self._pending
+            self._free = not pending
+            if not pending:
+                self.self_ticks += 1
+            self._tick(now, hard=pending)
+
+    def _tick(self, now: float, hard: bool) -> None:
+        """Step the twin one period with the held command, starting now. ``hard``: started by a
+        command (a burst right after it waits); soft ticks (its own clock, vents) yield to the
+        next command at once."""
+        torch = self._torch
+        with self._lock:
+            u = torch.tensor([self._held], dtype=torch.float64) * self.units_per_digit
+        t0 = time.monotonic()
+        obs = self.twin.step(u)[0].detach().cpu().numpy().astype(np.float64)
+        self.max_tick_s = max(self.max_tick_s, time.monotonic() - t0)
+        with self._lock:
+            start = self.pose_at_locked(now)
+            # The segment from now to now + dt replaces whatever the last one planned beyond now.
+            self._knots = [k for k in self._knots if k[0] < now][-4:] + [(now, start), (now + self.spec.dt, obs)]
+            self._last_tick = now
+            self._pending = False
+            self._hard = hard
+            if hard:
+                self._free = False
+            self.ticks += 1
+
+    def pose_at(self, t: float) -> np.ndarray | None:
+        """The arm's tracked points ``(n_points, 3)`` at monotonic time ``t``, base frame."""
+        with self._lock:
+            return self.pose_at_locked(t)
+
+    def pose_at_locked(self, t: float) -> np.ndarray:
+        knots = self._knots
+        if t <= knots[0][0]:
+            return knots[0][1]
+        for (t0, p0), (t1, p1) in zip(knots, knots[1:], strict=False):
+            if t0 <= t <= t1:
+                w = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
+                return p0 + w * (p1 - p0)
+        return knots[-1][1]
+
+    # ------------------------------------------------------------------ inspection
+    def sent_set_commands(self) -> list[list[str]]:
+        """The tokens of every S line the box received (valid or not), in order."""
+        out = []
+        for line in bytes(self.box.received).split(b"\n"):
+            if line.startswith(b"S"):
+                out.append(line.split(b"*")[0].decode("ascii", "replace").split(" "))
+        return out

@@ -1,0 +1,262 @@
+"""A real arm: a pressure box and a tracker behind the ``harness.Robot`` interface, in real time.
+
+:class:`HardwareRobot` is what the first-party ``i-support-hw`` / ``am-i-support-hw``
+build, and what a lab with another box-and-mocap arm can build too. One step::
+
+    digits = round(actuation * digits_per_unit)   # after an optional slew-rate limit
+    box.set_all(digits)                           # checked, acknowledged (or BoxStalled)
+    pacer.wait()                                  # until the period's end, wall clock
+    pose = the next tracker frame                 # fresh? else hold the last one and count
+
+so ``step`` returns once per period, with the pose at the period's end, as a twin's does.
+Each step's timing goes into ``timing`` (a :class:`~harness.hardware.timing.TimingLog`),
+which the runner writes to the case's ``/timing`` channel and ``results.json`` and
+judges at the end of the case (too many overruns or dropped frames fail it).
+
+Safety: the box is vented when the robot is closed (normal exit, exception, a failed
+case), when a step fails (stalled box, lost tracker), and at once on SIGTERM, which is
+turned into an interruption (``Terminated``, a ``KeyboardInterrupt``) while the robot is
+open so that the run's cleanup and the finished cases' files happen as on Ctrl-C. The
+firmware's watchdog covers what no code can: a killed process, a pulled cable.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from harness.hardware.driver import BoxDriver, HardwareError, UnsafeCommand
+from harness.hardware.frames import FrameTransform
+from harness.hardware.timing import Pacer, TimingLimits, TimingLog, TimingRow
+from harness.hardware.tracker import Frame, Tracker
+from harness.interfaces import Robot
+from harness.spec import RobotSpec, Scenario
+
+
+class TrackerLost(HardwareError):
+    """The tracker gave no fresh pose for too long (the case fails: never act on a stale pose)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM arrived while a hardware robot was open (handled like Ctrl-C)."""
+
+
+@dataclass(frozen=True)
+class Safety:
+    """What the robot refuses or limits on top of the spec's bounds."""
+
+    max_slew: float | None = None  # device units per step and actuator; None: no limit
+    max_stale_steps: int = 3  # consecutive steps without a fresh pose before the case fails
+    max_pose_age_s: float = 0.05  # a pose older than this (since it arrived) is not fresh
+    reset_settle_s: float = 3.0  # vented wait in reset, for the arm to come to rest
+    first_pose_timeout_s: float = 2.0
+    # Read the first frame that arrives after each period's end (waiting at most one
+    # max_pose_age) rather than the newest one before it: the pose is then sampled at the
+    # period's end, not up to a frame period earlier, which at 100 Hz is 10 % of a step.
+    sync_to_frame: bool = True
+
+
+class HardwareRobot(Robot):
+    """A box-and-tracker arm (see the module docstring).
+
+    Args:
+        spec: the arm's spec (``hardware=True``); bounds in device units.
+        box: the pressure box driver (its ``limit`` already at the spec's top in digits).
+        tracker: the motion-capture source; ``bodies[i]`` is ``spec.tracked_points[i]``.
+        digits_per_unit: box digits per device unit, per actuator or one for all.
+        frame: tracker frame -> base frame (``harness calibrate frame`` writes it).
+        limits: when a case's timing fails it.
+        safety: slew limit, staleness and reset settings.
+    """
+
+    def __init__(
+        self,
+        spec: RobotSpec,
+        box: BoxDriver,
+        tracker: Tracker,
+        *,
+        digits_per_unit: float | Sequence[float],
+        frame: FrameTransform | None = None,
+        limits: TimingLimits | None = None,
+        safety: Safety | None = None,
+    ) -> None:
+        if not spec.hardware:
+            raise ValueError("a HardwareRobot needs a spec with hardware=True")
+        if len(tracker.bodies) != spec.n_points:
+            raise ValueError("one tracker body per tracked point")
+        self.spec = spec
+        self.box = box
+        self.tracker = tracker
+        self.frame = frame or FrameTransform()
+        self.safety = safety or Safety()
+        k = spec.n_actuators
+        self.digits_per_unit = np.broadcast_to(np.asarray(digits_per_unit, dtype=np.float64), (k,)).copy()
+        self.timing = TimingLog(spec.dt, limits)
+        self.pacer = Pacer(spec.dt)
+        self._low = np.asarray(spec.actuation_low, dtype=np.float64)
+        self._high = np.asarray(spec.actuation_high, dtype=np.float64)
+        self._prev_units = np.zeros(k)
+        self._last_obs: np.ndarray | None = None
+        self._last_seq = 0
+        self._stale = 0
+        self._t_send = self._t_end = 0.0
+        self._step_i = 0
+        self._closed = False
+        self._old_sigterm: Any = None
+        box.hello(k)
+        self._install_sigterm()
+
+    # ------------------------------------------------------------------ signals
+    def _install_sigterm(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return  # signals reach only the main thread; a robot used elsewhere keeps the default
+
+        def handler(signum: int, frame: Any) -> None:
+            raise Terminated("SIGTERM")
+
+        self._old_sigterm = signal.signal(signal.SIGTERM, handler)
+
+    # ------------------------------------------------------------------ conversions
+    def to_digits(self, units: np.ndarray) -> list[int]:
+        """Device units ``(k,)`` -> box digits, refusing anything outside the spec's bounds."""
+        if units.shape != (self.spec.n_actuators,) or not np.isfinite(units).all():
+            raise UnsafeCommand(f"actuation {units!r} is not {self.spec.n_actuators} finite numbers")
+        tol = 1e-9 * np.maximum(1.0, np.abs(self._high))
+        if (units < self._low - tol).any() or (units > self._high + tol).any():
+            raise UnsafeCommand(
+                f"actuation {units.tolist()} is outside the bounds {self._low.tolist()}..{self._high.tolist()}"
+            )
+        return [int(d) for d in np.rint(np.clip(units, self._low, self._high) * self.digits_per_unit)]
+
+    def _observe(self, frame: Frame) -> np.ndarray:
+        pts = np.stack([frame.bodies[b] for b in self.tracker.bodies])
+        return self.frame.apply(pts)
+
+    def _fresh(self, frame: Frame | None, now: float) -> bool:
+        return (
+            frame is not None
+            and frame.seq > self._last_seq
+            and now - frame.received <= self.safety.max_pose_age_s
+            and all(b in frame.bodies for b in self.tracker.bodies)
+        )
+
+    # ------------------------------------------------------------------ Robot
+    def _reset(self, seed: int, scenario: Scenario, batch_size: int) -> Any:
+        import torch
+
+        self.timing.reset()
+        self.box.vent()  # a box that does not answer fails the reset, and so the case
+        if self.safety.reset_settle_s > 0:
+            time.sleep(self.safety.reset_settle_s)  # vented: the arm comes to rest
+        self.box.hello(self.spec.n_actuators)  # arms the box again, chambers at 0; its watchdog runs from here
+        self._prev_units = np.zeros(self.spec.n_actuators)
+        frame = self.tracker.wait_for_frame(self.safety.first_pose_timeout_s, after_seq=self._last_seq)
+        now = time.monotonic()
+        if not self._fresh(frame, now):
+            self._vent_quietly()
+            raise TrackerLost(
+                f"no fresh pose of {', '.join(self.tracker.bodies)} from the tracker within "
+                f"{self.safety.first_pose_timeout_s:g} s of the reset"
+            )
+        assert frame is not None
+        self._last_seq = frame.seq
+        self._last_obs = self._observe(frame)
+        self._stale = 0
+        self._step_i = 0
+        return torch.as_tensor(self._last_obs[None], dtype=torch.float64)
+
+    def _step(self, actuation: Any) -> Any:
+        import torch
+
+        units = actuation.detach().cpu().numpy().astype(np.float64)[0]
+        if self.safety.max_slew is not None:
+            units = self._prev_units + np.clip(units - self._prev_units, -self.safety.max_slew, self.safety.max_slew)
+        digits = self.to_digits(units)
+        t_send = time.monotonic()
+        first = self._step_i == 0
+        if first:
+            self.pacer.start()  # the schedule starts with the first command, not at the reset
+        try:
+            ack = self.box.set_all(digits)
+        except HardwareError:
+            self._vent_quietly()
+            raise
+        self._prev_units = units
+        command_period = None if first else t_send - self._t_send
+        compute = None if first else t_send - self._t_end
+        self._t_send = t_send
+        period, late = self.pacer.wait()
+        frame = self.tracker.latest()
+        if self.safety.sync_to_frame:
+            frame = self.tracker.wait_for_frame(self.safety.max_pose_age_s, frame.seq if frame else 0) or frame
+        now = self._t_end = time.monotonic()
+        fresh = self._fresh(frame, now)
+        if fresh:
+            assert frame is not None
+            self._last_seq = frame.seq
+            self._last_obs = self._observe(frame)
+            self._stale = 0
+        else:
+            self._stale += 1  # hold the last pose, and say so in the timing row
+        age = now - frame.received if frame is not None else float("inf")
+        latency = now - frame.captured if frame is not None and frame.captured is not None else None
+        self.timing.add(
+            TimingRow(
+                self._step_i, period, command_period, compute, late, min(age, 1e6), latency, not fresh, ack, digits
+            )
+        )
+        self._step_i += 1
+        if self._stale > self.safety.max_stale_steps:
+            self._vent_quietly()
+            raise TrackerLost(
+                f"no fresh pose for {self._stale} steps (the last is {age * 1000:.0f} ms old): "
+                "the tracker lost the arm; vented"
+            )
+        assert self._last_obs is not None
+        return torch.as_tensor(self._last_obs[None], dtype=torch.float64)
+
+    # ------------------------------------------------------------------ safety
+    def _vent_quietly(self) -> None:
+        try:
+            self.box.vent()
+        except (HardwareError, OSError, ValueError):
+            pass  # the firmware watchdog vents a box we cannot reach
+
+    def vent(self) -> None:
+        """Vent at once (best effort): the runner calls it when a case fails."""
+        self._vent_quietly()
+
+    def timing_summary(self) -> dict[str, Any]:
+        """This episode's timing (see ``TimingLog.summary``)."""
+        return self.timing.summary()
+
+    def timing_failure(self) -> str | None:
+        """Why this episode's timing fails the case, or None."""
+        return self.timing.failure()
+
+    def close(self) -> None:
+        """Vent, release the port and stop the tracker; safe to call twice, also mid-interrupt."""
+        if self._closed:
+            return
+        self._closed = True
+        main = threading.current_thread() is threading.main_thread()
+        # A second Ctrl-C or a SIGTERM must not cut the vent short.
+        old = (
+            (signal.signal(signal.SIGINT, signal.SIG_IGN), signal.signal(signal.SIGTERM, signal.SIG_IGN))
+            if main
+            else None
+        )
+        try:
+            self.box.close()
+            self.tracker.close()
+        finally:
+            if old is not None:
+                signal.signal(signal.SIGINT, old[0])
+                signal.signal(signal.SIGTERM, self._old_sigterm if self._old_sigterm is not None else old[1])
+                self._old_sigterm = None
