@@ -56,7 +56,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting (repeatable)")
     p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
     p.add_argument("--no-train", action="store_true", help="fail instead of training when no artifact is cached")
-    p.add_argument("--artifact", type=Path, help="use this trained artifact (e.g. trained on the twin) instead of the cache")
+    p.add_argument("--artifact", type=Path, help="use this trained artifact (e.g. the twin's) instead of the cache")
     p.add_argument("--train", action="store_true", help="allow training on a hardware robot")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG figures into the run directory")
