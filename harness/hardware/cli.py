@@ -1,0 +1,305 @@
+"""``harness rig`` (the simulated rig) and ``harness calibrate ACTION`` (``frame``, and others).
+
+``calibrate`` is open: another module adds an action with :func:`add_calibrate_action`
+(from its own ``register(sub)`` in ``harness.cli.COMMAND_MODULES``, in either order)::
+
+    from harness.hardware.cli import add_calibrate_action
+
+    def register(sub):
+        add_calibrate_action("delta-m", "measure ...", configure=_add_args, run=_cmd_delta_m)
+        return {}
+
+``configure(parser)`` adds the action's arguments; ``run(args) -> exit code`` does it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from harness.errors import UserError
+
+
+@dataclass(frozen=True)
+class CalibrateAction:
+    """One ``harness calibrate NAME`` subcommand."""
+
+    name: str
+    help: str
+    configure: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+CALIBRATE_ACTIONS: dict[str, CalibrateAction] = {}
+_calibrate_sub: Any = None  # the subparsers of 'calibrate', once register() made them
+
+
+def add_calibrate_action(
+    name: str,
+    help: str,
+    *,
+    configure: Callable[[argparse.ArgumentParser], None],
+    run: Callable[[argparse.Namespace], int],
+) -> None:
+    """Register ``harness calibrate NAME``; a name registered twice is a bug."""
+    if name in CALIBRATE_ACTIONS and CALIBRATE_ACTIONS[name].run is not run:
+        raise ValueError(f"calibrate action {name!r} is registered twice")
+    CALIBRATE_ACTIONS[name] = CalibrateAction(name, help, configure, run)
+    if _calibrate_sub is not None:
+        _add_action_parser(_calibrate_sub, CALIBRATE_ACTIONS[name])
+
+
+def _add_action_parser(sub: Any, action: CalibrateAction) -> None:
+    p = sub.add_parser(action.name, help=action.help)
+    action.configure(p)
+
+
+def _parse_sets(items: list[str] | None, flag: str) -> dict[str, Any]:
+    from harness.cli import _parse_sets as parse
+
+    return parse(items, flag)
+
+
+def _seed(text: str) -> int:
+    from harness.cli import _seed as seed
+
+    return seed(text)
+
+
+def _triple_list(text: str, n: int, what: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != n:
+        raise argparse.ArgumentTypeError(f"{what} expects {n} comma-separated numbers, got {text!r}")
+    return values
+
+
+def _frame_offset(text: str) -> list[float]:
+    return _triple_list(text, 6, "--frame-offset")
+
+
+# ---------------------------------------------------------------------------- rig
+
+
+def _configure_rig(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default="i-support", help="the twin to simulate (default i-support)")
+    p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="twin setting")
+    p.add_argument("--seed", type=_seed, default=0, help="the twin's noise seed")
+    p.add_argument("--watchdog-ms", type=float, default=500.0, help="box: vent after this long without a valid command")
+    p.add_argument("--cap", type=int, default=255, help="box: the firmware's digit cap (0-255)")
+    p.add_argument("--baud", type=int, default=115200, help="box: emulate this line speed (0: no delay)")
+    p.add_argument(
+        "--full-scale-bar", type=float, help="box: bar at digit 255 (default: 1.5 I-Support, 4 AM-I-Support)"
+    )
+    p.add_argument("--rate-hz", type=float, default=100.0, help="tracker: frame rate")
+    p.add_argument("--latency-ms", type=float, default=0.0, help="tracker: age of each frame when it is sent")
+    p.add_argument("--jitter-ms", type=float, default=0.0, help="tracker: extra uniform random age, 0..this")
+    p.add_argument("--drop-rate", type=float, default=0.0, help="tracker: fraction of frames not sent")
+    p.add_argument("--drop-burst", type=int, default=1, help="tracker: dropped frames come in bursts of this many")
+    p.add_argument(
+        "--frame-offset",
+        type=_frame_offset,
+        default=None,
+        metavar="X,Y,Z,ROLL,PITCH,YAW",
+        help="tracker: the base frame's pose in the tracker's frame (mm, degrees)",
+    )
+    p.add_argument("--tip-body", default="tip", help="tracker: the tip's rigid-body name")
+    p.add_argument("--mid-body", default="mid", help="tracker: the mid-section's rigid-body name (two-module arms)")
+    p.add_argument("--tracker-port", type=int, default=0, help="tracker: UDP command port (default: a free one)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: at Ctrl-C)")
+    p.add_argument("--log", type=Path, help="write the box's events and received lines here (JSON) at exit")
+
+
+def rig_options(args: argparse.Namespace) -> Any:
+    """``RigOptions`` from the command line (validated: one line and exit 2 otherwise)."""
+    from harness.hardware.frames import FrameTransform
+    from harness.hardware.rig import RigOptions
+
+    checks = [
+        (0 < args.watchdog_ms <= 60_000, "--watchdog-ms must be in (0, 60000]"),
+        (0 <= args.cap <= 255, "--cap must be 0..255"),
+        (0 <= args.baud <= 4_000_000, "--baud must be 0..4000000"),
+        (0 < args.rate_hz <= 1000, "--rate-hz must be in (0, 1000]"),
+        (0 <= args.latency_ms <= 5000 and 0 <= args.jitter_ms <= 5000, "--latency-ms and --jitter-ms must be 0..5000"),
+        (0 <= args.drop_rate < 1, "--drop-rate must be in [0, 1)"),
+        (1 <= args.drop_burst <= 1000, "--drop-burst must be 1..1000"),
+        (0 <= args.tracker_port <= 65535, "--tracker-port must be 0..65535"),
+        (args.full_scale_bar is None or 0 < args.full_scale_bar <= 20, "--full-scale-bar must be in (0, 20]"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise UserError(message)
+    offset = None
+    if args.frame_offset is not None:
+        x, y, z, r, p, yw = args.frame_offset
+        offset = FrameTransform.from_pose([x / 1000.0, y / 1000.0, z / 1000.0], [r, p, yw])
+    return RigOptions(
+        robot=args.robot,
+        robot_config=_parse_sets(args.robot_sets, "--robot-set"),
+        seed=args.seed,
+        watchdog_s=args.watchdog_ms / 1000.0,
+        cap=args.cap,
+        baud=args.baud or None,
+        full_scale_bar=args.full_scale_bar,
+        rate_hz=args.rate_hz,
+        latency_s=args.latency_ms / 1000.0,
+        jitter_s=args.jitter_ms / 1000.0,
+        drop_rate=args.drop_rate,
+        drop_burst=args.drop_burst,
+        frame_offset=offset,
+        body_names={"tip": args.tip_body, "mid": args.mid_body},
+        tracker_port=args.tracker_port,
+    )
+
+
+def _cmd_rig(args: argparse.Namespace) -> int:
+    import json
+
+    from harness import _atomic
+    from harness.hardware.rig import Rig
+
+    rig = Rig(rig_options(args))
+
+    def stop(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    rig.start()
+    host, port = rig.tracker_address
+    hw = f"{args.robot}-hw"
+    b = rig.box.logic
+    print(f"rig: the {args.robot} twin behind a fake pressure box and a fake tracker (Ctrl-C stops it)")
+    wd_ms = b.watchdog_s * 1000
+    print(f"  box:     {rig.port}  (protocol 1, {b.channels} channels, cap {b.cap}, watchdog {wd_ms:.0f} ms)")
+    print(
+        f"  tracker: {host}:{port}  (NatNet 3.0 unicast, {rig.options.rate_hz:g} Hz, bodies "
+        f"{', '.join(rig.tracker.bodies)})"
+    )
+    print(
+        f"  use:     --robot {hw} --robot-set port={rig.port} --robot-set tracker=loopback "
+        f"--robot-set tracker_host={host} --robot-set tracker_port={port}"
+    )
+    print(
+        "  or, through the motioncapture package: --robot-set tracker=motioncapture "
+        f"--robot-set mocap_type=optitrack --robot-set tracker_host={host} --robot-set tracker_port={port}",
+        flush=True,
+    )
+    t0 = time.monotonic()
+    try:
+        while args.duration is None or time.monotonic() - t0 < args.duration:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rig.close()
+        if args.log is not None:
+            events = [
+                {"t": e.t, "kind": e.kind, "digits": list(e.digits), "detail": e.detail} for e in rig.box.events()
+            ]
+            lines = [{"t": t, "line": line.decode("ascii", "replace")} for t, line in rig.box.lines]
+            _atomic.write_text(args.log, json.dumps({"events": events, "lines": lines}, indent=1) + "\n")
+    ev = rig.box.events()
+    sets = sum(e.kind == "set" for e in ev)
+    vents = sum(e.kind == "vent" for e in ev)
+    trips = sum(e.kind == "trip" for e in ev)
+    print(
+        f"rig: stopped; {sets} set-all commands applied, {vents} vents, {trips} watchdog trips; slowest twin step "
+        f"{rig.max_tick_s * 1000:.1f} ms, longest box loop gap {rig.box.max_gap_s * 1000:.1f} ms",
+        file=sys.stderr,
+    )
+    return 0
+
+
+# ---------------------------------------------------------------------------- calibrate frame
+
+
+def _configure_frame(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", required=True, help="the hardware robot (e.g. i-support-hw)")
+    p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
+    p.add_argument("--out", type=Path, required=True, help="the frame file to write (TOML)")
+    p.add_argument("--level", type=float, default=0.6, help="each actuator in turn at this fraction of its range")
+    p.add_argument("--settle", type=float, default=3.0, help="seconds to settle at each pose")
+    p.add_argument("--samples", type=int, default=10, help="steps averaged at each pose")
+    p.add_argument("--twin", help="the model robot (default: the one the robot's spec names)")
+    p.add_argument("--twin-set", action="append", dest="twin_sets", metavar="KEY=VALUE", help="twin setting")
+
+
+def _cmd_frame(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from harness import plugins
+    from harness.hardware.calibrate import calibrate_frame, write
+    from harness.runner import make_robot
+
+    if not 0 < args.settle <= 120 or not 1 <= args.samples <= 1000:
+        raise UserError("--settle must be in (0, 120] s and --samples in 1..1000")
+    config = _parse_sets(args.robot_sets, "--robot-set")
+    if config.get("frame"):
+        print(f"calibrate: measuring in the tracker's frame; {config['frame']} is not applied", file=sys.stderr)
+    config["frame"] = ""
+    robot, _ = make_robot(args.robot, config)
+    try:
+        if not robot.spec.hardware:
+            raise UserError(f"{args.robot} is not a hardware robot; a frame is calibrated on a real arm")
+        twin_name = args.twin or robot.spec.extra.get("twin")
+        if not twin_name:
+            raise UserError(f"{args.robot} names no twin in its spec; pass --twin")
+        twin_config = {"actuation_high": max(robot.spec.actuation_high), **_parse_sets(args.twin_sets, "--twin-set")}
+        twin = plugins.instantiate(plugins.get_robot(twin_name), twin_config)
+        try:
+            cal = calibrate_frame(robot, twin, level=args.level, settle_s=args.settle, samples=args.samples)
+        finally:
+            twin.close()
+    finally:
+        robot.close()
+    write(args.out, cal, args.robot, twin_name, args.level)
+    rest = cal.measured[0, 0]
+    print(f"frame of {args.robot} written to {args.out}")
+    print(f"  rest (tracker frame): {np.array2string(rest * 1000, precision=1)} mm")
+    print(f"  rotation rows: {np.array2string(cal.frame.rotation, precision=4)}")
+    print(f"  translation: {np.array2string(cal.frame.translation * 1000, precision=1)} mm")
+    print(f"  direction residuals: {', '.join(f'{r:.1f}' for r in cal.residual_deg)} deg")
+    if cal.residual_deg.max() > 10.0:
+        print(
+            "calibrate: a residual above 10 deg: check that each chamber is on the channel the twin expects",
+            file=sys.stderr,
+        )
+    print(f"  use it with --robot-set frame={args.out}")
+    return 0
+
+
+add_calibrate_action(
+    "frame",
+    "record the rest position and axes in the tracker's frame (a frame file for later runs)",
+    configure=_configure_frame,
+    run=_cmd_frame,
+)
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    action = CALIBRATE_ACTIONS.get(getattr(args, "calibrate_action", None) or "")
+    if action is None:
+        raise UserError(
+            f"say what to calibrate: {', '.join(sorted(CALIBRATE_ACTIONS))} (see 'harness calibrate --help')"
+        )
+    return action.run(args)
+
+
+def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
+    """Add ``rig`` and ``calibrate`` to the ``harness`` subcommands; return their handlers."""
+    global _calibrate_sub
+    rg = sub.add_parser("rig", help="simulated rig: a fake pressure box (pty) and tracker driving a twin in real time")
+    _configure_rig(rg)
+    ca = sub.add_parser("calibrate", help="calibrate a real arm: " + ", ".join(sorted(CALIBRATE_ACTIONS)))
+    _calibrate_sub = ca.add_subparsers(dest="calibrate_action", metavar="ACTION", parser_class=type(ca))
+    for action in CALIBRATE_ACTIONS.values():
+        _add_action_parser(_calibrate_sub, action)
+    return {"rig": _cmd_rig, "calibrate": _cmd_calibrate}
