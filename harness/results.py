@@ -38,6 +38,7 @@ class CaseResult:
     error: str = ""
     metrics: dict[str, float] = field(default_factory=dict)
     log: str = ""
+    timing: dict[str, Any] | None = None  # real arms: the step clock's summary (results.json only)
 
     def row(self) -> dict[str, Any]:
         """The CSV row, metrics empty for a failed case."""
@@ -72,7 +73,7 @@ class ResultsWriter:
         self._rewrite()
 
     def _rewrite(self) -> None:
-        rows = [{**r.row(), "log": r.log} for r in self.results]
+        rows = [{**r.row(), "log": r.log, **({"timing": r.timing} if r.timing else {})} for r in self.results]
         for row in rows:
             for c in METRIC_COLUMNS:
                 if row[c] == "":

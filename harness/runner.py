@@ -123,6 +123,7 @@ def run_case(
     import torch
 
     spec = robot.spec
+    hw = _hardware(robot)  # hook: a real arm's step timing goes to /timing and can fail the case
     targets = trajectory.points
     n, k = len(targets), spec.n_actuators
     lo = torch.tensor(spec.actuation_low, dtype=torch.float64)
@@ -152,6 +153,10 @@ def run_case(
         log.add_foxglove_channel("/path", "foxglove.SceneUpdate")
         if "mid" in spec.tracked_points:
             log.add_foxglove_channel("/mid_pose", "foxglove.PoseInFrame")
+        if hw is not None:
+            from harness.hardware.timing import TIMING_SCHEMA
+
+            log.add_channel("/timing", "harness.Timing", TIMING_SCHEMA)
         from harness.recording import line_strip
 
         log.write("/path", 0, line_strip(0, "target-path", trajectory.scored, (0.2, 0.6, 1.0, 1.0)))
@@ -194,9 +199,20 @@ def run_case(
             log.write("/step" if t >= trajectory.n_lead_in else "/lead_in", t_ns, msg)
             log.write("/target_pose", t_ns, _pose(t_ns, target))
             log.write("/tip_pose", t_ns, _pose(t_ns, tip))
+            if hw is not None and hw.timing.last is not None:
+                log.write("/timing", t_ns, hw.timing.last.message())
+        if hw is not None and (reason := hw.timing_failure()) is not None:
+            raise CaseFailure(f"real-time: {reason}")
 
     scored = slice(trajectory.n_lead_in, n)
     return n - trajectory.n_lead_in, metrics.summarize(targets[scored], tip_log[scored])
+
+
+def _hardware(robot: Robot) -> Any:
+    """The robot when it is a real arm with a step clock (``harness.hardware.HardwareRobot``), else None."""
+    from harness.hardware import HardwareRobot
+
+    return robot if isinstance(robot, HardwareRobot) else None
 
 
 def _pose(t_ns: int, xyz: np.ndarray) -> dict[str, Any]:
@@ -423,9 +439,13 @@ def run(
                 )
                 result.steps, result.metrics = steps, m
             except CaseFailure as exc:
+                if (hw := _hardware(robot)) is not None:
+                    hw.vent()  # hook: a failed case leaves the arm vented, not holding its last command
                 result.status, result.error = "failed", str(exc)
                 partial = run_dir / "cases" / (log_name + ".part")
                 result.log = f"cases/{partial.name}" if partial.exists() else ""
+            if (hw := _hardware(robot)) is not None:
+                result.timing = hw.timing_summary()  # hook: real-time stats into results.json
             writer.add(result)
             took = time.monotonic() - t0
             if result.ok:
