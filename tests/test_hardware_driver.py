@@ -105,6 +105,16 @@ def test_a_box_of_another_protocol_or_too_few_channels_is_refused():
         fake.close()
 
 
+def test_only_one_driver_opens_a_box(box):
+    first = BoxDriver(box.port)
+    try:
+        with pytest.raises(UserError, match="in use by another program or robot"):
+            BoxDriver(box.port)
+    finally:
+        first.close()
+    BoxDriver(box.port).close()  # free again once the first is closed
+
+
 def test_no_port_or_no_box_is_one_clear_line(tmp_path):
     with pytest.raises(UserError, match="no serial port"):
         BoxDriver("")

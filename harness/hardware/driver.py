@@ -98,9 +98,14 @@ class BoxDriver:
         self._closed = False
         self._buf = b""
         try:
-            self._ser: Any = serial.Serial(port, baudrate=baud, timeout=_POLL_S, write_timeout=1.0)
+            # exclusive: no second process (or second robot in this one) may drive the same box
+            self._ser: Any = serial.Serial(port, baudrate=baud, timeout=_POLL_S, write_timeout=1.0, exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
-            raise UserError(f"cannot open the pressure box's serial port {port}: {exc}") from None
+            busy = "in use" if "exclusively lock" in str(exc) else ""
+            raise UserError(
+                f"cannot open the pressure box's serial port {port}: "
+                + (f"it is {busy} by another program or robot" if busy else str(exc))
+            ) from None
 
     # ------------------------------------------------------------------ lines
     def _write(self, line: bytes) -> None:
