@@ -103,6 +103,7 @@ class HardwareArm(HardwareRobot):
                     max_stale_steps=s.max_stale_steps,
                     max_pose_age_s=s.max_pose_age_ms / 1000.0,
                     reset_settle_s=s.reset_settle_s,
+                    sync_to_frame=s.sync_to_frame,
                 ),
             )
         except BaseException:

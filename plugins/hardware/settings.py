@@ -67,6 +67,9 @@ class ArmSettings(Settings):
     reset_settle_s: float = setting(3.0, "vented wait at each reset for the arm to come to rest (s)", ge=0, le=120)
     max_pose_age_ms: float = setting(50.0, "a pose older than this is not fresh (ms)", gt=0, le=2000)
     max_stale_steps: int = setting(3, "consecutive steps without a fresh pose before the case fails", ge=0, le=100)
+    sync_to_frame: bool = setting(
+        True, "read the first frame after each period's end (false: the newest frame at the period's end)"
+    )
     overrun_ms: float = setting(5.0, "a step period longer than 1/rate + this is an overrun (ms)", gt=0, le=1000)
     max_overrun_pct: float = setting(
         2.0, "a case with more overruns than this percentage of its steps fails", ge=0, le=100
