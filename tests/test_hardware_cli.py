@@ -119,7 +119,7 @@ def test_an_interrupt_vents_at_once_keeps_finished_cases_and_exits_130(rig, tmp_
     vent = next(e for e in rig.box.events()[n_events:] if e.kind == "vent")
     print(f"\n{signal.Signals(sig).name}: vented {(vent.t - t_sig) * 1000:.1f} ms after the signal")
     assert vent.t - t_sig < 0.2 and vent.digits == (0, 0, 0)
-    assert not rig.box.events("trip")  # vented by the harness, not by the watchdog
+    assert not [e for e in rig.box.events("trip") if e.t >= t_sig]  # vented by the harness, not its watchdog
     with open(tmp_path / "run" / "results.csv") as f:
         rows = list(csv.DictReader(f))
     assert [r["trajectory"] for r in rows] == ["circle-12"] and rows[0]["status"] == "ok"
@@ -159,8 +159,7 @@ def test_collection_on_the_arm_flushes_resumes_and_vents_when_interrupted(rig, t
     assert resumed.returncode == 0, resumed.stderr
     ds = datasets.load(out)
     assert len(ds) == len(kept) + 20 and ds.spec.name == "i-support-hw" and ds.spec.hardware
-    # Dynamic babbling at 10 Hz on the wall clock: each of the 20 new samples took a period.
-    assert int(ds.chain.max()) == 1
+    assert int(ds.chain.max()) == 1  # the resumed part is a new chain (the arm restarted at rest)
 
 
 def test_the_rig_command_and_a_run_through_it_from_the_command_line(tmp_path):
@@ -192,6 +191,8 @@ def test_the_rig_command_and_a_run_through_it_from_the_command_line(tmp_path):
                 *use,
                 "--robot-set",
                 "reset_settle_s=0.2",
+                "--robot-set",
+                "overrun_ms=60",
                 "--out",
                 str(tmp_path / "run"),
                 "--no-plots",
@@ -225,7 +226,7 @@ def test_calibrate_frame_from_the_command_line(tmp_path):
                 "frame",
                 "--robot",
                 "i-support-hw",
-                *robot_args(rig),
+                *robot_args(rig, max_pose_age_ms=300),
                 "--out",
                 str(tmp_path / "frame.toml"),
                 "--settle",

@@ -65,7 +65,8 @@ def test_calibration_on_a_rig_with_a_moved_tracker_frame_gives_back_the_twins_fr
     # The mocap's frame is y-up and turned and shifted, as a lab's often is.
     offset = FrameTransform.from_pose([0.35, 1.2, -0.4], [90.0, 0.0, 25.0])
     with Rig(RigOptions(frame_offset=offset, seed=3)) as rig:
-        config = {**rig.robot_settings(), "reset_settle_s": 0.5}
+        # Generous staleness and timing limits: this test is about geometry, on a busy machine too.
+        config = {**rig.robot_settings(), "reset_settle_s": 0.5, "max_pose_age_ms": 300.0, "overrun_ms": 60.0}
         robot = plugins.instantiate(plugins.get_robot("i-support-hw"), config)
         twin = plugins.instantiate(plugins.get_robot("i-support"), {})
         try:

@@ -297,6 +297,9 @@ def test_settings_come_from_a_lab_file_under_the_command_line(tmp_path):
         ISupportHWSettings.from_config({"config": str(lab / "bad2.toml")})
     with pytest.raises(UserError, match="does not exist"):
         ISupportHWSettings.from_config({"config": str(lab / "none.toml")})
+    example = Path(__file__).resolve().parents[1] / "examples" / "lab-rig.toml"
+    shipped = ISupportHWSettings.from_config({"config": str(example)})  # the documented example is valid
+    assert shipped.port == "/dev/ttyACM0" and shipped.frame.endswith("frame-i-support.toml")
 
 
 def test_a_hardware_robot_without_a_port_says_how_to_get_one():

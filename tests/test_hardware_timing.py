@@ -1,0 +1,65 @@
+"""The pacer's schedule and the timing record's verdicts, on a fake clock (no wall time asserted)."""
+
+from __future__ import annotations
+
+import pytest
+
+from harness.hardware import Pacer, TimingLimits, TimingLog
+from harness.hardware.timing import TimingRow
+
+
+class FakeClock:
+    """A clock that the test moves; ``time.sleep`` is not used below ``spin``."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        self.now += 1e-5  # reading the clock takes a little time, so spinning ends
+        return self.now
+
+
+def test_the_pacer_keeps_an_absolute_schedule_and_restarts_after_an_overrun():
+    clock = FakeClock()
+    pacer = Pacer(0.1, spin_s=1.0, clock=clock)  # spin_s > period: never sleeps, only spins
+    pacer.start()
+    ends = []
+    for work in (0.02, 0.05, 0.099, 0.0):
+        clock.now += work  # the step's work before it waits
+        period, late = pacer.wait()
+        ends.append(clock.now)
+        assert period == pytest.approx(0.1, abs=1e-4) and late < 1e-4
+    assert ends[-1] == pytest.approx(0.4, abs=1e-3)  # no drift from the work done each step
+    clock.now += 0.25  # a step that took two and a half periods
+    period, late = pacer.wait()
+    assert late == pytest.approx(0.15, abs=1e-3) and period == pytest.approx(0.25, abs=1e-3)
+    restart = clock.now
+    period, late = pacer.wait()  # the schedule restarted from the late tick: no burst
+    assert clock.now - restart == pytest.approx(0.1, abs=1e-3) and late < 1e-4
+    clock.now += 0.105  # a small overrun is absorbed by the next period
+    pacer.wait()
+    t = clock.now
+    pacer.wait()
+    assert clock.now - t == pytest.approx(0.095, abs=1e-3)
+
+
+def _row(step: int, period: float, dropped: bool = False) -> TimingRow:
+    return TimingRow(step, period, None if step == 0 else period, 0.001, 0.0, 0.002, None, dropped, 0.005, [0])
+
+
+def test_the_timing_log_counts_overruns_and_drops_and_says_why_a_case_fails():
+    log = TimingLog(0.1, TimingLimits(overrun_tolerance_s=0.005, max_overrun_fraction=0.02, max_dropped_fraction=0.05))
+    for i in range(100):
+        log.add(_row(i, 0.1 + (0.006 if i in (10, 20) else 0.0), dropped=i in (30, 31, 32, 33, 34)))
+    s = log.summary()
+    assert s["steps"] == 100 and s["overruns"] == 2 and s["dropped"] == 5
+    assert s["period_max_ms"] == pytest.approx(106.0) and s["period_p50_ms"] == pytest.approx(100.0)
+    assert log.failure() is None  # 2 % overruns and 5 % drops are still allowed
+    log.add(_row(100, 0.2))
+    assert "3 of 101 steps overran the 100 ms period" in log.failure()
+    log.reset()
+    for i in range(20):
+        log.add(_row(i, 0.1, dropped=i < 2))
+    assert "2 of 20 steps had no fresh tracker pose" in log.failure()
+    message = log.rows[0].message()
+    assert "command_period_s" not in message and "tracker_latency_s" not in message  # absent, not null
