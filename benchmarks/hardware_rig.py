@@ -4,8 +4,8 @@
 2. ``harness run suite standard --controller id --robot i-support``: the twin's errors;
 3. ``harness rig --robot i-support`` in its own process, then ``harness run suite standard
    --controller id --robot i-support-hw --artifact <the twin's id>`` against it: every case
-   ok? errors within 10 % of the twin's? p99 step period (the loop's, and command to
-   command) within 5 ms of 100 ms?
+   ok? errors within 10 % of the twin's (and of the twin fed whole digits, as the 8-bit box
+   applies them)? p99 step period (the loop's, and command to command) within 5 ms of 100 ms?
 4. a hardware run killed with SIGKILL mid-case: how long until the box's watchdog vented;
 5. a hardware run interrupted with SIGINT (Ctrl-C): how long until the harness vented, its
    exit code, and the finished cases on disk.
@@ -69,6 +69,41 @@ class RigProcess:
         return json.loads(self.log.read_text())
 
 
+def twin_with_integer_digits(artifact: str, suite_name: str) -> dict[str, float]:
+    """The same controller on the twin with its actuations rounded to whole box digits, as the
+    8-bit box applies them: how much of a gap to the twin is the box's quantisation."""
+    import torch
+
+    from harness import NOMINAL, Controller, plugins, runner, suite
+    from harness import trajectories as trajs
+
+    torch.set_num_threads(1)
+
+    class Rounded(Controller):
+        def __init__(self, inner: Controller) -> None:
+            self.inner = inner
+
+        def reset(self, spec, trajectory, seed=0):  # type: ignore[no-untyped-def]
+            self.inner.reset(spec, trajectory, seed)
+
+        def act(self, obs, target_next):  # type: ignore[no-untyped-def]
+            return torch.round(self.inner.act(obs, target_next))  # I-Support: one digit per unit
+
+    twin = plugins.instantiate(plugins.get_robot("i-support"), {})
+    s = suite.load(suite_name)
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in s.cases:
+            controller = runner.make_controller("id", {}, twin.spec)
+            controller.load(Path(artifact))
+            traj = trajs.build(case.trajectory, twin.spec, case.params, seed=s.seeds[0], lead_in_s=s.lead_in_s)
+            _, m = runner.run_case(
+                twin, Rounded(controller), traj, seed=s.seeds[0], scenario=NOMINAL, log_path=Path(tmp) / "c.mcap"
+            )
+            out[case.name] = m["e_mean_mm"]
+    return out
+
+
 def wait_for_lines(path: Path, n: int, timeout: float = 300.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -82,11 +117,13 @@ def main() -> None:
     # Started in the background, this script inherits SIGINT ignored, and so would the
     # harness it starts (Python then never raises KeyboardInterrupt): restore it.
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    sys.stdout.reconfigure(line_buffering=True)  # progress shows in a log file too
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, help="folder for run directories (default: a temporary one)")
     ap.add_argument("--suite", default="standard")
     ap.add_argument("--rig-args", default="", help="extra 'harness rig' flags, e.g. '--latency-ms 4 --jitter-ms 2'")
     ap.add_argument("--settle", type=float, default=3.0, help="the hardware robot's reset_settle_s")
+    ap.add_argument("--robot-set", action="append", default=[], help="more i-support-hw settings, KEY=VALUE")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="hw-rig-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -114,6 +151,7 @@ def main() -> None:
         env=env,
     )
     twin = {r["trajectory"]: r for r in results(twin_dir)}
+    rounded = twin_with_integer_digits(artifact, args.suite)
 
     rig = RigProcess(work, env, args.rig_args.split())
     hw_dir = work / "hw"
@@ -131,6 +169,7 @@ def main() -> None:
         *rig.use,
         "--robot-set",
         f"reset_settle_s={args.settle}",
+        *[a for kv in args.robot_set for a in ("--robot-set", kv)],
         "--out",
         str(hw_dir),
         "--no-plots",
@@ -143,25 +182,30 @@ def main() -> None:
     hw = results(hw_dir)
 
     print(f"\n{args.suite} on the rig ({took:.0f} s wall clock; load average after: {load_after_run})")
-    print(
-        f"{'case':<14}{'status':<8}{'twin mm':>10}{'rig mm':>10}{'ratio':>8}{'p99 loop':>10}{'p99 cmd':>9}"
-        f"{'p1 cmd':>8}{'overruns':>9}{'dropped':>8}"
-    )
+    head = ("case", "status", "twin mm", "twin int", "rig mm", "ratio", "p99 loop", "p99 cmd", "p1 cmd", "overruns")
+    print(f"{head[0]:<13}{head[1]:<8}" + "".join(f"{h:>10}" for h in head[2:]) + f"{'dropped':>9}")
     worst_ratio, worst_p99 = 0.0, 0.0
     for r in hw:
-        t, tw = r["timing"], twin[r["trajectory"]]
+        t, tw, name = r["timing"], twin[r["trajectory"]], r["trajectory"]
         ratio = r["e_mean_mm"] / tw["e_mean_mm"] if r["status"] == "ok" else float("nan")
         worst_ratio = max(worst_ratio, abs(ratio - 1.0))
         worst_p99 = max(worst_p99, abs(t["period_p99_ms"] - 100.0), abs(t["command_period_p99_ms"] - 100.0))
+        cells = (tw["e_mean_mm"], rounded[name], r["e_mean_mm"] or 0.0, ratio)
+        times = (t["period_p99_ms"], t["command_period_p99_ms"], t["command_period_p1_ms"])
         print(
-            f"{r['trajectory']:<14}{r['status']:<8}{tw['e_mean_mm']:>10.2f}{r['e_mean_mm'] or 0:>10.2f}"
-            f"{ratio:>8.3f}{t['period_p99_ms']:>10.2f}{t['command_period_p99_ms']:>9.2f}"
-            f"{t['command_period_p1_ms']:>8.2f}{t['overruns']:>9}{t['dropped']:>8}"
+            f"{name:<13}{r['status']:<8}"
+            + "".join(f"{c:>10.3f}" for c in cells)
+            + "".join(f"{c:>10.2f}" for c in times)
+            + f"{t['overruns']:>10}{t['dropped']:>9}"
         )
     ok = all(r["status"] == "ok" for r in hw)
     print(
         f"every case ok: {ok}; largest error difference to the twin: {worst_ratio:.1%} (target < 10 %); "
         f"largest p99 deviation from 100 ms: {worst_p99:.2f} ms (target < 5 ms)"
+    )
+    print(
+        "('twin int': the twin fed whole digits, as the 8-bit box applies them; 'p99 loop': the period "
+        "between the steps' ends; 'p99 cmd', 'p1 cmd': command to command)"
     )
 
     # SIGKILL mid-case: the box's watchdog must vent.
