@@ -10,12 +10,13 @@ the real arm (the same driver, protocol, watchdog, tracker client, frames and pa
   trips, refusals) with its time, and can emulate the serial line's byte time (``baud``)
   or stall (stop answering and applying: a hung or unplugged box).
 - **Arm**: the twin, obtained through the plugin registry (``harness.plugins``), steps one
-  control period per set-all command, from the command's arrival, so its periods are
-  phase-locked to the host's; when no command arrives for 1.5 periods it steps on its own
-  clock with what the box holds (a real arm keeps moving, and relaxes once the watchdog
-  vents), and a vent steps it at once. A second, different command less than half a
-  period after one takes effect a period after the first (the twin only steps whole
-  periods); the same command again changes nothing. Box digits become the twin's device
+  control period per set-all command, from the command's arrival: one command, one twin
+  step, as on the twin itself, with the periods phase-locked to the host's (a late command
+  shortens the wall time of the previous period, not the physics). With no command for
+  three periods it steps on its own clock with what the box holds (a real arm keeps
+  moving, and relaxes once the watchdog vents), and a vent steps it at once. A different
+  command less than a fifth of a period after one (a burst) takes effect a period after
+  the first; the same command again changes nothing. Box digits become the twin's device
   units through ``units_per_digit``.
 - **Tracker** (:class:`FakeTracker`): a NatNet server (``harness.hardware.natnet``) on
   localhost at ``rate_hz``. Each frame shows the arm at ``now - latency`` (plus
@@ -26,6 +27,7 @@ the real arm (the same driver, protocol, watchdog, tracker client, frames and pa
 
 from __future__ import annotations
 
+import gc
 import os
 import random
 import select
@@ -236,13 +238,15 @@ class FakeTracker:
         period = 1.0 / self.rate_hz
         next_t = time.monotonic()
         while not self._stop.is_set():
-            self._serve_commands()
+            # Sleep in select until the next frame is due or a client asks something: frames
+            # leave on time, not on a polling grid.
+            ready, _, _ = select.select([self._cmd], [], [], max(0.0, min(next_t - time.monotonic(), 0.05)))
+            if ready:
+                self._serve_commands()
             now = time.monotonic()
-            if now < next_t:
-                time.sleep(min(next_t - now, 0.002))
-                continue
-            next_t = max(next_t + period, now - period)  # no burst after a stall
-            self._frame(now)
+            if now >= next_t:
+                next_t = max(next_t + period, now - period)  # no burst after a stall
+                self._frame(now)
 
     def _frame(self, now: float) -> None:
         self.frame_number += 1
@@ -368,6 +372,10 @@ class Rig:
 
     # ------------------------------------------------------------------ life
     def start(self) -> Rig:
+        # As the hardware robot does at each reset: a full garbage collection with the twin
+        # loaded stalls the process for tens of ms, so do it now and freeze what survives.
+        gc.collect()
+        gc.freeze()
         self.box.start()
         self.tracker.start()
         return self
@@ -400,28 +408,30 @@ class Rig:
 
     # ------------------------------------------------------------------ physics
     def _command(self, digits: list[int], now: float, kind: str) -> None:
-        """Phase-lock the twin's periods to the host's commands (see the class docstring)."""
+        """One set-all, one period of the twin from its arrival (see the module docstring)."""
         digits = list(digits[: self._k])
         with self._lock:
             changed, self._held = digits != self._held, digits
-        if kind != "set":  # a vent, a hello or a trip: the chambers empty now
+        if kind != "set":  # a vent, a hello or a trip: the chambers empty now, the arm relaxes
             self._tick(now, hard=False)
+            self._free = True
             return
-        recent = now - self._last_tick < 0.5 * self.spec.dt
-        if not recent or (changed and not self._hard):
-            self._tick(now, hard=True)  # the usual case: one command, one period from its arrival
+        burst = now - self._last_tick < 0.2 * self.spec.dt
+        if not burst or (changed and not self._hard):
+            self._tick(now, hard=True)
         elif changed:
             self._pending = True  # a burst right after a command: it takes effect one period later
         # (the same command again right after a tick changes nothing)
 
     def _poll(self, now: float) -> None:
         dt = self.spec.dt
-        # Nobody commands: the arm keeps moving under what the box holds, period by period.
-        due = self._last_tick + (dt if (self._free or self._pending) else 1.5 * dt)
+        # No command for three periods (the host is gone, or between cases): the arm keeps
+        # moving under what the box holds, period by period, on the rig's own clock.
+        due = self._last_tick + (dt if (self._free or self._pending) else 3.0 * dt)
         if now >= due:
             pending = self._pending
-            self._free = not pending
             if not pending:
+                self._free = True
                 self.self_ticks += 1
             self._tick(now, hard=pending)
 

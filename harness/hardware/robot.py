@@ -22,6 +22,7 @@ firmware's watchdog covers what no code can: a killed process, a pulled cable.
 
 from __future__ import annotations
 
+import gc
 import signal
 import threading
 import time
@@ -151,6 +152,11 @@ class HardwareRobot(Robot):
         import torch
 
         self.timing.reset()
+        # A full garbage collection scans every object of the process (tens of ms with torch
+        # loaded): do it now, vented, and freeze what survives, so that one during the case
+        # scans only what the case allocates (measured: a 41 ms stall mid-case, without).
+        gc.collect()
+        gc.freeze()
         self.box.vent()  # a box that does not answer fails the reset, and so the case
         if self.safety.reset_settle_s > 0:
             time.sleep(self.safety.reset_settle_s)  # vented: the arm comes to rest
