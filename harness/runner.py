@@ -191,8 +191,10 @@ class CaseLog:
     """The MCAP log of one case: ``/step`` (scored) and ``/lead_in`` messages, and the
     Foxglove poses and path; written as ``.part`` and renamed when the case finishes."""
 
-    def __init__(self, path: Path, spec: RobotSpec, trajectory: trajs.Trajectory, metadata: dict | None) -> None:
-        self.spec, self.n_lead_in = spec, trajectory.n_lead_in
+    def __init__(
+        self, path: Path, spec: RobotSpec, trajectory: trajs.Trajectory, metadata: dict | None, hw: Any = None
+    ) -> None:
+        self.spec, self.n_lead_in, self.hw = spec, trajectory.n_lead_in, hw
         self.dt_ns = int(round(1e9 / spec.control_rate_hz))
         self.mid = spec.tracked_points.index("mid") if "mid" in spec.tracked_points else None
         self.writer = McapWriter(path, metadata=metadata)
@@ -201,6 +203,10 @@ class CaseLog:
         for topic in ("/target_pose", "/tip_pose") + (("/mid_pose",) if self.mid is not None else ()):
             self.writer.add_foxglove_channel(topic, "foxglove.PoseInFrame")
         self.writer.add_foxglove_channel("/path", "foxglove.SceneUpdate")
+        if hw is not None:  # a real arm: each step's period, tracker age and overruns
+            from harness.hardware.timing import TIMING_SCHEMA
+
+            self.writer.add_channel("/timing", "harness.Timing", TIMING_SCHEMA)
         self.writer.write("/path", 0, line_strip(0, "target-path", trajectory.scored, (0.2, 0.6, 1.0, 1.0)))
 
     def step(self, t: int, target: np.ndarray, points: np.ndarray, actuation: np.ndarray) -> None:
@@ -222,6 +228,8 @@ class CaseLog:
         self.writer.write("/step" if t >= self.n_lead_in else "/lead_in", t_ns, msg)
         self.writer.write("/target_pose", t_ns, pose_in_frame(t_ns, target))
         self.writer.write("/tip_pose", t_ns, pose_in_frame(t_ns, tip))
+        if self.hw is not None and self.hw.timing.last is not None:
+            self.writer.write("/timing", t_ns, self.hw.timing.last.message())
 
     def __enter__(self) -> CaseLog:
         return self
@@ -305,15 +313,27 @@ def run_case(
     spec, targets = robot.spec, trajectory.points
     bounds = _Bounds(spec)
     tips = np.empty((len(targets), 3))
+    hw = hardware(robot)
     obs = _start_case(robot, controller, trajectory, seed, scenario)
-    with CaseLog(log_path, spec, trajectory, metadata) as log:
+    with CaseLog(log_path, spec, trajectory, metadata, hw) as log:
         for t, target in enumerate(targets):
             a = bounds.act(controller, obs, target, t)
             obs, o = _advance(robot, a, t)
             tips[t] = o[0, 0]
             log.step(t, target, o[0], to_numpy(a)[0])
+        if hw is not None and (reason := hw.timing_failure()) is not None:
+            raise CaseFailure(f"real-time: {reason}")
     scored = slice(trajectory.n_lead_in, len(targets))
     return len(targets) - trajectory.n_lead_in, metrics.summarize(targets[scored], tips[scored])
+
+
+def hardware(robot: Robot) -> Any:
+    """The robot when it is a real arm with a step clock (``harness.hardware.HardwareRobot``), else None."""
+    if not robot.spec.hardware:
+        return None
+    from harness.hardware import HardwareRobot
+
+    return robot if isinstance(robot, HardwareRobot) else None
 
 
 # --------------------------------------------------------------------------- run directories
@@ -482,16 +502,17 @@ def _check_scenarios(robot_name: str, spec: RobotSpec, scenarios: list[Scenario]
         )
 
 
-def use_artifact(name: str, controller: Controller, artifact: Path) -> Path:
+def use_artifact(name: str, controller: Controller, artifact: Path, spec: RobotSpec) -> Path:
     """Load a given trained artifact (``--artifact DIR``) into ``controller``, bypassing the cache."""
     from harness import training
-    from harness.artifacts import read_meta
+    from harness.artifacts import check_spec, read_meta
 
     if not training.is_trainable(controller):
         raise UserError(f"controller {name} has nothing to train, so --artifact does not apply")
     meta = read_meta(artifact)
     if meta.get("kind") != "controller" or meta.get("name") != name:
         raise UserError(f"{artifact} holds no {name} artifact (it holds {meta.get('kind')} {meta.get('name')})")
+    check_spec(meta, spec.to_dict(), f"artifact {artifact}")
     controller.load(artifact)  # type: ignore[attr-defined]  # is_trainable checked it
     return artifact
 
@@ -509,7 +530,7 @@ def _prepare(
     from harness import training
 
     if request.artifact is not None:
-        return use_artifact(request.controller, controller, request.artifact)
+        return use_artifact(request.controller, controller, request.artifact, spec)
     return training.ensure(
         controller,
         request.controller,
@@ -603,6 +624,10 @@ def _play(item: PlannedCase, request: RunRequest, robot: Robot, controller: Cont
         result.status, result.error = "failed", str(exc)
         partial = run_dir / "cases" / (item.log_name + ".part")
         result.log = f"cases/{partial.name}" if partial.exists() else ""
+        if (hw := hardware(robot)) is not None:
+            hw.vent()  # a failed case leaves the arm vented, not holding its last command
+    if (hw := hardware(robot)) is not None:
+        result.timing = hw.timing_summary()  # real-time statistics, into results.json
     return result
 
 
@@ -651,7 +676,11 @@ def run(
         created = claim_run_dir(run_dir)
         writer: ResultsWriter | None = None
         try:
+            if spec.hardware:  # one process holds a real arm's port: training opens its own robot
+                robot.close()
             artifact = _prepare(request, controller, spec, robot_factory, echo, progress, confirm)
+            if spec.hardware:
+                robot = robot_factory()
             writer = _open_run_dir(run_dir, request, artifact)
             # In a log every finished case gets its own line; on a terminal the bar redraws.
             bar = Progress(len(plan), suite.name, enabled=progress, log_every_s=0.0)
