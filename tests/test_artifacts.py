@@ -110,16 +110,16 @@ def test_the_build_lock_makes_a_second_process_wait(tmp_path):
 
     cache = Cache(tmp_path)
     code = (
-        "import sys, time; from harness.artifacts import Cache; c = Cache(sys.argv[1]); "
-        "t = time.monotonic(); msgs = [];\n"
-        "with c.lock('k', on_wait=msgs.append): print(round(time.monotonic() - t, 2), len(msgs))"
+        "import sys, time; from harness.artifacts import Cache; c = Cache(sys.argv[1]); msgs = [];\n"
+        "with c.lock('k', on_wait=msgs.append): print(repr(time.time()), len(msgs))"
     )
     with cache.lock("k"):
         child = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True)
         time.sleep(1.0)
         assert child.poll() is None  # still waiting for the lock
-    waited, told = child.communicate(timeout=30)[0].split()
-    assert float(waited) >= 0.9 and told == "1"
+        released = time.time()
+    acquired, told = child.communicate(timeout=30)[0].split()
+    assert float(acquired) >= released and told == "1"  # it got the lock only once it was given back
 
 
 def test_artifacts_for_another_arm_are_refused_but_not_for_another_name():
