@@ -72,6 +72,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--scenario", action="append", default=None)
     ap.add_argument("--suite", default="standard")
+    ap.add_argument("--keep", type=Path, help="copy each seed's artifact and run directory here")
     args = ap.parse_args()
     torch.set_num_threads(1)
     settings = _sets(args.sets)
@@ -88,6 +89,8 @@ def main() -> None:
                 scenarios=tuple(args.scenario) if args.scenario else None,
             )
             _, results = run(req, Path(tmp) / "run", progress=False, echo=lambda m: None)
+            if args.keep is not None:
+                shutil.copytree(tmp, args.keep / f"seed{seed}", dirs_exist_ok=True)
             errs = {f"{r.trajectory}/{r.scenario}": r.metrics.get("e_mean_mm", float("nan")) for r in results}
             rows.append(errs)
             print(f"seed {seed}: {took:.0f} s; " + ", ".join(f"{k} {v:.2f}" for k, v in errs.items()), flush=True)

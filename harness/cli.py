@@ -112,7 +112,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 
 
 # Modules that add their own subcommands: each has ``register(subparsers) -> {name: handler}``.
-COMMAND_MODULES = ("harness.report", "harness.compare", "harness.hardware.cli")
+COMMAND_MODULES = ("harness.report", "harness.compare", "harness.calibration", "harness.hardware.cli")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -140,3 +140,16 @@ def test_variant_3_without_a_static_inverse_needs_delta_m(tmp_path):
     NoInverse.static_inverse = None  # type: ignore[assignment]
     with pytest.raises(UserError, match="--set delta_m"):
         ctl._calibrate(lambda: NoInverse(), 0)
+
+
+def test_calibrate_delta_m_from_the_command_line(capsys):
+    from harness.cli import main
+
+    assert main(["calibrate", "delta-m", "--robot", "test-arm", "--scenario", "payload-25g", "--json"]) == 0
+    import json
+
+    found = json.loads(capsys.readouterr().out)
+    # the test arm's weight only sags it along z: x and y keep their scale, z (below rest) grows
+    assert abs(found["lsq"][0] - 1) < 0.02 and abs(found["lsq"][1] - 1) < 0.02 and found["lsq"][2] > 1
+    assert main(["calibrate", "delta-m", "--robot", "test-arm", "--scenario", "stiffness-80"]) == 2
+    assert "does not support scenario stiffness-80" in capsys.readouterr().err

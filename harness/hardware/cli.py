@@ -1,16 +1,5 @@
-"""``harness rig`` (the simulated rig) and ``harness calibrate ACTION`` (``frame``, and others).
-
-``calibrate`` is open: another module adds an action with :func:`add_calibrate_action`
-(from its own ``register(sub)`` in ``harness.cli.COMMAND_MODULES``, in either order)::
-
-    from harness.hardware.cli import add_calibrate_action
-
-    def register(sub):
-        add_calibrate_action("delta-m", "measure ...", configure=_add_args, run=_cmd_delta_m)
-        return {}
-
-``configure(parser)`` adds the action's arguments; ``run(args) -> exit code`` does it.
-"""
+"""``harness rig`` (the simulated rig) and ``harness calibrate frame`` (an action of the
+``calibrate`` command of :mod:`harness.calibration`)."""
 
 from __future__ import annotations
 
@@ -19,45 +8,11 @@ import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from harness.calibration import add_calibrate_action
 from harness.errors import UserError
-
-
-@dataclass(frozen=True)
-class CalibrateAction:
-    """One ``harness calibrate NAME`` subcommand."""
-
-    name: str
-    help: str
-    configure: Callable[[argparse.ArgumentParser], None]
-    run: Callable[[argparse.Namespace], int]
-
-
-CALIBRATE_ACTIONS: dict[str, CalibrateAction] = {}
-_calibrate_sub: Any = None  # the subparsers of 'calibrate', once register() made them
-
-
-def add_calibrate_action(
-    name: str,
-    help: str,
-    *,
-    configure: Callable[[argparse.ArgumentParser], None],
-    run: Callable[[argparse.Namespace], int],
-) -> None:
-    """Register ``harness calibrate NAME``; a name registered twice is a bug."""
-    if name in CALIBRATE_ACTIONS and CALIBRATE_ACTIONS[name].run is not run:
-        raise ValueError(f"calibrate action {name!r} is registered twice")
-    CALIBRATE_ACTIONS[name] = CalibrateAction(name, help, configure, run)
-    if _calibrate_sub is not None:
-        _add_action_parser(_calibrate_sub, CALIBRATE_ACTIONS[name])
-
-
-def _add_action_parser(sub: Any, action: CalibrateAction) -> None:
-    p = sub.add_parser(action.name, help=action.help)
-    action.configure(p)
 
 
 def _parse_sets(items: list[str] | None, flag: str) -> dict[str, Any]:
@@ -284,22 +239,8 @@ add_calibrate_action(
 )
 
 
-def _cmd_calibrate(args: argparse.Namespace) -> int:
-    action = CALIBRATE_ACTIONS.get(getattr(args, "calibrate_action", None) or "")
-    if action is None:
-        raise UserError(
-            f"say what to calibrate: {', '.join(sorted(CALIBRATE_ACTIONS))} (see 'harness calibrate --help')"
-        )
-    return action.run(args)
-
-
 def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
-    """Add ``rig`` and ``calibrate`` to the ``harness`` subcommands; return their handlers."""
-    global _calibrate_sub
+    """Add ``rig`` to the ``harness`` subcommands; return its handler."""
     rg = sub.add_parser("rig", help="simulated rig: a fake pressure box (pty) and tracker driving a twin in real time")
     _configure_rig(rg)
-    ca = sub.add_parser("calibrate", help="calibrate a real arm: " + ", ".join(sorted(CALIBRATE_ACTIONS)))
-    _calibrate_sub = ca.add_subparsers(dest="calibrate_action", metavar="ACTION", parser_class=type(ca))
-    for action in CALIBRATE_ACTIONS.values():
-        _add_action_parser(_calibrate_sub, action)
-    return {"rig": _cmd_rig, "calibrate": _cmd_calibrate}
+    return {"rig": _cmd_rig}
