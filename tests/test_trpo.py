@@ -309,3 +309,17 @@ def test_running_normalisation_is_carried_by_the_trained_policy(tmp_path):
     assert not torch.allclose(ctl.pnet.obs_scale, torch.ones_like(ctl.pnet.obs_scale))
     # the normalisation is the running statistics of what the policy saw in training
     assert bool((ctl.pnet.obs_scale > 0).all()) and bool(torch.isfinite(ctl.pnet.obs_loc).all())
+
+
+def test_the_preview_the_policy_sees_is_the_same_in_training_and_on_the_arm(sim_dir):
+    core = _core(sim_dir, 2)
+    core.task.settings = TaskSettings(preview=2)  # (the task's other settings stay as built)
+    core.reset()
+    torch.testing.assert_close(core._preview(), torch.stack([core._target(2), core._target(3)], dim=1))
+    # the controller: at runner step t the next target is point t, the preview points t+1, t+2
+    ctl = TRPOController(preview=2)
+    ctl.task = Task(core.task.spec, core.task.mean, core.task.std, ctl.settings)
+    ctl._plan, ctl._t = torch.arange(30.0).reshape(10, 3), 4
+    torch.testing.assert_close(ctl._preview(1)[0], torch.arange(30.0).reshape(10, 3)[5:7])
+    ctl._t = 9  # past the end the last point repeats, as the training episodes pad
+    torch.testing.assert_close(ctl._preview(1)[0], torch.arange(30.0).reshape(10, 3)[[9, 9]])

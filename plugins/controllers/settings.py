@@ -68,6 +68,9 @@ class TaskSettings(Settings):
     n_min: int = setting(60, "fewest points of a training episode's spline", ge=5, le=100_000)
     n_max: int = setting(120, "most points of a training episode's spline", ge=5, le=100_000)
     bank: int = setting(1024, "random splines drawn for the training episodes", ge=1, le=1_000_000)
+    preview: int = setting(
+        0, "targets beyond the next one the policy also sees (0: Table 6.4's models as written)", ge=0, le=20
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()

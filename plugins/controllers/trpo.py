@@ -527,6 +527,8 @@ class TRPOController(harness.TrainableController):
         if self.pnet is None or self.task is None:
             raise RuntimeError("trpo: not trained (the harness trains it before a run)")
         check_spec(self.meta, spec.to_dict(), "this trpo policy")
+        self._plan = torch.as_tensor(trajectory, dtype=torch.float32)  # the targets ahead (preview)
+        self._t = 0
         self._hist: Tensor | None = None
         self._target_now: Tensor | None = None
         self._tau_prev = torch.zeros(1, spec.n_actuators)
@@ -543,13 +545,22 @@ class TRPOController(harness.TrainableController):
         else:
             self._hist = torch.cat([x[:, None], self._hist[:, :-1]], dim=1)
         tgt = torch.as_tensor(target_next, dtype=torch.float32)
-        o = self.task.observe(tgt, self._hist, self._target_now, self._tau_prev, self._features(x))
+        o = self.task.observe(tgt, self._hist, self._target_now, self._tau_prev, self._features(x), self._preview(b))
+        self._t += 1
         with torch.no_grad():
             loc, _ = self.pnet(o)
         tau = self.task.actuation(loc)
         self._acted(x, tau)
         self._target_now, self._tau_prev = tgt, tau
         return tau.double()
+
+    def _preview(self, b: int) -> Tensor | None:
+        """The targets after the next one: step t's next target is the trajectory's point t."""
+        n = self.task.settings.preview if self.task is not None else 0
+        if not n:
+            return None
+        idx = torch.clamp(torch.arange(self._t + 1, self._t + 1 + n), max=len(self._plan) - 1)
+        return self._plan[idx].unsqueeze(0).expand(b, -1, -1)
 
     def _features(self, x: Tensor) -> Tensor | None:
         """The observation features a variant adds, from the newest observation ``x (B, P)``."""

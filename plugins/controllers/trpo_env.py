@@ -64,18 +64,26 @@ class Task:
             Observation.MODEL3: 6 + self.P,
             Observation.MODEL4: 6 + self.P + self.k,
         }
-        self.obs_dim = sizes[settings.observation] + n_extra  # extra: what a variant adds (trpo-robust: delta_m)
+        # preview: the targets after the next one; extra: what a variant adds (trpo-robust: delta_m)
+        self.obs_dim = sizes[settings.observation] + 3 * settings.preview + n_extra
 
     def actuation(self, action: Tensor) -> Tensor:
         """Device units from the policy's action."""
         return self.low + (self.high - self.low) * ((action.to(torch.float32) + 1) / 2).clamp(0, 1)
 
     def observe(
-        self, target_next: Tensor, hist: Tensor, target_now: Tensor, tau_prev: Tensor, extra: Tensor | None = None
+        self,
+        target_next: Tensor,
+        hist: Tensor,
+        target_now: Tensor,
+        tau_prev: Tensor,
+        extra: Tensor | None = None,
+        preview: Tensor | None = None,
     ) -> Tensor:
         """Observation from the next target ``(B, 3)``, the observed history ``(B, 4, P)``
-        (newest first), the current target ``(B, 3)``, the last actuation ``(B, k)`` and
-        the ``n_extra`` features a variant adds ``(B, n_extra)``."""
+        (newest first), the current target ``(B, 3)``, the last actuation ``(B, k)``, the
+        ``n_extra`` features a variant adds ``(B, n_extra)`` and the targets after the next
+        one ``(B, preview, 3)``."""
         tip_mean, tip_std = self.mean[:3], self.std[:3]
         parts = [(target_next - tip_mean) / tip_std, (hist[:, 0] - self.mean) / self.std]
         obs = self.settings.observation
@@ -85,6 +93,9 @@ class Task:
             parts.append((target_now - hist[:, 0, :3]) / tip_std)
         if obs is Observation.MODEL4:
             parts.append(2 * (tau_prev - self.low) / (self.high - self.low) - 1)
+        if self.settings.preview:
+            assert preview is not None and preview.shape[1] == self.settings.preview
+            parts.append(((preview - tip_mean) / tip_std).reshape(len(preview), -1))
         if self.n_extra:
             assert extra is not None and extra.shape[-1] == self.n_extra
             parts.append(extra)
@@ -198,7 +209,12 @@ class TrackingCore:
         return self.observation()
 
     def observation(self) -> Tensor:
-        return self.task.observe(self._target(1), self.hist, self._target(0), self.tau_prev)
+        return self.task.observe(self._target(1), self.hist, self._target(0), self.tau_prev, preview=self._preview())
+
+    def _preview(self) -> Tensor | None:
+        """The targets after the next one ``(B, preview, 3)`` (the last point repeats past the end)."""
+        n = self.task.settings.preview
+        return torch.stack([self._target(2 + j) for j in range(n)], dim=1) if n else None
 
     def _advance(self, tau: Tensor) -> Tensor:
         """The backend's next observation under ``tau``."""
