@@ -71,6 +71,12 @@ class TaskSettings(Settings):
     preview: int = setting(
         0, "targets beyond the next one the policy also sees (0: Table 6.4's models as written)", ge=0, le=20
     )
+    error_scale: float | None = setting(
+        None, "length (m) the tracking error e(t) is divided by in the observation; empty: the tip's data std", gt=0
+    )
+    integral_steps: int = setting(
+        0, "the policy also sees the error averaged over about this many steps (0: not)", ge=0, le=10_000
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -529,6 +529,7 @@ class TRPOController(harness.TrainableController):
         check_spec(self.meta, spec.to_dict(), "this trpo policy")
         self._plan = torch.as_tensor(trajectory, dtype=torch.float32)  # the targets ahead (preview)
         self._t = 0
+        self._err_avg: Tensor | None = None
         self._hist: Tensor | None = None
         self._target_now: Tensor | None = None
         self._tau_prev = torch.zeros(1, spec.n_actuators)
@@ -545,7 +546,13 @@ class TRPOController(harness.TrainableController):
         else:
             self._hist = torch.cat([x[:, None], self._hist[:, :-1]], dim=1)
         tgt = torch.as_tensor(target_next, dtype=torch.float32)
-        o = self.task.observe(tgt, self._hist, self._target_now, self._tau_prev, self._features(x), self._preview(b))
+        if self._err_avg is None:
+            self._err_avg = torch.zeros(b, 3)
+        else:  # e(t) of the observation just received, as the training episodes fold it in
+            self._err_avg = self.task.average_error(self._err_avg, self._target_now, self._hist)
+        o = self.task.observe(
+            tgt, self._hist, self._target_now, self._tau_prev, self._features(x), self._preview(b), self._err_avg
+        )
         self._t += 1
         with torch.no_grad():
             loc, _ = self.pnet(o)

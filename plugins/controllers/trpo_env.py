@@ -64,8 +64,17 @@ class Task:
             Observation.MODEL3: 6 + self.P,
             Observation.MODEL4: 6 + self.P + self.k,
         }
-        # preview: the targets after the next one; extra: what a variant adds (trpo-robust: delta_m)
-        self.obs_dim = sizes[settings.observation] + 3 * settings.preview + n_extra
+        # preview: the targets after the next one; the error's running average; extra: what a
+        # variant adds (trpo-robust: delta_m)
+        integral = 3 if settings.integral_steps else 0
+        self.obs_dim = sizes[settings.observation] + 3 * settings.preview + integral + n_extra
+        self.err_scale = self.std[:3] if settings.error_scale is None else torch.full((3,), settings.error_scale)
+
+    def average_error(self, average: Tensor, target_now: Tensor, hist: Tensor) -> Tensor:
+        """The running average of the tracking error e(t) = x_tar(t) - x_tip(t), folded in
+        one step (``integral_steps`` its time constant; the average itself when off)."""
+        n = self.settings.integral_steps
+        return average + (target_now - hist[:, 0, :3] - average) / n if n else average
 
     def actuation(self, action: Tensor) -> Tensor:
         """Device units from the policy's action."""
@@ -79,6 +88,7 @@ class Task:
         tau_prev: Tensor,
         extra: Tensor | None = None,
         preview: Tensor | None = None,
+        error_average: Tensor | None = None,
     ) -> Tensor:
         """Observation from the next target ``(B, 3)``, the observed history ``(B, 4, P)``
         (newest first), the current target ``(B, 3)``, the last actuation ``(B, k)``, the
@@ -90,12 +100,15 @@ class Task:
         if obs is Observation.MODEL2:
             parts += [(hist[:, j] - self.mean) / self.std for j in (1, 2, 3)]
         if obs in (Observation.MODEL3, Observation.MODEL4):
-            parts.append((target_now - hist[:, 0, :3]) / tip_std)
+            parts.append((target_now - hist[:, 0, :3]) / self.err_scale)
         if obs is Observation.MODEL4:
             parts.append(2 * (tau_prev - self.low) / (self.high - self.low) - 1)
         if self.settings.preview:
             assert preview is not None and preview.shape[1] == self.settings.preview
             parts.append(((preview - tip_mean) / tip_std).reshape(len(preview), -1))
+        if self.settings.integral_steps:
+            assert error_average is not None
+            parts.append(error_average / self.err_scale)
         if self.n_extra:
             assert extra is not None and extra.shape[-1] == self.n_extra
             parts.append(extra)
@@ -167,6 +180,7 @@ class TrackingCore:
         self.hist = torch.zeros(batch_size, 4, P)
         self.tau_prev = torch.zeros(batch_size, k)
         self.err_prev = torch.zeros(batch_size)
+        self.err_avg = torch.zeros(batch_size, 3)
         self.ep_err_sum = torch.zeros(batch_size)
         self.ep_steps = torch.zeros(batch_size)
         self.rows = torch.arange(batch_size)
@@ -204,12 +218,20 @@ class TrackingCore:
             self.hist[idx] = x[:, None].expand(-1, 4, -1)
         self.tau_prev[idx] = 0.0
         self.err_prev[idx] = 0.0
+        self.err_avg[idx] = 0.0
         self.ep_err_sum[idx] = 0.0
         self.ep_steps[idx] = 0.0
         return self.observation()
 
     def observation(self) -> Tensor:
-        return self.task.observe(self._target(1), self.hist, self._target(0), self.tau_prev, preview=self._preview())
+        return self.task.observe(
+            self._target(1),
+            self.hist,
+            self._target(0),
+            self.tau_prev,
+            preview=self._preview(),
+            error_average=self.err_avg,
+        )
 
     def _preview(self) -> Tensor | None:
         """The targets after the next one ``(B, preview, 3)`` (the last point repeats past the end)."""
@@ -234,6 +256,7 @@ class TrackingCore:
         self.hist = torch.cat([x[:, None], self.hist[:, :-1]], dim=1)
         self.tau_prev, self.err_prev = tau, err_mm
         self.t = self.t + 1
+        self.err_avg = self.task.average_error(self.err_avg, self._target(0), self.hist)
         self.ep_err_sum += err_mm
         self.ep_steps += 1
         done = self.t >= self.n - 1

@@ -136,7 +136,9 @@ class RobustCore(TrackingCore):
 
     def observation(self) -> Tensor:
         extra = self.estimator.estimate - 1.0
-        return self.task.observe(self._target(1), self.hist, self._target(0), self.tau_prev, extra, self._preview())
+        return self.task.observe(
+            self._target(1), self.hist, self._target(0), self.tau_prev, extra, self._preview(), self.err_avg
+        )
 
 
 class TRPORobustController(TRPOController):
