@@ -77,6 +77,9 @@ class TaskSettings(Settings):
     integral_steps: int = setting(
         0, "the policy also sees the error averaged over about this many steps (0: not)", ge=0, le=10_000
     )
+    gain_jitter: float = setting(
+        0.0, "training only: each episode scales each actuator's command by U(1 - jitter, 1 + jitter)", ge=0, lt=1
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()

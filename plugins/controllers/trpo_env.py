@@ -181,6 +181,7 @@ class TrackingCore:
         self.tau_prev = torch.zeros(batch_size, k)
         self.err_prev = torch.zeros(batch_size)
         self.err_avg = torch.zeros(batch_size, 3)
+        self.gain = torch.ones(batch_size, k)  # the episode's actuator efficiency (gain_jitter)
         self.ep_err_sum = torch.zeros(batch_size)
         self.ep_steps = torch.zeros(batch_size)
         self.rows = torch.arange(batch_size)
@@ -219,6 +220,9 @@ class TrackingCore:
         self.tau_prev[idx] = 0.0
         self.err_prev[idx] = 0.0
         self.err_avg[idx] = 0.0
+        jitter = self.task.settings.gain_jitter
+        if jitter:  # an arm whose chambers push more or less than the model's: the policy must correct
+            self.gain[idx] = 1 + jitter * (2 * torch.rand(len(idx), self.task.k, generator=self.gen) - 1)
         self.ep_err_sum[idx] = 0.0
         self.ep_steps[idx] = 0.0
         return self.observation()
@@ -240,6 +244,8 @@ class TrackingCore:
 
     def _advance(self, tau: Tensor) -> Tensor:
         """The backend's next observation under ``tau``."""
+        if self.task.settings.gain_jitter:
+            tau = torch.minimum(torch.maximum(tau * self.gain, self.task.low), self.task.high)
         if self.learned:
             # the simulator's step without the public wrapper's per-call checks: this is the
             # training hot loop, and the action mapping already bounds tau
