@@ -44,6 +44,12 @@ def versions() -> dict[str, str]:
     return out
 
 
+def artifact_key(name: str, config: dict[str, Any], spec: RobotSpec, seed: int) -> str:
+    """The cache key ``ensure`` uses for controller ``name`` with the user's settings
+    ``config`` on a robot with ``spec`` and training seed ``seed``; nothing is trained."""
+    return cache_key("controller", name, config, spec.to_dict(), seed, versions())
+
+
 def ensure(
     controller: Controller,
     name: str,
@@ -67,7 +73,7 @@ def ensure(
     if not is_trainable(controller):
         return None
     cache = cache or Cache()
-    key = cache_key("controller", name, config, spec.to_dict(), seed, versions())
+    key = artifact_key(name, config, spec, seed)
     hit = cache.get(key)
     if hit is None:
         if spec.hardware and not allow_hardware:
