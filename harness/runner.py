@@ -311,6 +311,61 @@ def check_compatible(controller_name: str, controller: Controller, robot_name: s
         )
 
 
+def _ensure(
+    request: RunRequest,
+    controller: Controller,
+    spec: RobotSpec,
+    robot_factory: Callable[[], Robot],
+    echo: Callable[[str], None],
+    progress: bool,
+) -> Path | None:
+    """``training.ensure`` as a run calls it: the first seed trains."""
+    from harness import training
+
+    return training.ensure(
+        controller,
+        request.controller,
+        request.controller_config,
+        spec,
+        training_factory(request.robot, spec, robot_factory, echo),
+        seed=request.resolved_seeds()[0],
+        allow_train=request.train,
+        allow_hardware=request.train_on_hardware,
+        log=echo,
+        progress=progress,
+    )
+
+
+def training_key(request: RunRequest) -> str | None:
+    """The artifact-cache key of what ``run(request)`` trains, or None when its
+    controller trains nothing; builds the robot and controller but trains nothing."""
+    from harness import training
+
+    robot, _ = make_robot(request.robot, request.robot_config)
+    try:
+        spec = robot.spec
+        controller = make_controller(request.controller, request.controller_config, spec)
+        check_compatible(request.controller, controller, request.robot)
+    finally:
+        robot.close()
+    if not training.is_trainable(controller):
+        return None
+    return training.artifact_key(request.controller, request.controller_config, spec, request.resolved_seeds()[0])
+
+
+def ensure_trained(request: RunRequest, *, echo: Callable[[str], None] = print, progress: bool = True) -> Path | None:
+    """Train (or find in the cache) the artifact ``run(request)`` uses, without running
+    the suite; None when its controller trains nothing."""
+    robot, robot_factory = make_robot(request.robot, request.robot_config)
+    try:
+        spec = robot.spec
+        controller = make_controller(request.controller, request.controller_config, spec)
+        check_compatible(request.controller, controller, request.robot)
+        return _ensure(request, controller, spec, robot_factory, echo, progress)
+    finally:
+        robot.close()
+
+
 def run(
     request: RunRequest,
     out_dir: Path | None = None,
@@ -354,20 +409,7 @@ def run(
         if (run_dir / "results.csv").exists():
             raise UserError(f"{run_dir} already holds a run; choose another --out (nothing was overwritten)")
 
-        from harness import training
-
-        artifact = training.ensure(
-            controller,
-            request.controller,
-            request.controller_config,
-            spec,
-            training_factory(request.robot, spec, robot_factory, echo),
-            seed=seeds[0],
-            allow_train=request.train,
-            allow_hardware=request.train_on_hardware,
-            log=echo,
-            progress=progress,
-        )
+        artifact = _ensure(request, controller, spec, robot_factory, echo, progress)
 
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "cases").mkdir(exist_ok=True)
