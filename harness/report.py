@@ -4,7 +4,8 @@ Both read only what a run directory holds: ``results.csv`` for the numbers (the
 contract a CI baseline keeps), ``results.json`` for the case logs, ``plots/`` for the
 figures (drawn on the fly, outside the run directory, where a run has none), and
 ``config.toml`` / ``env.json`` as written. Cases of different runs are matched by
-(trajectory, scenario, seed).
+(trajectory, scenario, seed) and, in a sweep directory (``harness.sweep``), its
+``variant`` column: the controller, robot and settings of the case's cell.
 
 ``compare`` follows asv's ``asv compare``: ``+`` the error grew by more than the
 threshold factor, ``-`` it shrank by more than it, ``!`` the case failed in the new run
@@ -30,7 +31,7 @@ from typing import Any
 from harness.errors import UserError
 from harness.metrics import METRIC_COLUMNS
 
-Key = tuple[str, str, int]
+Key = tuple[str, str, int, str]  # trajectory, scenario, seed, variant ("" outside a sweep)
 REQUIRED_COLUMNS = ("trajectory", "scenario", "seed", "status", "e_mean_mm", "e_std_mm")
 DEFAULT_THRESHOLD = 1.1  # asv compare's default factor
 
@@ -95,13 +96,14 @@ def load_results(run: Path) -> list[dict[str, Any]]:
 
 
 def case_key(row: dict[str, Any]) -> Key:
-    """What matches a case across runs: (trajectory, scenario, seed)."""
-    return (str(row["trajectory"]), str(row["scenario"]), int(row["seed"]))
+    """What matches a case across runs: (trajectory, scenario, seed, sweep variant)."""
+    return (str(row["trajectory"]), str(row["scenario"]), int(row["seed"]), str(row.get("variant") or ""))
 
 
 def format_key(key: Key) -> str:
-    """``circle-v1 (nominal, seed 0)``, as asv writes ``benchmark (parameters)``."""
-    return f"{key[0]} ({key[1]}, seed {key[2]})"
+    """``circle-v1 (nominal, seed 0)``, as asv writes ``benchmark (parameters)``; in a
+    sweep prefixed with the variant (``ik--i-support: circle-v1 (nominal, seed 0)``)."""
+    return (f"{key[3]}: " if key[3] else "") + f"{key[0]} ({key[1]}, seed {key[2]})"
 
 
 def _ok(row: dict[str, Any] | None) -> bool:
@@ -245,6 +247,8 @@ class _Run:
         if not self.rows:
             return str(self.path)
         r = self.rows[0]
+        if r.get("variant"):
+            return f"{r.get('suite', '')}: sweep of {len({x['variant'] for x in self.rows})} variants"
         return f"{r.get('suite', '')}: {r.get('controller', '')} on {r.get('robot', '')}"
 
 
@@ -285,7 +289,8 @@ def _load_run(path: Path) -> _Run:
         env = json.dumps(json.loads(env), indent=2)
     except ValueError:
         pass
-    return _Run(run, rows, _logs(run, rows), _read_text(run / "config.toml"), env)
+    config = _read_text(run / "config.toml") or _read_text(run / "sweep.toml")
+    return _Run(run, rows, _logs(run, rows), config, env)
 
 
 def _labels(paths: Sequence[Path]) -> list[str]:
@@ -307,7 +312,8 @@ def _figures(run: _Run, tmp: Path, progress: Any) -> None:
         key = case_key(row)
         log = run.logs.get(key)
         if log is not None:
-            paths = plots.case_plot_paths(plots_dir, log)
+            # the run directory holding the log: a sweep's cases live in cells/<cell>/
+            paths = plots.case_plot_paths(log.parent.parent / plots.PLOTS_DIR, log)
             if not all(p.is_file() for p in paths.values()):
                 try:
                     plots.plot_case(log, tmp)
@@ -318,7 +324,10 @@ def _figures(run: _Run, tmp: Path, progress: Any) -> None:
         progress.update(1, info=format_key(key))
     suite = plots_dir / plots.SUITE_PNG
     if not suite.is_file() and run.rows:
-        suite = plots.plot_error_bars([(run.title, run.rows)], tmp / f"{id(run)}-suite.png", title=run.title)
+        by_variant: dict[str, list[dict[str, Any]]] = {}  # a sweep: one bar colour per variant
+        for row in run.rows:
+            by_variant.setdefault(str(row.get("variant") or run.title), []).append(row)
+        suite = plots.plot_error_bars(list(by_variant.items()), tmp / f"{id(run)}-suite.png", title=run.title)
     run.suite_png = suite.read_bytes() if suite.is_file() else None
     curve = plots_dir / plots.LEARNING_CURVE_PNG
     if not curve.is_file():
@@ -364,12 +373,15 @@ def _pm(row: dict[str, Any], stem: str) -> str:
 
 
 def _results_table(rows: list[dict[str, Any]]) -> str:
-    head = ["trajectory", "scenario", "seed", "status", "x [mm]", "y [mm]", "z [mm]", "‖Δx‖ [mm]", "max", "rmse"]
-    out = ["<table><tr>" + "".join(f'<th class="{"l" if i < 4 else ""}">{_e(h)}</th>' for i, h in enumerate(head))]
+    sweep = any(r.get("variant") for r in rows)
+    head = ["variant"] * sweep + ["trajectory", "scenario", "seed", "status"]
+    n_text = len(head)
+    head += ["x [mm]", "y [mm]", "z [mm]", "‖Δx‖ [mm]", "max", "rmse"]
+    out = ["<table><tr>" + "".join(f'<th class="{"l" if i < n_text else ""}">{_e(h)}</th>' for i, h in enumerate(head))]
     out[0] += "</tr>"
     for r in rows:
         cls = "" if r.get("status") == "ok" else ' class="failed"'
-        cells = [r["trajectory"], r["scenario"], r["seed"], r.get("status", "")]
+        cells = [r.get("variant", "")] * sweep + [r["trajectory"], r["scenario"], r["seed"], r.get("status", "")]
         tds = "".join(f'<td class="l">{_e(c)}</td>' for c in cells)
         tds += "".join(f"<td>{_e(_pm(r, s))}</td>" for s in ("ex", "ey", "ez", "e"))
         for c in ("e_max_mm", "e_rmse_mm"):
