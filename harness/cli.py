@@ -62,7 +62,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 
 
 # Modules that add their own subcommands: each has ``register(subparsers) -> {name: handler}``.
-COMMAND_MODULES = ("harness.report",)
+COMMAND_MODULES = ("harness.report", "harness.sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:
