@@ -13,9 +13,13 @@ training runs exactly once in each:
 - with ``--ray``: the same sweep again with ``--executor ray`` (a local cluster of N CPUs).
 
 It prints the wall and CPU times, the speed-up and the load average before and after (the
-numbers are only meaningful on an otherwise idle machine), and checks that every
-variant's results.csv is byte-identical: the sequential cells gathered as the sweep
-gathers them, the local sweep, and the Ray sweep.
+wall times mean something only on an otherwise idle machine), and checks that the
+results.csv are byte-identical: the sequential cells gathered as the sweep gathers them,
+the local sweep, and the Ray sweep. On a busy machine the CPU times still tell whether
+the sweep does more work than the loop; a projection (the local sweep's per-unit CPU
+seconds, from its journal, list-scheduled on N idle workers) says what the wall time
+would be without the other load; it is a model, and the wall-time ratio on an idle
+machine is the measurement.
 
     python benchmarks/sweep_speedup.py [--workers 2] [--seeds 0 1 2] [--ray] [--keep DIR]
 """
@@ -90,6 +94,34 @@ def swept(grid: Path, root: Path, workers: int, executor: str) -> tuple[float, f
     return took, cpu, out / "results.csv"
 
 
+def projected(grid: Path, root: Path, workers: int) -> float:
+    """The local sweep's makespan on an idle machine, projected: its units' measured CPU
+    seconds (journal.jsonl), list-scheduled on ``workers`` in the order the sweep submits
+    them (a unit once its training is done). Start-up is left out. A model, not a measurement."""
+    import heapq
+    import json
+
+    from harness import sweep
+
+    os.environ["HARNESS_CACHE_DIR"] = str(root / "cache-local")
+    plan = sweep.make_plan(sweep.load_file(grid), root / "sweep-local")
+    lines = (root / "sweep-local" / sweep.JOURNAL).read_text().splitlines()
+    cpu = {r["unit"]: r["cpu_s"] for r in map(json.loads, lines)}
+    waiting = list(plan.trainings.values()) + list(plan.cell_units.values())
+    done: set[str] = set()
+    running: list[tuple[float, str]] = []
+    t = 0.0
+    while waiting or running:
+        for u in [u for u in waiting if all(d in done for d in u.deps)]:
+            if len(running) >= workers:
+                break
+            waiting.remove(u)
+            heapq.heappush(running, (t + cpu[u.id], u.id))
+        t, uid = heapq.heappop(running)
+        done.add(uid)
+    return t
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2)
@@ -107,6 +139,7 @@ def main() -> None:
     grid.write_text(GRID.format(scenarios=f"[{quoted}]", seeds=list(args.seeds)))
     print(f"grid: {grid} ({len(args.scenarios)} scenarios x {len(args.seeds)} seeds x 6 variants)")
     times: dict[str, float] = {}
+    cpus: dict[str, float] = {}
     csvs: dict[str, Path] = {}
     steps = [] if args.skip_sequential else [("one after another", lambda: sequential(grid, root))]
     steps.append((f"sweep, {args.workers} local workers", lambda: swept(grid, root, args.workers, "local")))
@@ -115,11 +148,24 @@ def main() -> None:
     try:
         for name, fn in steps:
             before = loadavg()
-            times[name], cpu, csvs[name] = fn()
+            times[name], cpus[name], csvs[name] = fn()
+            cpu = cpus[name]
             print(
                 f"{name:>28}: {times[name]:7.1f} s wall, {cpu:7.1f} s CPU "
                 f"(load average before {before}, after {loadavg()})",
                 flush=True,
+            )
+        local = f"sweep, {args.workers} local workers"
+        if local in times:
+            span = projected(grid, root, args.workers)
+            print(
+                f"projection for an idle machine (per-unit CPU seconds list-scheduled on {args.workers} workers): "
+                f"{span:.1f} s"
+                + (
+                    f", {cpus['one after another'] / span:.2f}x the sequential CPU time"
+                    if "one after another" in cpus
+                    else ""
+                )
             )
         seq = times.get("one after another")
         for name, t in times.items():

@@ -748,6 +748,10 @@ class RayExecutor:
     name = "ray"
 
     def __init__(self, workers: int, address: str | None = None) -> None:
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:  # refused before any planning or output
+            raise UserError("--executor ray needs Ray: pip install -c constraints.txt 'harness[ray]'")
         self.workers = workers
         self.address = address
 
@@ -756,10 +760,8 @@ class RayExecutor:
         return where
 
     def run(self, units: Sequence[Unit], echo: Callable[[str], None]) -> Iterator[tuple[Unit, dict[str, Any]]]:
-        try:
-            import ray
-        except ImportError:
-            raise UserError("--executor ray needs Ray: pip install 'harness[ray]'") from None
+        import ray
+
         started = False
         if not ray.is_initialized():
             env = dict(units[0].env) if units else {}

@@ -515,6 +515,15 @@ def test_a_killed_worker_is_replaced_and_no_cell_runs_twice(tmp_path):
 # --------------------------------------------------------------------------- Ray
 
 
+def test_the_ray_executor_without_ray_is_one_clear_error(monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "ray" else real(name, *a))
+    with pytest.raises(UserError, match=r"pip install .*harness\[ray\]"):
+        sweep.RayExecutor(2)
+
+
 def test_a_local_ray_cluster_gives_the_same_results_csv_as_local_workers(finished, tmp_path, monkeypatch):
     # pytest -ra (the project's default) prints the reason with the skip
     ray = pytest.importorskip("ray", reason="ray is not installed (pip install -c constraints.txt -e '.[ray]')")
