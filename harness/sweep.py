@@ -553,18 +553,19 @@ def _file_lock(path: Path, *, blocking: bool = True) -> Iterator[bool]:
         return
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a+") as f:
+        held: bool | None
         try:
             fcntl.flock(f, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+            held = True
         except BlockingIOError:
-            yield False
-            return
+            held = False
         except OSError:  # e.g. ENOLCK on a network file system without lock support
-            yield True
-            return
+            held = None
         try:
-            yield True
+            yield held is not False
         finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+            if held:
+                fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def _logger(path: Path) -> tuple[Callable[[str], None], Any]:
@@ -1096,7 +1097,11 @@ def _run_locked(
             elapsed = _fmt_s(time.monotonic() - t_start)
             took = f"{result.get('seconds', 0.0):.1f} s"
             if result["status"] == "done":
-                if unit.kind == "cell":
+                if unit.kind == "cell" and result.get("note"):
+                    gather.add(unit.id)
+                    done_cells.add(unit.id)
+                    echo(f"[{n}/{total}] {unit.label}: {result['note']}")
+                elif unit.kind == "cell":
                     gather.add(unit.id)
                     done_cells.add(unit.id)
                     em = result.get("e_mean_mm")
