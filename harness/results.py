@@ -21,7 +21,7 @@ from harness import _atomic
 from harness.errors import UserError
 from harness.metrics import METRIC_COLUMNS
 
-Key = tuple[str, str, int]
+Key = tuple[str, str, int, str]  # trajectory, scenario, seed, variant ("" outside a sweep)
 REQUIRED_COLUMNS = ("trajectory", "scenario", "seed", "status", "e_mean_mm", "e_std_mm")
 ID_COLUMNS = ("suite", "trajectory", "scenario", "seed", "controller", "robot", "steps", "status", "error")
 COLUMNS = ID_COLUMNS + METRIC_COLUMNS
@@ -246,13 +246,14 @@ def load_results(run: Path) -> list[dict[str, Any]]:
 
 
 def case_key(row: dict[str, Any]) -> Key:
-    """What matches a case across runs: (trajectory, scenario, seed)."""
-    return (str(row["trajectory"]), str(row["scenario"]), int(row["seed"]))
+    """What matches a case across runs: (trajectory, scenario, seed, sweep variant)."""
+    return (str(row["trajectory"]), str(row["scenario"]), int(row["seed"]), str(row.get("variant") or ""))
 
 
 def format_key(key: Key) -> str:
-    """``circle-v1 (nominal, seed 0)``, as asv writes ``benchmark (parameters)``."""
-    return f"{key[0]} ({key[1]}, seed {key[2]})"
+    """``circle-v1 (nominal, seed 0)``, as asv writes ``benchmark (parameters)``; in a
+    sweep prefixed with the variant (``ik--i-support: circle-v1 (nominal, seed 0)``)."""
+    return (f"{key[3]}: " if key[3] else "") + f"{key[0]} ({key[1]}, seed {key[2]})"
 
 
 def write_curve(rows: list[dict[str, Any]], path: str | Path) -> None:

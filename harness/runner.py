@@ -546,6 +546,40 @@ def _prepare(
     )
 
 
+def training_key(request: RunRequest) -> str | None:
+    """The artifact-cache key of what ``run(request)`` trains (None when its controller
+    trains nothing or the request gives its artifact); builds the robot and controller,
+    trains nothing. A sweep plans its trainings with it."""
+    from harness import training
+
+    robot, _ = make_robot(request.robot, request.robot_config)
+    try:
+        spec = robot.spec
+        controller = make_controller(request.controller, request.controller_config, spec)
+        check_compatible(request.controller, controller, request.robot)
+    finally:
+        robot.close()
+    if request.artifact is not None or not training.is_trainable(controller):
+        return None
+    return training.artifact_key(request.controller, request.controller_config, spec, request.resolved_seeds()[0])
+
+
+def ensure_trained(request: RunRequest, *, echo: Callable[[str], None] = print, progress: bool = True) -> Path | None:
+    """Train (or find) the artifact ``run(request)`` uses, without running the suite; None
+    when its controller trains nothing. Training on a real arm needs the request's
+    ``train_on_hardware`` and is never confirmed here (a sweep does not ask)."""
+    robot, robot_factory = make_robot(request.robot, request.robot_config)
+    try:
+        spec = robot.spec
+        controller = make_controller(request.controller, request.controller_config, spec)
+        check_compatible(request.controller, controller, request.robot)
+        if spec.hardware:
+            robot.close()  # the training opens its own robot on the arm's port
+        return _prepare(request, controller, spec, robot_factory, echo, progress, None)
+    finally:
+        robot.close()
+
+
 # --------------------------------------------------------------------------- suites
 
 

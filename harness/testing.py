@@ -358,7 +358,7 @@ def _controller_findings_trained(
     controller = runner.make_controller(name, settings, spec)
     runner.check_compatible(name, controller, robot)
     if training.is_trainable(controller):
-        key = training.key_for(name, settings, spec, 0)
+        key = training.artifact_key(name, settings, spec, 0)
         if not train and Cache().get(key) is None:
             return [f"not trained for {robot}: pass --train to train it (seed 0) and check how it acts"]
         _, factory = runner.make_robot(robot, robot_settings)

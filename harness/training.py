@@ -43,8 +43,9 @@ def versions() -> dict[str, str]:
     return out
 
 
-def key_for(name: str, config: dict[str, Any], spec: RobotSpec, seed: int) -> str:
-    """The cache key of controller ``name`` trained with ``config`` on ``spec`` with ``seed``."""
+def artifact_key(name: str, config: dict[str, Any], spec: RobotSpec, seed: int) -> str:
+    """The cache key ``ensure`` uses for controller ``name`` with the user's settings
+    ``config`` on a robot with ``spec`` and training seed ``seed``; nothing is trained."""
     return cache_key("controller", name, config, spec.to_dict(), seed, versions())
 
 
@@ -76,7 +77,7 @@ def ensure(
     if not is_trainable(controller):
         return None
     cache = cache or Cache()
-    key = key_for(name, config, spec, seed)
+    key = artifact_key(name, config, spec, seed)
     hit = None if force else cache.get(key)
     if hit is None:
         _may_train(name, spec, allow_train, allow_hardware, confirm)
