@@ -74,3 +74,20 @@ def test_controllers_for_the_simulator_train_on_the_arm_it_imitates(artifacts):
     made = training_factory("lstm-sim", sim.spec, lambda: sim, echo=lambda s: None)()
     assert isinstance(made, LagArm)
     assert training_factory("test-arm", made.spec, lambda: made)() is made
+
+
+def test_typed_settings_refuse_bad_input_in_one_line(artifacts):
+    import harness
+    from harness import plugins
+
+    rec = plugins.get_robot("lstm-sim")
+    with pytest.raises(harness.UserError, match="needs a fitted fm-lstm artifact"):
+        plugins.instantiate(rec, {})
+    with pytest.raises(harness.SettingError, match="has no setting 'modle'"):
+        plugins.instantiate(rec, {"modle": str(artifacts / "lstm")})
+    with pytest.raises(harness.SettingError, match="noise_mm must be a number >= 0"):
+        plugins.instantiate(rec, {"model": str(artifacts / "lstm"), "noise_mm": -1})
+    sim = plugins.instantiate(rec, {"model": str(artifacts / "lstm"), "simple": str(artifacts / "ann")})
+    assert sim.settings.simple == str(artifacts / "ann") and sim.simple is not None
+    # the positional form the controllers use: LSTMSimulator(model_dir, simple_dir)
+    assert LSTMSimulator(str(artifacts / "lstm"), str(artifacts / "ann")).settings == sim.settings

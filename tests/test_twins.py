@@ -12,7 +12,7 @@ import harness
 from harness import plugins
 from harness.testing import check_robot
 from harness_plugins.robots import measurements
-from harness_plugins.robots.twins import AMISupport, ISupport
+from harness_plugins.robots.twins import AMISupport, ISupport, PCCTwin
 
 F64 = torch.float64
 S = harness.Scenario.parse
@@ -123,14 +123,73 @@ def _roll(robot: harness.Robot, U: list[torch.Tensor]) -> np.ndarray:
     return np.stack([robot.step(u).numpy() for u in U])
 
 
-def test_integrator_agrees_with_a_ten_times_finer_step() -> None:
-    """Violent input (a new uniform random actuation every 0.1 s): still within 1 mm."""
+def _bang_bang(k: int, batch: int = 8, steps: int = 30, seed: int = 3) -> list[torch.Tensor]:
+    """Every chamber switched between 0 and 100 at random every 100 ms: the most violent input."""
+    g = torch.Generator().manual_seed(seed)
+    return [(torch.rand(batch, k, generator=g, dtype=F64) > 0.5).to(F64) * 100.0 for _ in range(steps)]
+
+
+@pytest.mark.parametrize("cls, bound_mm", [(ISupport, 0.5), (AMISupport, 2.5)])
+def test_integrator_under_bang_bang_inputs_is_second_order_and_near_a_fine_step(cls: type, bound_mm: float) -> None:
+    """Measured: 0.41 mm (I-Support) and 1.95 mm (AM-I-Support) from a 20x finer step at
+    the default 5 substeps; halving the step divides the distance by about 4."""
+    U = _bang_bang(cls().spec.n_actuators)
+    ref = _roll(cls(noise_mm=0.0, substeps=100), U)
+    d5 = np.linalg.norm(_roll(cls(noise_mm=0.0), U) - ref, axis=-1).max()
+    d10 = np.linalg.norm(_roll(cls(noise_mm=0.0, substeps=10), U) - ref, axis=-1).max()
+    assert d5 < bound_mm * 1e-3
+    assert 3.0 < d5 / d10 < 5.0
+
+
+def test_uniform_random_inputs_stay_within_half_a_millimetre_of_a_ten_times_finer_step() -> None:
     for cls in (ISupport, AMISupport):
         coarse, fine = cls(noise_mm=0.0), cls(noise_mm=0.0, substeps=50)
         g = torch.Generator().manual_seed(3)
         U = [torch.rand(4, coarse.spec.n_actuators, generator=g, dtype=F64) * 100 for _ in range(25)]
+        assert np.abs(_roll(coarse, U) - _roll(fine, U)).max() < 0.5e-3
 
-        assert np.abs(_roll(coarse, U) - _roll(fine, U)).max() < 1e-3
+
+def test_without_damping_at_the_default_step_the_twin_is_refused_in_one_line() -> None:
+    """The explicit terms of the integrator need damping (docs/robots.md): an undamped
+    AM-I-Support diverges within a second at the default step, so it is never built."""
+    with pytest.raises(harness.UserError) as info:
+        plugins.instantiate(plugins.get_robot("am-i-support"), {"c_bend": 0.0, "c_axial": 0.0})
+    msg = str(info.value)
+    assert "\n" not in msg and "c_bend=0, c_axial=0" in msg and "diverges" in msg and "substeps" in msg
+
+
+def test_stable_non_default_settings_are_accepted_and_the_defaults_need_no_stress_test(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    calls: list[str] = []
+    real = PCCTwin._stress_test
+
+    def spy(self: PCCTwin) -> float | None:
+        calls.append(self.spec.name)
+        return real(self)
+
+    monkeypatch.setattr(PCCTwin, "_stress_test", spy)
+    monkeypatch.setattr(PCCTwin, "_stable_checked", {})
+    ISupport(), ISupport(substeps=20), ISupport(noise_mm=1.0, leak_ramp_s=5.0), AMISupport(substeps=8)
+    assert calls == []  # defaults, finer steps of the defaults, read-out settings: nothing to check
+    robot = AMISupport(c_bend=25.0, substeps=4)
+    robot2 = AMISupport(c_bend=25.0, substeps=4)
+    assert calls == ["am-i-support"]  # checked once per process
+    for r in (robot, robot2):
+        r.reset(0, harness.NOMINAL, 2)
+        for u in _bang_bang(6, batch=2, steps=20):
+            assert bool(torch.isfinite(r.step(u)).all())
+
+
+@pytest.mark.parametrize("cls", [ISupport, AMISupport])
+def test_every_scenario_family_is_stable_under_bang_bang_at_the_default_step(cls: type) -> None:
+    robot = cls(noise_mm=0.0)
+    heavy = f"payload-{robot.max_payload_g:g}g"
+    for name in (heavy, "stiffness-10", "stiffness-1000", "chamber-loss-1-100", f"{heavy}-at-1s", "chamber-leak-2-100"):
+        robot.reset(0, S(name), 8)
+        for u in _bang_bang(robot.spec.n_actuators, steps=60):
+            obs = robot.step(u)
+        assert bool(torch.isfinite(obs).all())
 
 
 def test_divergence_raises_instead_of_returning_nan(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -177,6 +236,172 @@ def test_sensor_noise_and_frame_shift(isup: ISupport) -> None:
     noisy = isup.reset(0, S("sensor-noise-2"), 4000).numpy()[:, 0] - rest
     assert noisy.std() == pytest.approx(2e-3, rel=0.05)
     assert np.allclose(isup.reset(0, harness.NOMINAL, 1)[0, 0].numpy(), rest)  # noise_mm=0 again
+
+
+def _lateral(robot: harness.Robot, scenario: str, seconds: float, u: list[float]) -> np.ndarray:
+    """The tip's distance from the axis (m) after each step of holding ``u``."""
+    ua = torch.tensor([u], dtype=F64)
+    robot.reset(0, S(scenario), 1)
+    return np.array([float(robot.step(ua)[0, 0, :2].norm()) for _ in range(int(round(seconds * 10)))])
+
+
+def test_chamber_leak_ramps_from_nothing_to_its_percent_over_leak_ramp_s() -> None:
+    """chamber-leak-1-50 with a 4 s ramp: the first steps are the nominal arm's, the end is
+    chamber-loss-1-50's equilibrium, and the bend fades steadily in between."""
+    robot = ISupport(noise_mm=0.0, leak_ramp_s=4.0)
+    u = [80.0, 0.0, 0.0]
+    nominal = _lateral(robot, "nominal", 8.0, u)
+    leak = _lateral(robot, "chamber-leak-1-50", 8.0, u)
+    loss = _lateral(robot, "chamber-loss-1-50", 8.0, u)
+    assert abs(leak[0] - nominal[0]) < 0.01 * nominal[0]  # 1.25 % of the loss in the first period
+    assert leak[-1] == pytest.approx(loss[-1], abs=1e-5)  # 4 s after the ramp ended: the full loss
+    settled = slice(20, 40)  # between 2 s and 4 s the arm follows the slow ramp
+    assert np.all(np.diff(leak[settled]) < 0) and np.all(leak[settled] < nominal[settled])
+    # half-way through the ramp, the bend is half-way between nominal and the full loss (linear in force)
+    mid = 0.5 * (nominal[-1] + loss[-1])
+    assert leak[20] == pytest.approx(mid, rel=0.1)
+
+
+def test_leak_ramp_s_is_the_documented_case_length_by_default() -> None:
+    assert ISupport().settings.leak_ramp_s == pytest.approx(23.0)  # 3 s lead-in + 200 points at 10 Hz
+
+
+def test_payload_at_attaches_the_weight_at_its_time() -> None:
+    robot = ISupport(noise_mm=0.0)
+    u = [60.0, 0.0, 20.0]
+    before, after = 2.0, 8.0
+    free = _hold(robot, [u], seconds=before)
+    early = _hold(robot, [u], seconds=before, scenario="payload-25g-at-2s")
+    assert np.array_equal(free, early)  # nothing hangs yet during the first 2 s
+    late = _hold(robot, [u], seconds=before + after, scenario="payload-25g-at-2s")
+    loaded = _hold(robot, [u], seconds=before + after, scenario="payload-25g")
+    assert np.allclose(late, loaded, atol=1e-6)  # 8 s later it hangs where the loaded arm does
+    assert not np.allclose(late, _hold(robot, [u], seconds=before + after), atol=1e-3)
+
+
+def test_attaching_a_weight_keeps_the_generalised_momentum() -> None:
+    """The weight hangs still until caught: M_new v_new = M_old v_old at the attach."""
+    robot = ISupport(noise_mm=0.0)
+    robot.reset(0, S("payload-50g-at-0.3s"), 1)
+    ua = torch.tensor([[100.0, 0.0, 0.0]], dtype=F64)
+    for _ in range(3):
+        robot.step(ua)
+    q, v = robot._q.clone(), robot._v.clone()
+    M_old, _, _ = robot.arm.dynamics(q, torch.zeros_like(v))
+    robot._apply_events()
+    M_new, _, _ = robot.arm.dynamics(q, torch.zeros_like(v))
+    assert robot.arm.masses[-1] > 0.05  # the loaded arm
+    assert torch.allclose(M_new @ robot._v[0], M_old @ v[0], atol=1e-12)
+    assert float(robot._v.norm()) < float(v.norm())
+
+
+@pytest.mark.parametrize(
+    "name, needle",
+    [
+        ("chamber-leak-4-10", "chamber must be 1..3"),
+        ("chamber-leak-1-150", "percent at most 100"),
+        ("payload-500g-at-1s", "carries at most 200 g"),
+        ("payload-900g", "carries at most 200 g"),
+        ("stiffness-5", "must be in 10..1000"),
+    ],
+)
+def test_scenario_parameters_the_twin_cannot_play_are_refused(isup: ISupport, name: str, needle: str) -> None:
+    with pytest.raises(harness.UserError, match=needle):
+        isup.reset(0, S(name), 1)
+
+
+@pytest.mark.parametrize("text", ["payload-25g-at-s", "payload-25-at-2s", "chamber-leak-1", "chamber-leak-x-10"])
+def test_malformed_scenario_names_are_refused(text: str) -> None:
+    with pytest.raises(harness.UserError, match="unknown scenario"):
+        S(text)
+
+
+def test_the_new_families_are_listed_in_the_specs(isup: ISupport, am: AMISupport) -> None:
+    for spec in (isup.spec, am.spec):
+        assert {"chamber-leak", "payload-at"} <= set(spec.scenarios)
+    assert S("payload-25g-at-4.5s").params == (("grams", 25.0), ("seconds", 4.5))
+    assert S("chamber-leak-2-30").family == "chamber-leak"
+
+
+def test_malformed_scenarios_exit_2_with_one_line_from_the_command_line(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    from conftest import cli_env
+
+    for scenario, needle in (("payload-25g-at-soon", "unknown scenario"), ("chamber-leak-9-10", "chamber must be")):
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "harness.cli",
+                "run",
+                "trajectory",
+                "circle-v1",
+                "--controller",
+                "static-inverse",
+                "--robot",
+                "i-support",
+                "--scenario",
+                scenario,
+                "--out",
+                str(tmp_path / scenario),
+                "--no-plots",
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+            env=cli_env(),
+            timeout=300,
+        )
+        assert out.returncode == 2, out.stderr
+        lines = out.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0]
+
+
+# ---------------------------------------------------------------- settings and spec
+
+
+def test_settings_are_typed_bounded_and_refused_in_one_line() -> None:
+    rec = plugins.get_robot("i-support")
+    for config, needle in (
+        ({"substeps": 10**6}, "substeps must be an integer >= 2 and <= 100"),
+        ({"noise_mm": "loud"}, "noise_mm must be a number"),
+        ({"sustebs": 3}, "has no setting 'sustebs'"),
+        ({"actuation_high": 300}, "actuation_high must be a number > 0 and <= 255"),
+        ({"delay_s": 0.2}, "delay_s must be a number >= 0 and < 0.1"),
+    ):
+        with pytest.raises(harness.SettingError) as info:
+            plugins.instantiate(rec, config)
+        assert needle in str(info.value) and str(info.value).startswith("robot i-support ")
+    rows = {r["name"]: r for r in plugins.describe(plugins.get_robot("am-i-support"))["settings"]}
+    assert {"noise_mm", "substeps", "area", "c_bend", "leak_ramp_s"} <= set(rows)
+    assert rows["substeps"]["range"] == ">= 2 and <= 100"
+
+
+def test_settings_that_change_the_arm_change_its_spec_and_so_its_cached_artifacts(isup: ISupport) -> None:
+    """The spec keys the artifact cache: another arm must never reuse a controller."""
+    assert "settings" not in ISupport().spec.extra  # the defaults keep the spec they always had
+    other = ISupport(pressure_tau=0.3, noise_mm=0.0)
+    assert other.spec.extra["settings"] == {"pressure_tau": 0.3, "noise_mm": 0.0}
+    assert other.spec.to_dict() != ISupport().spec.to_dict()
+
+
+def test_a_higher_actuation_bound_for_a_payload() -> None:
+    """§6.5.5 raised the box limit from 100 to 150 digits for the weighted test."""
+    robot = plugins.instantiate(plugins.get_robot("i-support"), {"actuation_high": 150})
+    assert robot.spec.actuation_high == (150.0,) * 3
+    with pytest.raises(harness.SettingError, match="<= 100"):
+        plugins.instantiate(plugins.get_robot("am-i-support"), {"actuation_high": 150})
+
+
+def test_the_twins_declare_their_training_defaults_and_their_control_period(isup: ISupport, am: AMISupport) -> None:
+    assert isup.spec.training_defaults["trpo"] == {"observation": "model3", "steps": 750_000}
+    assert am.spec.training_defaults["trpo"] == {"observation": "model4", "steps": 3_000_000}
+    for spec in (isup.spec, am.spec):
+        assert spec.training_defaults["trpo-robust"] == spec.training_defaults["trpo"]
+    assert isup.spec.dt == pytest.approx(0.1) and isup.h == pytest.approx(isup.spec.dt / isup.substeps)
+    assert ISupport(substeps=4).h == pytest.approx(0.025)
 
 
 # ---------------------------------------------------------------- calibration (thesis numbers)
@@ -241,3 +466,5 @@ def test_describe_measures_through_the_api() -> None:
     assert 14.0 < float(d["task_space_x_cm"]) < 17.0 and 8.5 < float(d["task_space_z_cm"]) < 11.5
     assert 0.5 <= float(d["settle_time_s"]) <= 2.0
     assert 8.0 < float(d["static_inverse_10hz_error_mm"]) < 15.0
+    # §6.4: a 25 g weight shrinks the open-loop circle to ~0.6 on the real arm; this twin: 0.8
+    assert 0.75 < float(d["delta_m_25g_x"]) < 0.85 and 0.75 < float(d["delta_m_25g_y"]) < 0.85

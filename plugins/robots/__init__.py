@@ -1,8 +1,9 @@
-"""First-party robots: the physical twins of the thesis's two arms and the learned simulator.
+"""First-party robots: the physical twins of the thesis's two arms, their realistic
+variants and the learned simulator.
 
 Nothing here imports torch: the records name their factories and settings by import
-path. The implementation: ``pcc.py`` (kinematics and dynamics), ``twins.py`` (the twins),
-``am_inverse.py`` (the AM-I-Support's
+path. The implementation: ``pcc.py`` (kinematics and dynamics), ``twins.py`` (the clean
+twins), ``realistic.py`` (the ``-r1`` twins), ``am_inverse.py`` (the AM-I-Support's
 static inverse), ``measurements.py`` (what ``describe()`` measures), ``settings.py``
 (the typed settings, also light), ``lstm_sim.py`` (the learned simulator).
 """
@@ -18,7 +19,7 @@ _TWIN_CAPS = ("static_inverse", "sample_reachable")
 
 @harness.hookimpl
 def harness_robots() -> list[harness.RobotRecord]:
-    """The I-Support and AM-I-Support twins and the LSTM simulator."""
+    """The I-Support and AM-I-Support twins (clean and realistic) and the LSTM simulator."""
     return [
         harness.RobotRecord(
             name="i-support",
@@ -35,6 +36,22 @@ def harness_robots() -> list[harness.RobotRecord]:
             version="1",
             capabilities=_TWIN_CAPS,
             settings=f"{_S}:AMISupportSettings",
+        ),
+        harness.RobotRecord(
+            name="i-support-r1",
+            factory=f"{_P}.realistic:ISupportR1",
+            description="realistic I-Support: regulators, delay jitter, braid friction, creep, tracker noise",
+            version="1",
+            capabilities=_TWIN_CAPS,
+            settings=f"{_S}:ISupportR1Settings",
+        ),
+        harness.RobotRecord(
+            name="am-i-support-r1",
+            factory=f"{_P}.realistic:AMISupportR1",
+            description="realistic AM-I-Support: regulators, delay jitter, braid friction, creep, tracker noise",
+            version="1",
+            capabilities=_TWIN_CAPS,
+            settings=f"{_S}:AMISupportR1Settings",
         ),
         harness.RobotRecord(
             name="lstm-sim",

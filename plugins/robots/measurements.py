@@ -44,21 +44,26 @@ def steady_sweep(robot: PCCTwin, n: int, seed: int, steps: int = 40) -> np.ndarr
     return obs.numpy()
 
 
-def settle_time(robot: PCCTwin, n: int = 32, seed: int = 1, speed_mm_s: float = 5.0, horizon_s: float = 6.0) -> float:
+def settle_time(
+    robot: PCCTwin, n: int = 32, seed: int = 1, speed_mm_s: float = 5.0, window_s: float = 0.5, horizon_s: float = 6.0
+) -> float:
     """Worst time after a step from rest to a random actuation until the tip stands still.
 
-    "Still" is what Alg. 1's 2 s pause waits for (§5.2): from then on the tip moves less
-    than ``speed_mm_s`` (default 5 mm/s, i.e. 0.5 mm per 100 ms period) in every
-    period of the ``horizon_s`` window, tracker noise off. A realistic arm never returns
-    to within 1 mm of the nominal equilibrium (drift, hysteresis, creep), but it does
-    stop oscillating.
+    "Still" is what Alg. 1's 2 s pause waits for (§5.2), measured on the robot as it is
+    (process noise included, tracker noise off): from then on, over every ``window_s``
+    (0.5 s) of the ``horizon_s`` window, the tip moves less than ``speed_mm_s`` (5 mm/s,
+    i.e. 2.5 mm per half second). A realistic arm never returns to within 1 mm of the
+    nominal equilibrium (drift, hysteresis, creep) and its regulators jitter it by a
+    fraction of a millimetre each period, but it does stop oscillating.
     """
     u = _uniform(robot, n, seed)
     obs0 = robot.reset(seed, _QUIET, n)[:, 0].numpy()
     steps = int(round(horizon_s * robot.spec.control_rate_hz))
     tips = np.stack([obs0] + [robot.step(u)[:, 0].numpy() for _ in range(steps)])  # (T+1, n, 3)
-    speed = np.linalg.norm(np.diff(tips, axis=0), axis=-1) * 1000.0 * robot.spec.control_rate_hz  # mm/s
+    w = max(1, int(round(window_s * robot.spec.control_rate_hz)))
+    speed = np.linalg.norm(tips[w:] - tips[:-w], axis=-1) * 1000.0 / (w * robot.spec.dt)  # mm/s, (T+1-w, n)
     moving = speed > speed_mm_s
+    # a window starting at step i ends at i + w: the tip stands still from the end of the last moving one
     last = np.array([np.nonzero(moving[:, j])[0].max() + 1 if moving[:, j].any() else 0 for j in range(n)])
     return float(last.max() * robot.spec.dt)
 
@@ -142,10 +147,11 @@ def describe_am(robot: AMISupport) -> dict[str, float | str]:
 # ---------------------------------------------------------------- the realistic effects
 
 
-def hysteresis_mm(robot: PCCTwin, period_s: float = 60.0, chamber: int = 0, seed: int = 0) -> float:
+def hysteresis_mm(robot: PCCTwin, period_s: float = 200.0, chamber: int = 0, seed: int = 0) -> float:
     """Width of the hysteresis loop of a slow triangle on one chamber (0 -> top -> 0 over
     ``period_s``): the largest distance (mm) between the tip on the way up and on the way
-    down at the same command, tracker noise off."""
+    down at the same command, tracker noise off. At 200 s the arm's own lag (delay,
+    pressure lag, motion) adds about half a millimetre; the rest is memory."""
     n = int(round(period_s * robot.spec.control_rate_hz / 2))
     k = robot.spec.n_actuators
     ramp = np.linspace(0.0, robot.u_high, n)
@@ -169,11 +175,12 @@ def creep_mm(robot: PCCTwin, hold_s: float = 60.0, level: float = 0.6, seed: int
 
 
 def repeatability_mm(robot: PCCTwin, repeats: int = 16, seed: int = 0) -> float:
-    """Spread of the tip (mm, RMS distance from the mean) when the same 4 s random plan is
-    played ``repeats`` times from rest with different seeds: process noise only (the
-    tracker's noise is off)."""
+    """Spread of where the tip comes to rest (mm, RMS distance from the mean) when the same
+    plan, 4 s of random actuations and then 2 s holding the last one, is played ``repeats``
+    times from rest with different seeds: process noise only (the tracker's is off)."""
     g = np.random.default_rng(seed)
     plan = g.uniform(0.0, robot.u_high, size=(40, robot.spec.n_actuators))
+    plan = np.vstack([plan, np.repeat(plan[-1:], 20, axis=0)])
     ends = np.stack([_play_quiet(robot, plan, seed + 1 + r)[-1, 0] for r in range(repeats)])
     return float(np.sqrt(((ends - ends.mean(0)) ** 2).sum(-1).mean()) * 1000.0)
 
@@ -185,7 +192,7 @@ def _play_quiet(robot: PCCTwin, plan: np.ndarray, seed: int) -> np.ndarray:
 def describe_effects(robot: PCCTwin) -> dict[str, Any]:
     """The slow-triangle hysteresis, the 60 s creep and the spread under repeated inputs."""
     return {
-        "hysteresis_60s_triangle_mm": hysteresis_mm(robot),
+        "hysteresis_200s_triangle_mm": hysteresis_mm(robot),
         "creep_60s_hold_mm": creep_mm(robot),
         "repeatability_mm": repeatability_mm(robot),
     }

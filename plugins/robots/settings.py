@@ -73,39 +73,43 @@ class RealisticEffects(Settings):
     """The effects of the realistic twins (``-r1``), each with its own equation in docs/robots.md.
 
     Every effect is off at 0. Process noise (regulators, drift, delay jitter) and sensor
-    noise (tracker, sampling jitter) come from two generators seeded by ``reset``.
+    noise (tracker, sampling jitter) come from two generators seeded by ``reset``. The
+    defaults are the calibration of docs/robots.md ("Calibration of the realistic twins").
     """
 
-    quantum: float = setting(1.0, "command resolution (device units): commands are rounded to it; 0 = off", ge=0, le=10)
+    pressure_tau: float = setting(
+        0.05, "time constant of the chamber pressure's first-order lag (s), after the delay", ge=0.05, le=5
+    )
+    delay_s: float = setting(
+        0.1, "mean transport delay from a command to the chamber (s); may exceed a period", ge=0, le=0.3
+    )
     delay_jitter_s: float = setting(
         0.02, "the transport delay varies per step and chamber, uniform in delay_s +- this (s)", ge=0, le=0.05
     )
+    quantum: float = setting(1.0, "command resolution (device units): commands are rounded to it; 0 = off", ge=0, le=10)
     regulator_band_mbar: float = setting(
-        5.0, "regulator hysteresis: half-width of the play operator on the pressure (mbar)", ge=0, le=100
+        3.0, "regulator hysteresis: half-width of the play operator on the pressure (mbar)", ge=0, le=100
     )
     regulator_noise_mbar: float = setting(
         3.0, "regulator repeatability: white noise on each chamber's pressure, per step (mbar)", ge=0, le=100
     )
     drift_mbar: float = setting(
-        4.0, "slow regulator drift: stationary standard deviation of an Ornstein-Uhlenbeck offset (mbar)", ge=0, le=100
+        3.0, "slow regulator drift: stationary standard deviation of an Ornstein-Uhlenbeck offset (mbar)", ge=0, le=100
     )
-    drift_tau_s: float = setting(20.0, "correlation time of the drift (s)", ge=1, le=3600)
-    friction_n: float = setting(0.05, "braid friction: Dahl model's sliding force per chamber (N)", ge=0, le=5)
+    drift_tau_s: float = setting(60.0, "correlation time of the drift (s); it starts from 0 at reset", ge=1, le=3600)
+    friction_n: float = setting(0.01, "braid friction: the Dahl model's sliding force per chamber (N)", ge=0, le=5)
     friction_mm: float = setting(
-        0.5,
-        "braid friction: pre-sliding length (mm), the chamber travel over which the force builds up",
-        ge=0.01,
-        le=20,
+        0.5, "braid friction: pre-sliding length (mm), the travel over which the force builds up", ge=0.01, le=20
     )
     creep_ratio: float = setting(
-        0.3, "creep: stiffness of the standard-linear-solid's Maxwell arm relative to the body's", ge=0, le=5
+        0.08, "creep: stiffness of the standard-linear-solid's Maxwell arm relative to the body's", ge=0, le=5
     )
     creep_tau_s: float = setting(8.0, "creep: relaxation time of the Maxwell arm (s)", ge=0.1, le=600)
     tracker_noise_mm_per_m_s: float = setting(
-        2.0, "tracker noise growing with the tip's speed (mm per m/s), on top of noise_mm", ge=0, le=50
+        8.0, "tracker noise growing with the point's speed (mm per m/s), on top of noise_mm", ge=0, le=50
     )
     sampling_jitter_s: float = setting(
-        0.005, "the tracker reads the tip up to this long before the control tick, uniform (s)", ge=0, le=0.05
+        0.005, "the tracker reads the arm up to this long before the control tick, uniform (s)", ge=0, le=0.05
     )
 
 
@@ -116,13 +120,40 @@ class ISupportR1Settings(RealisticEffects, ISupportSettings):
 
 @dataclass(frozen=True)
 class AMISupportR1Settings(RealisticEffects, AMISupportSettings):
-    """The realistic AM-I-Support twin: the AM-I-Support's settings plus the effects."""
+    """The realistic AM-I-Support twin: the AM-I-Support's settings plus the effects, the
+    regulator effects scaled to its 4 bar regulators and the friction to its 20x larger
+    chamber forces, and the chamber area that keeps the task space with the mass spread
+    along the modules."""
 
     quantum: float = setting(
         100.0 / 255.0,
         "command resolution (percent of 4 bar; an 8-bit DAC): commands are rounded to it; 0 = off",
         ge=0,
         le=10,
+    )
+    regulator_band_mbar: float = setting(
+        8.0, "regulator hysteresis: half-width of the play operator on the pressure (mbar)", ge=0, le=100
+    )
+    regulator_noise_mbar: float = setting(
+        8.0, "regulator repeatability: white noise on each chamber's pressure, per step (mbar)", ge=0, le=100
+    )
+    drift_mbar: float = setting(
+        8.0, "slow regulator drift: stationary standard deviation of an Ornstein-Uhlenbeck offset (mbar)", ge=0, le=100
+    )
+    friction_n: float = setting(0.2, "braid friction: the Dahl model's sliding force per chamber (N)", ge=0, le=5)
+    tracker_noise_mm_per_m_s: float = setting(
+        2.0,
+        "tracker noise growing with the point's speed (mm per m/s), on top of noise_mm (calibrated per arm: "
+        "the AM-I-Support moves several times faster)",
+        ge=0,
+        le=50,
+    )
+    area: float = setting(
+        3.8e-5,
+        "effective chamber area (m^2); with the mass spread along the modules, 3.8e-5 reaches the clean twin's "
+        "task space (Fig. 6.11)",
+        ge=1e-5,
+        le=1e-4,
     )
 
 

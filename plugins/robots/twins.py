@@ -198,7 +198,7 @@ class PCCTwin(harness.Robot):
             trajectory_depth=trajectory_depth,
             scenarios=TWIN_SCENARIOS,
             training_defaults=training_defaults or {},
-            extra={"units": units, "pa_per_unit": self.pa_per_unit},
+            extra=self._spec_extra(units),
         )
         # The integrator's step, from the spec's control period.
         self.h = self.spec.dt / self.substeps
@@ -264,6 +264,18 @@ class PCCTwin(harness.Robot):
         finally:
             self._zero_state(1)
         return None
+
+    def _spec_extra(self, units: str) -> dict[str, Any]:
+        """``spec.extra``: the units, and every setting that differs from the robot's
+        defaults. The spec keys the artifact cache, so a controller trained on an arm with
+        other physics (or another tracker) is never reused on this one; an arm at its
+        defaults keeps the spec it always had."""
+        extra: dict[str, Any] = {"units": units, "pa_per_unit": self.pa_per_unit}
+        defaults = type(self.settings)().to_dict()
+        changed = {k: v for k, v in self.settings.to_dict().items() if defaults[k] != v and k != "actuation_high"}
+        if changed:
+            extra["settings"] = changed
+        return extra
 
     def _lag_coefficients(self) -> list[tuple[float, float, float, float, float, float]]:
         """Per substep, the exact delayed first-order lag as linear maps of (p0, prev, new):
