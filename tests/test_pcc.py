@@ -150,3 +150,24 @@ def test_gravity_force_is_the_gradient_of_the_potential() -> None:
     q = torch.tensor([[0.02, -0.01, 0.03, -0.04, 0.02, 0.01]], dtype=F64)
     _, f, X = arm.dynamics(q, torch.zeros_like(q))  # with qdot = 0, f = dV_g/dq
     assert torch.allclose(f, arm.gravity_force(q), atol=1e-7)
+
+
+def test_the_force_drop_off_term_is_consistent_in_statics_and_dynamics() -> None:
+    """beta (``Module.dropoff``, 0 on the shipped arms) lowers the force as a chamber
+    extends; the equilibrium, the explicit pressures and the static Jacobian agree on it."""
+    from dataclasses import replace
+
+    arm = PCCArm([replace(I_SUPPORT_MODULE, dropoff=0.8)])
+    p = torch.tensor([[3e4, 0.0, 1e4], [2e4, 2e4, 2e4]], dtype=F64)
+    q = arm.equilibrium(p)
+    assert float(arm.static_residual(q, p).abs().max()) < 1e-8
+    assert torch.allclose(arm.static_pressures(q), p, atol=1e-3)  # the inverse holds the same point (Pa)
+    stiff = PCCArm([I_SUPPORT_MODULE]).equilibrium(p)
+    assert float(q[1, 2]) < float(stiff[1, 2])  # the drop-off resists extension
+    h = 1e-6
+    J = arm.static_jacobian(q[:1], p[:1])[0]
+    for i in range(3):
+        e = torch.zeros(1, 3, dtype=F64)
+        e[0, i] = h
+        fd = (arm.static_residual(q[:1] + e, p[:1]) - arm.static_residual(q[:1] - e, p[:1]))[0] / (2 * h)
+        assert torch.allclose(J[:, i], fd, atol=1e-4 * float(J.abs().max()))

@@ -107,7 +107,7 @@ def describe_twin(robot: PCCTwin) -> dict[str, float | str]:
     at 10 Hz on 8 random splines (90 points each): mean Euclidean error (mm); δm of a 25 g
     weight on the open-loop circle, per axis (:func:`payload_delta_m`).
     """
-    obs = steady_sweep(robot, robot._sweep_n, seed=0)
+    obs = steady_sweep(robot, robot.task_space_samples, seed=0)
     out: dict[str, float | str] = {"units": str(robot.spec.extra.get("units", ""))}
     for j, point in enumerate(robot.tracked):
         ext = (obs[:, j].max(0) - obs[:, j].min(0)) * 100.0

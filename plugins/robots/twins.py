@@ -144,7 +144,7 @@ class PCCTwin(harness.Robot):
     """
 
     control_rate_hz = 10.0  # Alg. 2: the thesis's arms are driven at 10 Hz
-    _sweep_n = 2000  # random actuations in the task-space sweep of describe()
+    task_space_samples = 2000  # random actuations in the task-space sweep of describe()
 
     def __init__(
         self,
