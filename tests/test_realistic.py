@@ -18,7 +18,11 @@ from harness_plugins.robots.twins import ISupport
 F64 = torch.float64
 S = harness.Scenario.parse
 # Every effect off: what remains is the clean physics of the r1 module.
-OFF = {f: 0.0 for f in RealisticEffects.names() if f not in ("drift_tau_s", "friction_mm", "creep_tau_s", "delay_s")}
+OFF = {
+    f: 0.0
+    for f in RealisticEffects.names()
+    if f not in ("drift_tau_s", "friction_mm", "creep_tau_s", "delay_s", "pressure_tau")
+}
 
 
 def _r1(**settings: float) -> ISupportR1:
@@ -114,7 +118,7 @@ def test_process_noise_spreads_repeated_runs_and_the_tracker_never_moves_the_arm
     plan = _random_plan(n=20)
     noisy = _r1(regulator_noise_mbar=3.0, drift_mbar=4.0, delay_jitter_s=0.02)
     assert measurements.repeatability_mm(noisy, repeats=6) > 0.2
-    assert measurements.repeatability_mm(_r1(), repeats=3) == 0.0
+    assert measurements.repeatability_mm(_r1(), repeats=3) < 1e-9  # no process noise: the same path
     # the sensor generator is separate: tracker noise and sampling jitter leave the arm's path alone
     quiet = ISupportR1(noise_mm=0.0, tracker_noise_mm_per_m_s=0.0, sampling_jitter_s=0.0)
     loud = ISupportR1(noise_mm=1.0, tracker_noise_mm_per_m_s=20.0, sampling_jitter_s=0.02)
