@@ -30,6 +30,8 @@ __version__ = "0.1.0"
 # Public modules, imported on first use so that ``import harness`` stays light.
 _PUBLIC_MODULES = (
     "artifacts",
+    "calibration",
+    "compare",
     "datasets",
     "metrics",
     "modeling",
@@ -40,6 +42,7 @@ _PUBLIC_MODULES = (
     "runner",
     "settings",
     "suite",
+    "sweep",
     "testing",
     "training",
     "trajectories",

@@ -251,7 +251,15 @@ def _resume_state(out: Path, resume: bool, plan: _Plan, spec: RobotSpec, seed: i
         return _Resume()
     if not resume:
         raise UserError(f"{out} exists; pass --resume to continue it or choose another --out")
-    done = load(out, recover=True)
+    try:
+        done = load(out, recover=True)
+    except UserError:
+        with open(out, "rb") as f:
+            head = f.read(8)
+        if head in (b"", b"\x89MCAP0\r\n"[: len(head)]):  # interrupted before its first sample was on disk
+            log(f"{out} holds no complete sample yet; starting the collection again")
+            return _Resume()
+        raise
     m = done.meta
     if m.get("algorithm") != plan.algorithm or m.get("robot_spec") != spec.to_dict():
         raise UserError(f"{out} was collected with another algorithm or robot; it cannot be resumed here")

@@ -127,3 +127,16 @@ def test_the_same_seed_gives_the_same_dataset(tmp_path):
     )
     assert a.sha256() == b.sha256()
     assert torch.equal(torch.as_tensor(a.tip), torch.as_tensor(b.tip))
+
+
+@pytest.mark.parametrize("content", [b"", b"\x89MCAP0\r\n", b"\x89MCAP0\r\n\x01\x02"])
+def test_a_collection_killed_before_its_first_sample_resumes_from_scratch(tmp_path, content):
+    path = tmp_path / "d.mcap"
+    path.write_bytes(content)
+    datasets.collect(LagArm(), "dynamic", 100, path, chains=2, resume=True, progress=False)
+    assert len(datasets.load(path)) == 100
+    other = tmp_path / "notes.mcap"
+    other.write_text("my own notes")  # not a collection: never overwritten
+    with pytest.raises(UserError):
+        datasets.collect(LagArm(), "dynamic", 100, other, chains=2, resume=True, progress=False)
+    assert other.read_text() == "my own notes"
