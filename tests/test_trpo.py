@@ -162,13 +162,14 @@ def test_the_robot_declares_its_trpo_defaults_and_set_wins(isup, am):
 
     from harness.runner import make_controller
 
-    for robot, model, size in ((isup, "model3", 9), (am, "model4", 6 + 6 + 6)):
+    extra = 3 * 4 + 3  # the default preview of 4 targets and the running error average
+    for robot, model, size in ((isup, "model3", 9 + extra), (am, "model4", 6 + 6 + 6 + extra)):
         ctl = make_controller("trpo", {}, robot.spec)
         P = 3 * robot.spec.n_points
         task = Task(robot.spec, torch.zeros(P), torch.ones(P), ctl.settings)
         assert (str(task.settings.observation), task.obs_dim) == (model, size)
         assert (ctl.settings.n_min, ctl.settings.n_max) == (60, 120)
-    assert make_controller("trpo", {}, am.spec).settings.steps == 3_000_000
+    assert make_controller("trpo", {}, am.spec).settings.steps == 1_000_000
     assert make_controller("trpo", {"observation": "model3"}, am.spec).settings.observation == "model3"
     plain = replace(am.spec, training_defaults={})
     assert make_controller("trpo", {}, plain).settings.steps == TRPOSettings().steps
@@ -199,7 +200,7 @@ def _core(sim_dir, n_envs=16, observation="model3", seed=0):
     sim = LSTMSimulator(model=str(sim_dir / "fm-lstm"), simple=str(sim_dir / "fm-ann"))
     ds = datasets.load(sim_dir / "dynamic.mcap")
     pos = torch.as_tensor(ds.positions, dtype=torch.float32)
-    task = Task(sim.spec, pos.mean(0), pos.std(0), TaskSettings(observation=observation))
+    task = Task(sim.spec, pos.mean(0), pos.std(0), TaskSettings(observation=observation, preview=0, integral_steps=0))
     bank = trajectory_bank(sim.spec, ds.tip, 30, 60, 64, seed, include_rest=False)
     sim.reset(0, batch_size=n_envs)
     return TrackingCore(sim, task, bank, n_envs, seed=seed)

@@ -69,16 +69,16 @@ class TaskSettings(Settings):
     n_max: int = setting(120, "most points of a training episode's spline", ge=5, le=100_000)
     bank: int = setting(1024, "random splines drawn for the training episodes", ge=1, le=1_000_000)
     preview: int = setting(
-        0, "targets beyond the next one the policy also sees (0: Table 6.4's models as written)", ge=0, le=20
+        4, "targets beyond the next one the policy also sees (0: Table 6.4's models as written)", ge=0, le=20
     )
     error_scale: float | None = setting(
-        None, "length (m) the tracking error e(t) is divided by in the observation; empty: the tip's data std", gt=0
+        0.02, "length (m) the tracking error e(t) is divided by in the observation; empty: the tip's data std", gt=0
     )
     integral_steps: int = setting(
-        0, "the policy also sees the error averaged over about this many steps (0: not)", ge=0, le=10_000
+        10, "the policy also sees the error averaged over about this many steps (0: not)", ge=0, le=10_000
     )
     gain_jitter: float = setting(
-        0.0, "training only: each episode scales each actuator's command by U(1 - jitter, 1 + jitter)", ge=0, lt=1
+        0.15, "training only: each episode scales each actuator's command by U(1 - jitter, 1 + jitter)", ge=0, lt=1
     )
 
     def __post_init__(self) -> None:
@@ -103,8 +103,8 @@ class TRPOSettings(TaskSettings):
     n_envs: int = setting(
         32, "simulators stepped side by side (more is faster; fewer gives longer rollouts)", ge=1, le=65_536
     )
-    gamma: float = setting(0.99, "discount (Table 6.6)", gt=0, le=1)
-    lam: float = setting(0.98, "GAE lambda (Table 6.6)", ge=0, le=1)
+    gamma: float = setting(0.85, "discount (Table 6.6 has 0.99; docs/learning.md says why not)", gt=0, le=1)
+    lam: float = setting(0.9, "GAE lambda (Table 6.6 has 0.98)", ge=0, le=1)
     max_kl: float = setting(0.005, "trust-region radius on the mean KL (Table 6.6)", gt=0, le=10)
     cg_iters: int = setting(10, "conjugate-gradient iterations for the natural gradient", ge=1, le=1000)
     cg_damping: float = setting(1e-2, "damping added to the Fisher-vector product", ge=0, le=100)

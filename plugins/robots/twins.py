@@ -102,9 +102,10 @@ TWIN_SCENARIOS = (
 )
 
 # Defaults a controller should use on each arm (thesis §6.5.2: 750 000 steps on the
-# I-Support, 3 000 000 on the AM-I-Support; Table 6.4: Model 3 / Model 4).
+# I-Support, 3 000 000 on the AM-I-Support, which reaches its precision in 1 000 000 with
+# the discount and preview of docs/learning.md; Table 6.4: Model 3 / Model 4).
 I_SUPPORT_TRAINING = {"observation": "model3", "steps": 750_000}
-AM_TRAINING = {"observation": "model4", "steps": 3_000_000}
+AM_TRAINING = {"observation": "model4", "steps": 1_000_000}
 
 
 def am_module(area: float, gain: float, c_bend: float, c_axial: float, base: Module = AM_MODULE) -> Module:
