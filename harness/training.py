@@ -43,10 +43,23 @@ def versions() -> dict[str, str]:
     return out
 
 
+def controller_versions(name: str) -> dict[str, str]:
+    """``versions()`` and the controller record's version: a controller whose training
+    changed (its defaults, its pipeline) bumps its record's version and its artifacts are
+    retrained. Version "1" adds nothing, so the artifacts of earlier releases stay valid."""
+    from harness import plugins
+
+    out = versions()
+    record = plugins.get_controller(name)
+    if record.version != "1":
+        out["controller"] = record.version
+    return out
+
+
 def artifact_key(name: str, config: dict[str, Any], spec: RobotSpec, seed: int) -> str:
     """The cache key ``ensure`` uses for controller ``name`` with the user's settings
     ``config`` on a robot with ``spec`` and training seed ``seed``; nothing is trained."""
-    return cache_key("controller", name, config, spec.to_dict(), seed, versions())
+    return cache_key("controller", name, config, spec.to_dict(), seed, controller_versions(name))
 
 
 def ensure(
@@ -131,6 +144,6 @@ def _build(
         "config": config,
         "robot_spec": spec.to_dict(),
         "seed": seed,
-        "versions": versions(),
+        "versions": controller_versions(name),
     }
     return cache.commit(key, work, {**(meta or {}), **base})

@@ -39,14 +39,14 @@ def harness_controllers() -> list[harness.ControllerRecord]:
             name="trpo",
             factory="harness_plugins.controllers.trpo:TRPOController",
             description="closed loop: TRPO policy trained in the LSTM simulator (thesis ch. 6); trains on first use",
-            version="1",
+            version="2",
             settings=f"{_S}:TRPOSettings",
         ),
         harness.ControllerRecord(
             name="trpo-robust",
             factory="harness_plugins.controllers.trpo_robust:TRPORobustController",
             description="closed loop: TRPO with delta_m, the forward model's prediction ratio, as an input (§6.4)",
-            version="1",
+            version="2",
             settings=f"{_S}:TRPORobustSettings",
         ),
     ]

@@ -98,6 +98,10 @@ class TRPOSettings(TaskSettings):
     delta: float = setting(0.1, "babbling step as a fraction of the range (Alg. 2)", gt=0, le=1)
     horizon: int = setting(3, "T of the forward models (Tables 6.2, 6.3)", ge=0, le=50)
     fm_epochs: int = setting(300, "most epochs of each forward model", ge=1, le=100_000)
+    fm_batch: int = setting(
+        256, "minibatch of the forward models' Adam (256: a third of 64's time, docs/learning.md)", ge=1, le=1_000_000
+    )
+    fm_lr: float = setting(3e-3, "learning rate of the forward models' Adam", gt=0, le=1)
     steps: int = setting(750_000, "environment steps of TRPO (robots set their own)", ge=1, le=1_000_000_000)
     steps_per_batch: int = setting(1024, "timesteps per policy update (Table 6.6)", ge=2, le=10_000_000)
     n_envs: int = setting(

@@ -464,7 +464,8 @@ class TRPOController(harness.TrainableController):
         for cls, name in ((FMANN, "fm-ann"), (FMLSTM, "fm-lstm")):
             if not (workdir / name / "meta.json").exists():
                 ds = ds or datasets.load(data)
-                cls(horizon=s.horizon, epochs=s.fm_epochs, seed=seed).fit(ds, progress=progress).save(workdir / name)
+                fm = cls(horizon=s.horizon, epochs=s.fm_epochs, batch_size=s.fm_batch, lr=s.fm_lr, seed=seed)
+                fm.fit(ds, progress=progress).save(workdir / name)
         sim = LSTMSimulator(model=str(workdir / "fm-lstm"), simple=str(workdir / "fm-ann"))
         spec = sim.spec
         cfg = s.replace(seed=seed + s.seed)
