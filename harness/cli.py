@@ -487,10 +487,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     for k, v in meta.items():
         if k.endswith("_test") and isinstance(v, dict):
             print(f"  {k}: " + ", ".join(f"{m} {x:.3f}" for m, x in v.items() if m != "n"))
-    curve = path / "learning_curve.csv"
+    curve, png = path / "learning_curve.csv", path / plots.LEARNING_CURVE_PNG
     if curve.is_file():
-        png = plots.plot_learning_curve(curve, path / "learning-curve.png")
-        print(f"  learning curve: {curve} ({png})")
+        print(f"  learning curve: {curve}" + (f" ({png})" if png.is_file() else ""))
     return 0
 
 

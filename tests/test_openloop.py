@@ -98,5 +98,8 @@ def test_collect_fit_sweep_and_train_from_the_command_line(tmp_path):
     out = sh("train", "--controller", "ik", "--robot", "test-arm", *args)
     assert out.returncode == 0, out.stderr
     assert "ik_test" in out.stdout and "learning curve" in out.stdout
+    listed = sh("cache", "list")  # the figure is part of the entry, covered by its hashes
+    assert listed.returncode == 0 and "controller-ik-" in listed.stdout, listed.stderr
+    assert "DAMAGED" not in listed.stdout, listed.stdout
     out = sh("train", "--controller", "static-inverse", "--robot", "test-arm")
     assert out.returncode == 2 and "nothing to train" in out.stderr
