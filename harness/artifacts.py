@@ -119,20 +119,45 @@ def read_meta(directory: str | Path) -> dict[str, Any]:
 _ARM_IGNORED = (*_SPEC_IGNORED, "name", "hardware", "extra")
 
 
+# Bounds an arm may widen and stay the same arm: a higher box limit (thesis §6.5.5 raised
+# it from 100 to 150 for the weighted test) and the larger workspace that follows from it.
+_WIDER_OK = (("actuation_low", "actuation_high"), ("workspace_low", "workspace_high"))
+
+
+def _contains(theirs: dict[str, Any], spec: dict[str, Any], low: str, high: str) -> bool:
+    """Whether ``spec``'s [low, high] contains ``theirs``' in every coordinate."""
+    if all(_canonical(theirs.get(k)) == _canonical(spec.get(k)) for k in (low, high)):
+        return True
+    try:
+        t_low, t_high, s_low, s_high = (list(map(float, d[k])) for d in (theirs, spec) for k in (low, high))
+    except (KeyError, TypeError, ValueError):
+        return False
+    if not len(t_low) == len(t_high) == len(s_low) == len(s_high):
+        return False
+    return all(a >= b and c <= d for a, b, c, d in zip(t_low, s_low, t_high, s_high, strict=True))
+
+
 def check_spec(meta: dict[str, Any], spec: dict[str, Any], what: str = "artifact") -> None:
-    """Refuse an artifact trained for another arm (see ``_ARM_IGNORED``)."""
+    """Refuse an artifact trained for another arm (see ``_ARM_IGNORED``). Wider actuation
+    and workspace bounds (``_WIDER_OK``) are the same arm: an artifact trained within them
+    applies."""
     theirs = meta.get("robot_spec")
     if not isinstance(theirs, dict):
         raise UserError(f"{what} has no robot_spec table in its metadata")
-
-    def arm(d: dict[str, Any]) -> str:
-        return _canonical({k: v for k, v in d.items() if k not in _ARM_IGNORED})
-
-    if arm(theirs) != arm(spec):
+    bounded = {k for pair in _WIDER_OK for k in pair}
+    differ = {
+        k
+        for k in set(theirs) | set(spec)
+        if k not in _ARM_IGNORED and k not in bounded and _canonical(theirs.get(k)) != _canonical(spec.get(k))
+    }
+    for low, high in _WIDER_OK:
+        if not _contains(theirs, spec, low, high):
+            differ |= {low, high}
+    if differ:
         raise UserError(
-            f"{what} was trained for robot {theirs.get('name', '?')}, an arm with another spec than "
-            f"{spec.get('name', '?')}; train one for this robot ('harness train --controller ... --robot "
-            f"{spec.get('name', '?')}')"
+            f"{what} was trained for robot {theirs.get('name', '?')}, an arm that differs from "
+            f"{spec.get('name', '?')} in {', '.join(sorted(differ))}; train one for this robot ('harness train "
+            f"--controller ... --robot {spec.get('name', '?')}')"
         )
 
 

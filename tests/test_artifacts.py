@@ -129,3 +129,16 @@ def test_artifacts_for_another_arm_are_refused_but_not_for_another_name():
         check_spec({"robot_spec": {"name": "a", "n": 3}}, {"name": "b", "n": 6})
     with pytest.raises(UserError, match="no robot_spec table"):
         check_spec({"robot_spec": "a"}, {"name": "a", "n": 3})
+
+
+def test_wider_bounds_are_the_same_arm_narrower_ones_are_not():
+    trained = {"name": "a", "actuation_low": [0, 0], "actuation_high": [100, 100]}
+    trained |= {"workspace_low": [-1, -1, -1], "workspace_high": [1, 1, 0]}
+    meta = {"robot_spec": trained}
+    check_spec(meta, {**trained, "actuation_high": [150, 150], "workspace_high": [1.2, 1.2, 0]})
+    with pytest.raises(UserError, match="differs from a in actuation_high, actuation_low"):
+        check_spec(meta, {**trained, "actuation_high": [150, 90]})
+    with pytest.raises(UserError, match="in workspace_high, workspace_low$|in workspace_high, workspace_low;"):
+        check_spec(meta, {**trained, "workspace_low": [-0.5, -1, -1]})
+    with pytest.raises(UserError, match="in actuation_high, actuation_low"):
+        check_spec(meta, {**trained, "actuation_high": [150, 150, 150], "actuation_low": [0, 0, 0]})

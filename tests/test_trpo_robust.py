@@ -85,13 +85,16 @@ def _core(sim_dir, variant=1, n_envs=8, **kw):
     return RobustCore(sim, task, bank, cfg, torch.tensor([0.6, 0.6, 0.6]) if variant == 3 else None)
 
 
-def test_in_the_simulator_the_history_holds_the_scaled_positions_and_the_policy_sees_delta_m(sim_dir):
+def test_in_the_simulator_the_read_out_is_scaled_the_state_is_not_and_the_policy_sees_delta_m(sim_dir):
     core = _core(sim_dir)
     core.reset()
     for _ in range(5):
         obs, *_ = core.step(torch.zeros(core.B, 3))
     sim = core.backend
-    torch.testing.assert_close(sim.hx[:, 0], sim.rest + sim.scale * (sim.prediction - sim.rest))
+    # the model's own state is the undisturbed arm (it does not compound the disturbance)
+    torch.testing.assert_close(sim.hx[:, 0], sim.prediction)
+    seen_x = sim._observe().reshape(core.B, -1)
+    torch.testing.assert_close(seen_x, sim.rest + sim.scale * (sim.prediction - sim.rest))
     # the ratio measured in the simulator is the episode's delta_m, up to the coordinates near rest
     seen = obs[:, -3:] + 1.0
     close = (seen - core.delta).abs() < 1e-3
@@ -153,3 +156,19 @@ def test_calibrate_delta_m_from_the_command_line(capsys):
     assert abs(found["lsq"][0] - 1) < 0.02 and abs(found["lsq"][1] - 1) < 0.02 and found["lsq"][2] > 1
     assert main(["calibrate", "delta-m", "--robot", "test-arm", "--scenario", "stiffness-80"]) == 2
     assert "does not support scenario stiffness-80" in capsys.readouterr().err
+
+
+def test_a_policy_keeps_its_action_scale_on_an_arm_with_a_higher_bound():
+    import dataclasses
+
+    spec = LagArm().spec
+    task = Task(spec, torch.zeros(3), torch.ones(3), TRPORobustSettings(), n_extra=3)
+    low, high = torch.tensor(spec.actuation_low), torch.tensor(spec.actuation_high)
+    beyond = torch.full((1, spec.n_actuators), 1.5)  # past the training bound: clipped there
+    torch.testing.assert_close(task.actuation(beyond)[0], high.float())
+    wider = dataclasses.replace(spec, actuation_high=tuple(1.5 * h for h in spec.actuation_high))
+    task.limit_to(wider)
+    # the same action means the same command; only what lay past the old bound is let through
+    torch.testing.assert_close(task.actuation(torch.zeros(1, spec.n_actuators))[0], ((low + high) / 2).float())
+    torch.testing.assert_close(task.actuation(beyond)[0], (low + 1.25 * (high - low)).float())
+    torch.testing.assert_close(task.actuation(torch.full((1, spec.n_actuators), 9.0))[0], 1.5 * high.float())

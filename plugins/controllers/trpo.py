@@ -528,6 +528,7 @@ class TRPOController(harness.TrainableController):
         if self.pnet is None or self.task is None:
             raise RuntimeError("trpo: not trained (the harness trains it before a run)")
         check_spec(self.meta, spec.to_dict(), "this trpo policy")
+        self.task.limit_to(spec)
         self._plan = torch.as_tensor(trajectory, dtype=torch.float32)  # the targets ahead (preview)
         self._t = 0
         self._err_avg: Tensor | None = None

@@ -58,6 +58,8 @@ class Task:
         self.std = pos_std.to(torch.float32).reshape(self.P).clamp_min(1e-6)
         self.low = torch.tensor(spec.actuation_low, dtype=torch.float32)
         self.high = torch.tensor(spec.actuation_high, dtype=torch.float32)
+        # what the actuation is clipped to: the training bounds, or a run's wider ones
+        self.cap_low, self.cap_high = self.low, self.high
         sizes = {
             Observation.MODEL1: 3 + self.P,
             Observation.MODEL2: 3 + 4 * self.P,
@@ -77,8 +79,18 @@ class Task:
         return average + (target_now - hist[:, 0, :3] - average) / n if n else average
 
     def actuation(self, action: Tensor) -> Tensor:
-        """Device units from the policy's action."""
-        return self.low + (self.high - self.low) * ((action.to(torch.float32) + 1) / 2).clamp(0, 1)
+        """Device units from the policy's action: [-1, 1] spans the training bounds; the
+        result is clipped to ``cap_low, cap_high`` (see ``limit_to``)."""
+        tau = self.low + (self.high - self.low) * ((action.to(torch.float32) + 1) / 2)
+        return torch.minimum(torch.maximum(tau, self.cap_low), self.cap_high)
+
+    def limit_to(self, spec: RobotSpec) -> None:
+        """Act on an arm whose bounds are wider than the training ones (a higher box limit
+        for a payload, thesis §6.5.5): an action keeps the meaning it had in training, and
+        a policy that pushes past the training bound (an action beyond 1, which training
+        clipped) gets up to the arm's bound."""
+        self.cap_low = torch.tensor(spec.actuation_low, dtype=torch.float32)
+        self.cap_high = torch.tensor(spec.actuation_high, dtype=torch.float32)
 
     def observe(
         self,

@@ -1,9 +1,10 @@
 """``trpo-robust``: the disturbance-resistant TRPO controller of thesis §6.4 (Fig. 6.7).
 
-``trpo``'s pipeline and TRPO, with one more input. At every step a forward model (the
-pipeline's ``fm-lstm``) predicts the next tip position from the measured history and the
-actuation just sent; when the measurement arrives, the ratio of the two per axis, in the
-task space with the rest position at the origin,
+``trpo``'s pipeline and TRPO, with one more input. A forward model (the pipeline's
+``fm-lstm``) runs beside the arm as a parallel model: from rest, fed the actuations the
+controller sends and its own predictions, it moves as the undisturbed arm would. The
+ratio of the measured tip to its prediction per axis, in the task space with the rest
+position at the origin,
 
     delta_m = (x - x_rest) / (x_hat - x_rest)          (per axis; thesis §6.4, Eq. 6.12)
 
@@ -11,19 +12,23 @@ tells how the arm has changed: below 1 it reaches less far than the model expect
 weight at the tip), above 1 further (a softer body). It enters the policy's observation
 as ``delta_m - 1``. The thesis writes the ratio as x_hat / x, but calibrates it as
 disturbed / undisturbed (Eq. 6.12) and trains by multiplying the model's predictions by
-it; those agree only with measured / predicted, which is what is used here.
+it; those agree only with measured / predicted, which is what is used here. A parallel
+model rather than a one-step prediction from the measured past: fed the measured
+(disturbed) positions, the model mostly predicts that the arm stays where it is, and the
+ratio stays near 1 whatever the disturbance; the parallel model's ratio is Eq. 6.12's
+disturbed / undisturbed comparison, made online.
 
-In training (the LSTM simulator), every prediction of an episode is multiplied about
-rest by the episode's delta_m, and the scaled position is what the simulator's history
-holds (``LSTMSimulator.scale``), so the ratio the policy sees is the one it would
-measure. The variants of §6.4 (``--set variant=``): 1, delta_m ~ U(delta_low,
+In training (the LSTM simulator), the simulator's read-out is scaled about rest by the
+episode's delta_m while its own state stays the model's (``LSTMSimulator.scale``): the
+simulator is the parallel model, and the ratio the policy sees is the episode's delta_m.
+The variants of §6.4 (``--set variant=``): 1, delta_m ~ U(delta_low,
 delta_high) per episode; 2, the same plus U(-jitter, jitter) at each step with
 probability jitter_prob (the model is never exact); 3, delta_m drawn from {1,
 delta_m_cal}, delta_m_cal measured on the arm under ``calibration_scenario`` (Eq. 6.12,
 :func:`harness.calibration.delta_m`) or given with ``--set delta_m=``.
 
-On the arm the ratio also carries the forward model's own error and wobbles (the reason
-variant 1 failed on the real I-Support, §6.5.5). ``--set filter=ema|window`` smooths it
+On the arm the ratio also carries the parallel model's drift and wobbles (the forward
+model's error made variant 1 fail on the real I-Support, §6.5.5). ``--set filter=ema|window`` smooths it
 (an exponential average, or the least-squares scale over the last ``filter_steps``
 steps, which weights each step by how far from rest it is and so never divides by a
 coordinate near zero); the same filter runs in training. A coordinate closer to rest
@@ -201,20 +206,21 @@ class TRPORobustController(TRPOController):
         super().reset(spec, trajectory, seed, n_lead_in=n_lead_in)
         assert self.task is not None
         self.estimator = DeltaEstimator(1, self.rest[:3], self.task.std[:3], self.settings)
-        self._fm_x: Tensor | None = None  # measured positions, newest first (T + 1)
+        self._fm_x: Tensor | None = None  # the parallel model's positions, newest first (T + 1)
         self._fm_u = torch.zeros(1, self.fm.horizon + 1, spec.n_actuators)
         self._predicted: Tensor | None = None
 
     def _features(self, x: Tensor) -> Tensor:
         if self._fm_x is None:  # the first step: the arm at rest, its past is rest too
-            self._fm_x = x[:, None].expand(-1, self.fm.horizon + 1, -1).clone()
-        else:
-            self._fm_x = torch.cat([x[:, None], self._fm_x[:, :-1]], dim=1)
+            self._fm_x = x[:, None].float().expand(-1, self.fm.horizon + 1, -1).clone()
         if self._predicted is not None:
             self.estimator.update(x[:, :3], self._predicted[:, :3])
         return self.estimator.estimate - 1.0
 
     def _acted(self, x: Tensor, tau: Tensor) -> None:
+        # the parallel model: the forward model fed the actuations sent and its own
+        # predictions, the undisturbed arm's motion (the simulator's state in training)
         assert self._fm_x is not None
         self._fm_u = torch.cat([tau[:, None].float(), self._fm_u[:, :-1]], dim=1)
         self._predicted = self.fm.predict((self._fm_x, self._fm_u))
+        self._fm_x = torch.cat([self._predicted[:, None].float(), self._fm_x[:, :-1]], dim=1)

@@ -124,8 +124,11 @@ class LSTMSimulator(Robot):
         self._gen = torch.Generator()
         self._fast = _WindowLSTM(self.fm)
         self.scale: Tensor | None = None
-        """Per batch element and coordinate ``(B, P)``: scale each prediction about the rest
-        position by it (None: no scaling). ``prediction`` holds the last unscaled one."""
+        """Per batch element and coordinate ``(B, P)``: the read-out is scaled about the rest
+        position by it (None: no scaling), a disturbed arm that moves ``scale`` times as far
+        from rest as the model's. The model's own state (its history) stays unscaled, so the
+        disturbance does not compound step after step; ``prediction`` holds that unscaled
+        position, what the undisturbed arm would reach."""
         self.prediction: Tensor | None = None
 
     def _reset(self, seed: int, scenario: Scenario, batch_size: int) -> Tensor:
@@ -163,7 +166,10 @@ class LSTMSimulator(Robot):
         return self._observe()
 
     def _observe(self) -> Tensor:
-        x = self.hx[:, 0].reshape(self.batch_size, self.spec.n_points, 3) + self._shift
+        x = self.hx[:, 0]
+        if self.scale is not None:
+            x = self.rest + self.scale * (x - self.rest)
+        x = x.reshape(self.batch_size, self.spec.n_points, 3) + self._shift
         if self._noise > 0:
             x = x + torch.randn(x.shape, generator=self._gen) * (self._noise / 1000.0)
         return x
@@ -188,11 +194,6 @@ class LSTMSimulator(Robot):
         if not bool(torch.isfinite(nxt).all()):
             raise RuntimeError("the forward model produced NaN or inf")
         self.prediction = nxt
-        if self.scale is not None:
-            # a disturbance of the arm as thesis §6.4 trains on it: the prediction scaled
-            # about the rest position (each batch element and coordinate its own factor);
-            # the scaled position is what the next step's history holds
-            nxt = self.rest + self.scale * (nxt - self.rest)
         self.hx = torch.cat([nxt[:, None, :], self.hx[:, :-1]], dim=1)
         return self._observe()
 

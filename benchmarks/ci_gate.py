@@ -1,0 +1,106 @@
+"""Does the CI gate tell noise from a regression? (``harness compare`` across seeds)
+
+On the ``standard`` suite and the i-support twin:
+
+1. baseline: ``id`` trained and run with seeds 0-4 (one run directory, five seeds);
+2. reruns: ``id`` with five other seeds, 5-9; ``harness compare BASE RERUNS
+   --fail-on-regression`` must flag no case (training seeds are noise, not regression);
+3. worse: ``id-gain`` (``benchmarks/ci_gate_plugin``: ``id`` with its actuation scaled by
+   ``--gain`` about each actuator's low bound) with seeds 5-9; the gate must flag every
+   case. The script prints how much worse that controller is, per case.
+
+Every training runs once (the artifact cache, ``--cache``, default a temporary folder);
+``--workers 2`` runs the three run directories' trainings two at a time.
+
+    python benchmarks/ci_gate.py [--gain 0.97] [--tolerance 5%] [--cache DIR] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def harness_cmd(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "harness.cli", *args], env=env, capture_output=True, text=True)
+
+
+def run_dir(out: Path, controller: str, seeds: list[int], sets: list[str], env: dict[str, str]) -> Path:
+    """One ``harness run suite standard`` with several seeds (each seed trains its artifact)."""
+    argv = ["run", "suite", "standard", "--controller", controller, "--robot", "i-support", "--out", str(out)]
+    argv += [a for s in seeds for a in ("--seed", str(s))] + [a for s in sets for a in ("--set", s)]
+    t0 = time.perf_counter()
+    proc = harness_cmd([*argv, "--quiet", "--no-plots"], env)
+    if proc.returncode != 0:
+        sys.exit(f"{' '.join(argv)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
+    print(f"{out.name}: {controller} seeds {seeds[0]}-{seeds[-1]} in {time.perf_counter() - t0:.0f} s", flush=True)
+    return out
+
+
+def means(run: Path) -> dict[str, list[float]]:
+    """Per case (trajectory), the mean Euclidean error of each seed."""
+    rows: dict[str, list[float]] = {}
+    with open(run / "results.csv", newline="", encoding="utf-8") as f:
+        for r in csv.DictReader(f):
+            rows.setdefault(r["trajectory"], []).append(float(r["e_mean_mm"]))
+    return rows
+
+
+def gate(base: Path, new: Path, tolerance: str, env: dict[str, str]) -> tuple[int, str]:
+    proc = harness_cmd(["compare", str(base), str(new), "--fail-on-regression", "--tolerance", tolerance], env)
+    if proc.returncode not in (0, 1):
+        sys.exit(f"harness compare failed ({proc.returncode}): {proc.stderr.strip()}")
+    return proc.returncode, proc.stdout
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--gain", type=float, default=0.97, help="id-gain's gain (default 0.97)")
+    ap.add_argument("--tolerance", default="5%", help="the gate's relative tolerance (default 5%%)")
+    ap.add_argument("--workers", type=int, default=2, help="run directories trained at once (default 2)")
+    ap.add_argument("--cache", type=Path, help="artifact cache (default: a new temporary folder)")
+    ap.add_argument("--keep", type=Path, help="write the run directories here (default: a temporary folder)")
+    args = ap.parse_args()
+
+    work = Path(tempfile.mkdtemp(prefix="ci-gate-"))
+    out = args.keep or work
+    out.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    env["HARNESS_CACHE_DIR"] = str(args.cache or work / "cache")
+    env["HARNESS_PLUGINS"] = ",".join(p for p in (env.get("HARNESS_PLUGINS", ""), "ci_gate_plugin") if p)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(HERE), env.get("PYTHONPATH", "")) if p)
+
+    jobs = [
+        (out / "base", "id", [0, 1, 2, 3, 4], []),
+        (out / "reruns", "id", [5, 6, 7, 8, 9], []),
+        (out / "worse", "id-gain", [5, 6, 7, 8, 9], [f"gain={args.gain}"]),
+    ]
+    with ThreadPoolExecutor(max(1, args.workers)) as pool:
+        base, reruns, worse = pool.map(lambda j: run_dir(*j, env), jobs)
+
+    b, r, w = means(base), means(reruns), means(worse)
+    print(f"\n{'case':14s} {'base (5 seeds)':>16s} {'reruns':>16s} {'gain ' + str(args.gain):>16s} {'worse/base':>10s}")
+    for case in b:
+        cells = [f"{statistics.mean(v):7.3f} ± {statistics.stdev(v):5.3f}" for v in (b[case], r[case], w[case])]
+        ratio = statistics.mean(w[case]) / statistics.mean(b[case])
+        print(f"{case:14s} {cells[0]:>16s} {cells[1]:>16s} {cells[2]:>16s} {ratio:10.3f}")
+    for name, new, want in (("reruns", reruns, 0), ("worse", worse, 1)):
+        code, table = gate(base, new, args.tolerance, env)
+        flagged = sum(1 for line in table.splitlines() if line.startswith("| + |"))
+        verdict = "as expected" if code == want else "NOT AS EXPECTED"
+        print(f"\nharness compare base {name} --tolerance {args.tolerance}: exit {code}, {flagged} of {len(b)} cases flagged ({verdict})")
+        print(table.strip())
+
+
+if __name__ == "__main__":
+    main()
