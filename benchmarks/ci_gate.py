@@ -2,17 +2,22 @@
 
 On the ``standard`` suite and the i-support twin:
 
-1. baseline: ``id`` trained and run with seeds 0-4 (one run directory, five seeds);
-2. reruns: ``id`` with five other seeds, 5-9; ``harness compare BASE RERUNS
-   --fail-on-regression`` must flag no case (training seeds are noise, not regression);
-3. worse: ``id-gain`` (``benchmarks/ci_gate_plugin``: ``id`` with its actuation scaled by
-   ``--gain`` about each actuator's low bound) with seeds 5-9; the gate must flag every
-   case. The script prints how much worse that controller is, per case.
+1. baseline: ``id`` run with seeds 0-4 (one run directory, five seeds);
+2. again: the same command once more (what a CI job does with the baseline's seeds);
+3. reruns: ``id`` with five other seeds, 5-9;
+4. worse: ``id-gain`` (``benchmarks/ci_gate_plugin``: ``id`` with its actuation scaled by
+   ``--gain`` about each actuator's low bound) with the baseline's seeds: the same
+   training (``id-gain`` trains exactly what ``id`` does), a regression at run time.
+
+``harness compare BASE NEW --fail-on-regression`` should flag nothing for 2 and 3 and every
+case for 4. The seeds of one ``harness run`` share one training, the first seed's (the
+others vary the evaluation), so 3 compares two trainings, seed 0's and seed 5's, with the
+evaluation's spread as the noise. The script prints how much worse each run is, per case.
 
 Every training runs once (the artifact cache, ``--cache``, default a temporary folder);
 ``--workers 2`` runs the three run directories' trainings two at a time.
 
-    python benchmarks/ci_gate.py [--gain 0.97] [--tolerance 5%] [--cache DIR] [--keep DIR]
+    python benchmarks/ci_gate.py [--gain 0.98] [--tolerance 5%] [--cache DIR] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -65,7 +70,7 @@ def gate(base: Path, new: Path, tolerance: str, env: dict[str, str]) -> tuple[in
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--gain", type=float, default=0.97, help="id-gain's gain (default 0.97)")
+    ap.add_argument("--gain", type=float, default=0.98, help="id-gain's gain (default 0.98)")
     ap.add_argument("--tolerance", default="5%", help="the gate's relative tolerance (default 5%%)")
     ap.add_argument("--workers", type=int, default=2, help="run directories trained at once (default 2)")
     ap.add_argument("--cache", type=Path, help="artifact cache (default: a new temporary folder)")
@@ -83,18 +88,19 @@ def main() -> None:
     jobs = [
         (out / "base", "id", [0, 1, 2, 3, 4], []),
         (out / "reruns", "id", [5, 6, 7, 8, 9], []),
-        (out / "worse", "id-gain", [5, 6, 7, 8, 9], [f"gain={args.gain}"]),
+        (out / "worse", "id-gain", [0, 1, 2, 3, 4], [f"gain={args.gain}"]),
     ]
     with ThreadPoolExecutor(max(1, args.workers)) as pool:
         base, reruns, worse = pool.map(lambda j: run_dir(*j, env), jobs)
+    again = run_dir(out / "again", "id", [0, 1, 2, 3, 4], [], env)
 
-    b, r, w = means(base), means(reruns), means(worse)
-    print(f"\n{'case':14s} {'base (5 seeds)':>16s} {'reruns':>16s} {'gain ' + str(args.gain):>16s} {'worse/base':>10s}")
+    b, a, r, w = means(base), means(again), means(reruns), means(worse)
+    print(f"\n{'case':14s}" + "".join(f"{h:>17s}" for h in ("base (5 seeds)", "again", "reruns", f"gain {args.gain}")))
     for case in b:
-        cells = [f"{statistics.mean(v):7.3f} ± {statistics.stdev(v):5.3f}" for v in (b[case], r[case], w[case])]
-        ratio = statistics.mean(w[case]) / statistics.mean(b[case])
-        print(f"{case:14s} {cells[0]:>16s} {cells[1]:>16s} {cells[2]:>16s} {ratio:10.3f}")
-    for name, new, want in (("reruns", reruns, 0), ("worse", worse, 1)):
+        cells = [f"{statistics.mean(v):7.3f} ± {statistics.stdev(v):5.3f}" for v in (b[case], a[case], r[case], w[case])]
+        ratios = [statistics.mean(v[case]) / statistics.mean(b[case]) for v in (a, r, w)]
+        print(f"{case:14s}" + "".join(f"{c:>17s}" for c in cells) + "   x " + " / ".join(f"{x:.3f}" for x in ratios))
+    for name, new, want in (("again", again, 0), ("reruns", reruns, 0), ("worse", worse, 1)):
         code, table = gate(base, new, args.tolerance, env)
         flagged = sum(1 for line in table.splitlines() if line.startswith("| + |"))
         verdict = "as expected" if code == want else "NOT AS EXPECTED"

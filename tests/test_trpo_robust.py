@@ -25,7 +25,7 @@ def _estimator(**kw) -> DeltaEstimator:
 
 
 def test_the_ratio_is_measured_over_predicted_about_rest_and_keeps_its_last_value_near_rest():
-    est = _estimator()
+    est = _estimator(filter="none")
     pred = REST + torch.tensor([[0.02, -0.01, -0.03]])
     meas = REST + 0.6 * (pred - REST)
     torch.testing.assert_close(est.update(meas, pred), torch.full((1, 3), 0.6))
@@ -42,7 +42,7 @@ def test_the_window_filter_is_the_least_squares_scale_and_ignores_zero_crossings
         meas = REST + 0.7 * (pred - REST) + 1e-4 * torch.randn(1, 3, generator=noise)
         out = est.update(meas, pred)
     torch.testing.assert_close(out, torch.full((1, 3), 0.7), atol=0.01, rtol=0)
-    plain = _estimator()
+    plain = _estimator(filter="none")
     worst = 0.0
     for t in range(60):  # the same signal, unfiltered: near a zero crossing the ratio is noise
         pred = REST + 0.02 * torch.tensor([[math.cos(t / 5), math.sin(t / 5), -1.0]])
@@ -53,8 +53,11 @@ def test_the_window_filter_is_the_least_squares_scale_and_ignores_zero_crossings
 
 def test_the_variants_draw_their_episodes():
     gen = torch.Generator().manual_seed(0)
-    d1 = draw_delta(TRPORobustSettings(variant=1), 1000, None, gen)
+    thesis = TRPORobustSettings(variant=1, delta_low=0.6, delta_high=1.0, per_axis=False)
+    d1 = draw_delta(thesis, 1000, None, gen)
     assert float(d1.min()) >= 0.6 and float(d1.max()) <= 1.0 and torch.equal(d1[:, 0], d1[:, 2])
+    default = draw_delta(TRPORobustSettings(), 1000, None, gen)  # per axis, about 1
+    assert float(default.min()) >= 0.8 and float(default.max()) <= 1.2 and not torch.equal(default[:, 0], default[:, 2])
     d1a = draw_delta(TRPORobustSettings(variant=1, per_axis=True, delta_high=1.4), 1000, None, gen)
     assert not torch.equal(d1a[:, 0], d1a[:, 1]) and float(d1a.max()) > 1.0
     cal = torch.tensor([0.6, 0.62, 1.3])
@@ -86,7 +89,7 @@ def _core(sim_dir, variant=1, n_envs=8, **kw):
 
 
 def test_in_the_simulator_the_read_out_is_scaled_the_state_is_not_and_the_policy_sees_delta_m(sim_dir):
-    core = _core(sim_dir)
+    core = _core(sim_dir, filter="none")
     core.reset()
     for _ in range(5):
         obs, *_ = core.step(torch.zeros(core.B, 3))

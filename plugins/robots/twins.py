@@ -106,6 +106,9 @@ TWIN_SCENARIOS = (
 # the discount and preview of docs/learning.md; Table 6.4: Model 3 / Model 4).
 I_SUPPORT_TRAINING = {"observation": "model3", "steps": 750_000}
 AM_TRAINING = {"observation": "model4", "steps": 1_000_000}
+# trpo-robust learns a harder task (an arm that changes from episode to episode): about
+# 1.47 times trpo's steps, measured on the I-Support (docs/learning.md)
+ROBUST_STEPS = {"i-support": 1_100_000, "am-i-support": 1_470_000}
 
 
 def am_module(area: float, gain: float, c_bend: float, c_axial: float, base: Module = AM_MODULE) -> Module:
@@ -124,9 +127,9 @@ def as_points(points: Any) -> Tensor:
     return torch.as_tensor(np.asarray(points, dtype=np.float64) if not isinstance(points, Tensor) else points).to(_F64)
 
 
-def training_defaults(settings: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """The spec's ``training_defaults``: the same for ``trpo`` and ``trpo-robust``."""
-    return {"trpo": dict(settings), "trpo-robust": dict(settings)}
+def training_defaults(settings: dict[str, Any], robust_steps: int) -> dict[str, dict[str, Any]]:
+    """The spec's ``training_defaults``: ``trpo``'s, and ``trpo-robust``'s with its steps."""
+    return {"trpo": dict(settings), "trpo-robust": {**settings, "steps": robust_steps}}
 
 
 class PCCTwin(harness.Robot):
@@ -486,7 +489,7 @@ class ISupport(PCCTwin):
             trajectory_size=0.04,
             trajectory_depth=0.04,
             settings=settings,
-            training_defaults=training_defaults(I_SUPPORT_TRAINING),
+            training_defaults=training_defaults(I_SUPPORT_TRAINING, ROBUST_STEPS["i-support"]),
         )
 
     def static_inverse(self, points: Any) -> Tensor:
@@ -524,7 +527,7 @@ class AMISupport(PCCTwin):
             trajectory_size=0.15,
             trajectory_depth=0.03,
             settings=settings,
-            training_defaults=training_defaults(AM_TRAINING),
+            training_defaults=training_defaults(AM_TRAINING, ROBUST_STEPS["am-i-support"]),
         )
 
     def single_module(self, index: int = 0, gravity: float = 0.0) -> PCCTwin:
