@@ -10,9 +10,8 @@ On the ``standard`` suite and the i-support twin:
    training (``id-gain`` trains exactly what ``id`` does), a regression at run time.
 
 ``harness compare BASE NEW --fail-on-regression`` should flag nothing for 2 and 3 and every
-case for 4. The seeds of one ``harness run`` share one training, the first seed's (the
-others vary the evaluation), so 3 compares two trainings, seed 0's and seed 5's, with the
-evaluation's spread as the noise. The script prints how much worse each run is, per case.
+case for 4. Each seed of a run trains its own artifact, so 3 compares five trainings with
+five others. The script prints how much worse each run is, per case.
 
 Every training runs once (the artifact cache, ``--cache``, default a temporary folder);
 ``--workers 2`` runs the three run directories' trainings two at a time.
@@ -97,14 +96,17 @@ def main() -> None:
     b, a, r, w = means(base), means(again), means(reruns), means(worse)
     print(f"\n{'case':14s}" + "".join(f"{h:>17s}" for h in ("base (5 seeds)", "again", "reruns", f"gain {args.gain}")))
     for case in b:
-        cells = [f"{statistics.mean(v):7.3f} ± {statistics.stdev(v):5.3f}" for v in (b[case], a[case], r[case], w[case])]
+        cells = [
+            f"{statistics.mean(v):7.3f} ± {statistics.stdev(v):5.3f}" for v in (b[case], a[case], r[case], w[case])
+        ]
         ratios = [statistics.mean(v[case]) / statistics.mean(b[case]) for v in (a, r, w)]
         print(f"{case:14s}" + "".join(f"{c:>17s}" for c in cells) + "   x " + " / ".join(f"{x:.3f}" for x in ratios))
     for name, new, want in (("again", again, 0), ("reruns", reruns, 0), ("worse", worse, 1)):
         code, table = gate(base, new, args.tolerance, env)
         flagged = sum(1 for line in table.splitlines() if line.startswith("| + |"))
         verdict = "as expected" if code == want else "NOT AS EXPECTED"
-        print(f"\nharness compare base {name} --tolerance {args.tolerance}: exit {code}, {flagged} of {len(b)} cases flagged ({verdict})")
+        head = f"harness compare base {name} --tolerance {args.tolerance}"
+        print(f"\n{head}: exit {code}, {flagged} of {len(b)} cases flagged ({verdict})")
         print(table.strip())
 
 

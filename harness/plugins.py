@@ -268,7 +268,6 @@ def listing() -> list[dict[str, Any]]:
     return [describe(r) for r in registry().all_records()]
 
 
-
 def find(name: str) -> list[Record]:
     """Every record called ``name``, whatever its kind; none is a ``PluginError``."""
     reg = registry()

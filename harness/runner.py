@@ -8,6 +8,10 @@ The closed loop of one case, at the robot's control rate (thesis Fig. 5.3 / 6.14
         obs = robot.step(a)
         error_t = tip(obs) - targets[t]              # scored after the lead-in
 
+A trained controller is trained (or found in the cache) once per seed of the run, so the
+seeds of a case sample the training's spread as well as the robot's; ``--artifact``
+gives one artifact for every seed.
+
 A failure inside a plugin (an exception, NaN or inf, a wrong shape) fails that case with
 its message and the run goes on with the next one. A run claims its directory before
 any work (two runs never share one) and gives it back when it is refused before its
@@ -61,6 +65,7 @@ class RunRequest:
     controller_config: dict[str, Any] = field(default_factory=dict)
     robot_config: dict[str, Any] = field(default_factory=dict)
     seeds: tuple[int, ...] | None = None
+    """The seeds (default the suite's): each trains its own artifact and seeds its cases."""
     scenarios: tuple[str, ...] | None = None
     train: bool = True
     train_on_hardware: bool = False
@@ -118,6 +123,7 @@ _RUN_KEYS: dict[str, tuple[type | tuple[type, ...], bool]] = {
     "controller_config": (dict, False),
     "robot_config": (dict, False),
     "artifact": (str, False),
+    "artifacts": (list, False),
     "given_artifact": (str, False),
 }
 
@@ -423,12 +429,15 @@ def release_run_dir(run_dir: Path, created: bool) -> None:
         run_dir.rmdir()
 
 
-def _open_run_dir(run_dir: Path, request: RunRequest, artifact: Path | None) -> ResultsWriter:
+def _open_run_dir(run_dir: Path, request: RunRequest, artifacts: dict[int, Path | None]) -> ResultsWriter:
     """``config.toml``, ``env.json``, ``cases/`` and the results writer of a claimed directory."""
     (run_dir / "cases").mkdir(exist_ok=True)
     config = request.to_config()
-    if artifact is not None:
-        config["run"]["artifact"] = str(artifact)  # the trained controller used (learning curves live there)
+    used = [str(a) for a in dict.fromkeys(artifacts.values()) if a is not None]
+    if used:  # the trained controllers used, in seed order (learning curves live there)
+        config["run"]["artifact"] = used[0]
+        if len(used) > 1:
+            config["run"]["artifacts"] = used
     _atomic.write_text(run_dir / "config.toml", tomli_w.dumps(config))
     _atomic.write_text(run_dir / "env.json", json.dumps(environment(), indent=2) + "\n")
     return ResultsWriter(run_dir, f"{request.suite.name}: {request.controller} on {request.robot}")
@@ -525,8 +534,10 @@ def _prepare(
     echo: Callable[[str], None],
     progress: bool,
     confirm: Callable[[str], bool] | None,
+    seed: int | None = None,
 ) -> Path | None:
-    """The controller's trained artifact: the given one, or the cache's (trained if needed)."""
+    """The controller's trained artifact, loaded: the given one, or the cache's for
+    ``seed`` (default the run's first; trained if needed)."""
     from harness import training
 
     if request.artifact is not None:
@@ -537,13 +548,31 @@ def _prepare(
         request.controller_config,
         spec,
         training_factory(request.robot, spec, robot_factory, echo),
-        seed=request.resolved_seeds()[0],
+        seed=request.resolved_seeds()[0] if seed is None else seed,
         allow_train=request.train,
         allow_hardware=request.train_on_hardware,
         confirm=confirm,
         log=echo,
         progress=progress,
     )
+
+
+def _prepare_seeds(
+    request: RunRequest,
+    controller: Controller,
+    spec: RobotSpec,
+    robot_factory: Callable[[], Robot],
+    echo: Callable[[str], None],
+    progress: bool,
+    confirm: Callable[[str], bool] | None,
+) -> dict[int, Path | None]:
+    """The artifact of every seed of the run: each seed trains its own (so the seeds of a
+    case sample the training's spread too), unless ``--artifact`` gives one for all."""
+    seeds = request.resolved_seeds()
+    if request.artifact is not None:
+        one = _prepare(request, controller, spec, robot_factory, echo, progress, confirm)
+        return dict.fromkeys(seeds, one)
+    return {s: _prepare(request, controller, spec, robot_factory, echo, progress, confirm, s) for s in seeds}
 
 
 def training_key(request: RunRequest) -> str | None:
@@ -712,13 +741,17 @@ def run(
         try:
             if spec.hardware:  # one process holds a real arm's port: training opens its own robot
                 robot.close()
-            artifact = _prepare(request, controller, spec, robot_factory, echo, progress, confirm)
+            artifacts = _prepare_seeds(request, controller, spec, robot_factory, echo, progress, confirm)
             if spec.hardware:
                 robot = robot_factory()
-            writer = _open_run_dir(run_dir, request, artifact)
+            writer = _open_run_dir(run_dir, request, artifacts)
+            loaded = artifacts[request.resolved_seeds()[-1]]  # _prepare_seeds loaded the last
             # In a log every finished case gets its own line; on a terminal the bar redraws.
             bar = Progress(len(plan), suite.name, enabled=progress, log_every_s=0.0)
             for item in plan:
+                if (art := artifacts[item.seed]) != loaded and art is not None:
+                    controller.load(art)  # type: ignore[attr-defined]  # a trainable controller
+                    loaded = art
                 t0 = time.monotonic()
                 result = _play(item, request, robot, controller, run_dir)
                 writer.add(result)

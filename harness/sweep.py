@@ -274,7 +274,6 @@ _SWEEP_KEYS = ("name", "suite", "controllers", "robots", "scenarios", "seeds")
 
 def from_dict(data: dict[str, Any], source: str = "<sweep>", base_dir: Path | None = None) -> SweepSpec:
     """Validate a parsed sweep file (``base_dir``: where a relative suite path starts)."""
-    from harness import suite as suites
     from harness.spec import Scenario
 
     unknown = [k for k in data if k not in ("sweep", "settings", "robot_settings", "suite", "cases")]
@@ -290,19 +289,7 @@ def from_dict(data: dict[str, Any], source: str = "<sweep>", base_dir: Path | No
         if k not in _SWEEP_KEYS:
             raise UserError(f"{source} [sweep]: unknown key {k!r}; allowed keys: {', '.join(_SWEEP_KEYS)}")
     where = f"{source} [sweep]"
-    inline = "suite" in data or "cases" in data
-    if inline and "suite" in head:
-        raise UserError(f"{where}: give the suite either as [sweep] suite or as an inline [suite] table, not both")
-    if inline:
-        suite_obj = suites.from_dict(
-            {"suite": data.get("suite"), "cases": data.get("cases")}, source, suites.known_trajectories()
-        )
-    else:
-        name = head.get("suite", "standard")
-        if not isinstance(name, str) or not name:
-            raise UserError(f"{where}: 'suite' must be a suite name or a path to a .toml file")
-        rel = base_dir / name if base_dir is not None else None
-        suite_obj = suites.load(rel if rel is not None and rel.is_file() else name)
+    suite_obj = _suite_of(data, head, where, source, base_dir)
     sweep_name = head.get("name", "sweep")
     if not isinstance(sweep_name, str) or not sweep_name.strip():
         raise UserError(f"{where}: 'name' must be a non-empty string")
@@ -318,13 +305,7 @@ def from_dict(data: dict[str, Any], source: str = "<sweep>", base_dir: Path | No
     seeds = parse_seeds(raw_seeds if isinstance(raw_seeds, list) else [raw_seeds], f"{where} seeds")
     settings = _settings_table(data.get("settings", {}), controllers, "settings", source)
     robot_settings = _settings_table(data.get("robot_settings", {}), robots, "robot_settings", source)
-    n = len(scenarios) * len(seeds)
-    n *= sum(
-        math.prod(len(v) for v in settings.get(c, {}).values())
-        * math.prod(len(v) for v in robot_settings.get(r, {}).values())
-        for c in controllers
-        for r in robots
-    )
+    n = len(scenarios) * len(seeds) * _variant_count(controllers, robots, settings, robot_settings)
     if n > MAX_CELLS:  # counted before anything is expanded
         raise UserError(f"{source}: the grid has {n} cells; a sweep holds at most {MAX_CELLS}")
     return SweepSpec(
@@ -336,6 +317,34 @@ def from_dict(data: dict[str, Any], source: str = "<sweep>", base_dir: Path | No
         seeds=seeds,
         settings=settings,
         robot_settings=robot_settings,
+    )
+
+
+def _suite_of(data: dict[str, Any], head: dict[str, Any], where: str, source: str, base_dir: Path | None) -> Any:
+    """The sweep's suite: ``[sweep] suite`` (a name, or a path from ``base_dir``) or inline."""
+    from harness import suite as suites
+
+    inline = "suite" in data or "cases" in data
+    if inline and "suite" in head:
+        raise UserError(f"{where}: give the suite either as [sweep] suite or as an inline [suite] table, not both")
+    if inline:
+        return suites.from_dict(
+            {"suite": data.get("suite"), "cases": data.get("cases")}, source, suites.known_trajectories()
+        )
+    name = head.get("suite", "standard")
+    if not isinstance(name, str) or not name:
+        raise UserError(f"{where}: 'suite' must be a suite name or a path to a .toml file")
+    rel = base_dir / name if base_dir is not None else None
+    return suites.load(rel if rel is not None and rel.is_file() else name)
+
+
+def _variant_count(controllers: Any, robots: Any, settings: dict[str, Any], robot_settings: dict[str, Any]) -> int:
+    """How many variants the grid has (controllers x robots x their settings' values)."""
+    return sum(
+        math.prod(len(v) for v in settings.get(c, {}).values())
+        * math.prod(len(v) for v in robot_settings.get(r, {}).values())
+        for c in controllers
+        for r in robots
     )
 
 
@@ -679,7 +688,6 @@ class LocalExecutor:
     def run(self, units: Sequence[Unit], echo: Callable[[str], None]) -> Iterator[tuple[Unit, dict[str, Any]]]:
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-        from concurrent.futures.process import BrokenProcessPool
 
         ctx = mp.get_context("spawn")  # no fork of a driver that may hold torch's threads
         waiting = list(units)
@@ -705,31 +713,18 @@ class LocalExecutor:
                 broken = False
                 for f in list(done):
                     u = running.pop(f)
-                    try:
-                        r = f.result()
-                    except BrokenProcessPool:
-                        broken = True
-                        lost[u.id] = lost.get(u.id, 0) + 1
-                        if lost[u.id] < MAX_LOST:
-                            waiting.append(u)
-                            continue
-                        r = _lost(lost[u.id])
-                    results[u.id] = r
-                    yield u, r
+                    r, died = _outcome(f, u, lost, waiting)
+                    broken = broken or died
+                    if r is not None:
+                        results[u.id] = r
+                        yield u, r
                 if broken:
                     # every unit of a broken pool fails with it: they start again in a new pool
                     for f in wait(running).done:
                         u = running.pop(f)
-                        try:
-                            r = f.result()
-                        except BrokenProcessPool:
-                            lost[u.id] = lost.get(u.id, 0) + 1
-                            if lost[u.id] < MAX_LOST:
-                                waiting.append(u)
-                                continue
-                            r = _lost(lost[u.id])
-                        results[u.id] = r
-                        yield u, r
+                        if (r := _outcome(f, u, lost, waiting)[0]) is not None:
+                            results[u.id] = r
+                            yield u, r
                     waiting.sort(key=lambda u: order[u.id])
                     echo("a worker process died; its units start again in new workers")
                     pool.shutdown(wait=True)
@@ -740,6 +735,21 @@ class LocalExecutor:
                     for p in mp.active_children():
                         p.terminate()
                 pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _outcome(f: Any, u: Unit, lost: dict[str, int], waiting: list[Unit]) -> tuple[dict[str, Any] | None, bool]:
+    """A finished future's result (None when its worker died and the unit waits again;
+    after ``MAX_LOST`` deaths it fails), and whether its worker died."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    try:
+        return f.result(), False
+    except BrokenProcessPool:
+        lost[u.id] = lost.get(u.id, 0) + 1
+        if lost[u.id] < MAX_LOST:
+            waiting.append(u)
+            return None, True
+        return _lost(lost[u.id]), True
 
 
 class RayExecutor:
@@ -1048,6 +1058,76 @@ def _run_locked(
     done_cells = {c.id for c in gather.finished()}
     cached = plan.cached()
 
+    trainings, cells, notes = _schedule(plan, state, retry_failed, done_cells, cached)
+    skipped = {k: v for k, v in notes.items() if k in plan.cell_units}
+    echo(
+        f"sweep {plan.spec.name}: {len(plan.cells)} cells ({len(done_cells)} finished), "
+        f"{len(plan.trainings)} trainings ({len(cached)} in the cache); "
+        f"running {len(trainings)} trainings and {len(cells)} cells on {executor.describe()}"
+    )
+    if skipped:
+        echo(f"{len(skipped)} cell(s) failed in an earlier run and are not retried (--retry-failed retries them)")
+    echo(f"sweep directory: {d}")
+
+    gather.write(_pending_notes(plan, done_cells, notes))
+    units = trainings + cells
+    total, n = len(units), 0
+    t_start = time.monotonic()
+    failed: dict[str, str] = dict(skipped)
+    interrupted = False
+    results = executor.run(units, echo) if units else _nothing()
+    try:
+        for unit, result in results:
+            n += 1
+            journal.append({"unit": unit.id, "kind": unit.kind, "utc": _now(), **result})
+            if result["status"] == "done" and unit.kind == "cell":
+                gather.add(unit.id)
+                done_cells.add(unit.id)
+            elif result["status"] != "done":
+                failed[unit.id] = result.get("error", "")
+            echo(f"[{n}/{total}] {unit.label}: {_said(unit, result, time.monotonic() - t_start)}")
+            if unit.kind == "cell":
+                gather.write(_pending_notes(plan, done_cells, {**notes, **failed}))
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        results.close()  # stops the workers now, not when the generator is collected
+    return _wrap_up(plan, gather, done_cells, {**notes, **failed}, failed, interrupted)
+
+
+def _wrap_up(
+    plan: Plan,
+    gather: Gatherer,
+    done_cells: set[str],
+    pending: dict[str, str],
+    failed: dict[str, str],
+    interrupted: bool,
+) -> Outcome:
+    """Gather what finished (a cell may finish while the driver is being interrupted),
+    write the sweep's results and summary, and say how it went."""
+    for c in plan.cells:
+        if c.id not in done_cells and (plan.dir / CELLS / c.id / "results.csv").is_file():
+            gather.add(c.id)
+            done_cells.add(c.id)
+    gather.write(_pending_notes(plan, done_cells, pending))
+    finished = len(gather.finished())
+    cell_failures = {k: v for k, v in failed.items() if k in plan.cell_units}
+    bad_cases = any(r.get("status") != "ok" for _, rows, _ in gather._rows.values() for r in rows)
+    if interrupted:
+        code = 130
+    elif cell_failures or bad_cases or finished < len(plan.cells):
+        code = 1
+    else:
+        code = 0
+    return Outcome(code, finished, len(plan.cells), cell_failures, interrupted)
+
+
+def _schedule(
+    plan: Plan, state: dict[str, Any], retry_failed: bool, done_cells: set[str], cached: Any
+) -> tuple[list[Unit], list[Unit], dict[str, str]]:
+    """What runs now: the trainings not cached, the cells not finished, and why each other
+    unit does not run (``notes``: it or its training failed earlier and is not retried)."""
+
     def failed_before(uid: str) -> bool:
         return not retry_failed and state.get(uid, {}).get("status") == "failed"
 
@@ -1075,68 +1155,22 @@ def _run_locked(
             continue
         unit = plan.cell_units[c.id]
         cells.append(replace(unit, deps=tuple(k for k in unit.deps if k in scheduled)))
-    skipped = {k: v for k, v in notes.items() if k in plan.cell_units}
-    echo(
-        f"sweep {plan.spec.name}: {len(plan.cells)} cells ({len(done_cells)} finished), "
-        f"{len(plan.trainings)} trainings ({len(cached)} in the cache); "
-        f"running {len(trainings)} trainings and {len(cells)} cells on {executor.describe()}"
-    )
-    if skipped:
-        echo(f"{len(skipped)} cell(s) failed in an earlier run and are not retried (--retry-failed retries them)")
-    echo(f"sweep directory: {d}")
+    return trainings, cells, notes
 
-    gather.write(_pending_notes(plan, done_cells, notes))
-    units = trainings + cells
-    total, n = len(units), 0
-    t_start = time.monotonic()
-    failed: dict[str, str] = dict(skipped)
-    interrupted = False
-    results = executor.run(units, echo) if units else _nothing()
-    try:
-        for unit, result in results:
-            n += 1
-            journal.append({"unit": unit.id, "kind": unit.kind, "utc": _now(), **result})
-            elapsed = _fmt_s(time.monotonic() - t_start)
-            took = f"{result.get('seconds', 0.0):.1f} s"
-            if result["status"] == "done":
-                if unit.kind == "cell" and result.get("note"):
-                    gather.add(unit.id)
-                    done_cells.add(unit.id)
-                    echo(f"[{n}/{total}] {unit.label}: {result['note']}")
-                elif unit.kind == "cell":
-                    gather.add(unit.id)
-                    done_cells.add(unit.id)
-                    em = result.get("e_mean_mm")
-                    bad = result.get("failed_cases", 0)
-                    what = f"{result.get('cases', 0) - bad} ok" + (f", {bad} FAILED" if bad else "")
-                    what += f", mean {em:.2f} mm" if isinstance(em, (int, float)) else ""
-                    echo(f"[{n}/{total}] {unit.label}: {what} ({took}; {elapsed} elapsed)")
-                else:
-                    echo(f"[{n}/{total}] {unit.label}: trained ({took}; {elapsed} elapsed)")
-            else:
-                failed[unit.id] = result.get("error", "")
-                echo(f"[{n}/{total}] {unit.label}: FAILED: {result.get('error')}")
-            if unit.kind == "cell":
-                gather.write(_pending_notes(plan, done_cells, {**notes, **failed}))
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        results.close()  # stops the workers now, not when the generator is collected
-    for c in plan.cells:  # a cell that finished while the driver was being interrupted
-        if c.id not in done_cells and (d / CELLS / c.id / "results.csv").is_file():
-            gather.add(c.id)
-            done_cells.add(c.id)
-    gather.write(_pending_notes(plan, done_cells, {**notes, **failed}))
-    finished = len(gather.finished())
-    cell_failures = {k: v for k, v in failed.items() if k in plan.cell_units}
-    bad_cases = any(r.get("status") != "ok" for _, rows, _ in gather._rows.values() for r in rows)
-    if interrupted:
-        code = 130
-    elif cell_failures or bad_cases or finished < len(plan.cells):
-        code = 1
-    else:
-        code = 0
-    return Outcome(code, finished, len(plan.cells), cell_failures, interrupted)
+
+def _said(unit: Unit, result: dict[str, Any], elapsed_s: float) -> str:
+    """The progress line's words for a finished unit."""
+    if result["status"] != "done":
+        return f"FAILED: {result.get('error')}"
+    if unit.kind == "cell" and result.get("note"):
+        return str(result["note"])
+    took = f"{result.get('seconds', 0.0):.1f} s; {_fmt_s(elapsed_s)} elapsed"
+    if unit.kind != "cell":
+        return f"trained ({took})"
+    em, bad = result.get("e_mean_mm"), result.get("failed_cases", 0)
+    what = f"{result.get('cases', 0) - bad} ok" + (f", {bad} FAILED" if bad else "")
+    what += f", mean {em:.2f} mm" if isinstance(em, (int, float)) else ""
+    return f"{what} ({took})"
 
 
 def _nothing() -> Iterator[tuple[Unit, dict[str, Any]]]:

@@ -103,3 +103,39 @@ def test_collect_fit_sweep_and_train_from_the_command_line(tmp_path):
     assert "DAMAGED" not in listed.stdout, listed.stdout
     out = sh("train", "--controller", "static-inverse", "--robot", "test-arm")
     assert out.returncode == 2 and "nothing to train" in out.stderr
+
+
+def test_each_seed_of_a_run_trains_its_own_artifact(tmp_path):
+    import tomllib
+    from pathlib import Path
+
+    from harness import suite
+    from harness.artifacts import Cache
+    from harness.runner import RunRequest, read_config, run
+
+    one = suite.from_dict(
+        {
+            "suite": {"name": "one", "seeds": [0]},
+            "cases": [{"trajectory": "circle-v1", "params": {"points_per_lap": 20}}],
+        },
+        "t",
+        suite.known_trajectories(),
+    )
+
+    def request(seeds, artifact=None):
+        return RunRequest(
+            suite=one, controller="ik", robot="test-arm", controller_config=IK_SMALL, seeds=seeds, artifact=artifact
+        )
+
+    run_dir, results = run(request((3, 4)), tmp_path / "run", progress=False)
+    assert sorted(e["seed"] for e in Cache().entries()) == [3, 4]
+    written = tomllib.loads((run_dir / "config.toml").read_text())["run"]
+    assert len(written["artifacts"]) == 2 and written["artifact"] == written["artifacts"][0]
+    assert read_config(run_dir).seeds == (3, 4)
+    # each seed's cases ran with that seed's network: the numbers of a run of that seed alone
+    alone = {s: run(request((s,)), tmp_path / f"alone{s}", progress=False)[1][0].metrics["e_mean_mm"] for s in (3, 4)}
+    assert {r.seed: r.metrics["e_mean_mm"] for r in results} == alone
+    assert alone[3] != alone[4]
+    # --artifact: one network for every seed, nothing trained
+    _, given = run(request((3, 4), Path(written["artifacts"][0])), tmp_path / "given", progress=False)
+    assert len(Cache().entries()) == 2 and [r.metrics["e_mean_mm"] for r in given] == [alone[3]] * 2

@@ -391,11 +391,7 @@ def test_report_and_compare_accept_a_sweep_directory(finished, tmp_path):
     # one variant's case got worse in the new sweep, the same case of the other variant did not
     rows = read_rows(new / "results.csv")
     for r in rows:
-        if (
-            r["controller"] == "ik"
-            and r["trajectory"] == "circle-v1"
-            and r["scenario"] == "nominal"
-        ):
+        if r["controller"] == "ik" and r["trajectory"] == "circle-v1" and r["scenario"] == "nominal":
             r["e_mean_mm"] = str(float(r["e_mean_mm"]) * 2)  # every seed of the case
     with open(new / "results.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
