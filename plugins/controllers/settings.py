@@ -158,7 +158,9 @@ class TRPORobustSettings(TRPOSettings):
     )
     delta_low: float = setting(0.8, "variants 1, 2: the smallest delta_m of an episode (§6.4: 0.6)", gt=0, le=5)
     delta_high: float = setting(1.2, "variants 1, 2: the largest delta_m of an episode (§6.4: 1)", gt=0, le=5)
-    per_axis: bool = setting(True, "variants 1, 2: draw each axis's delta_m on its own (false: one for x, y, z, as §6.4)")
+    per_axis: bool = setting(
+        True, "variants 1, 2: draw each axis's delta_m on its own (false: one for x, y, z, as §6.4)"
+    )
     jitter: float = setting(0.1, "variant 2: the per-step change U(-jitter, jitter)", ge=0, le=1)
     jitter_prob: float = setting(0.5, "variant 2: the chance of a change at each step", ge=0, le=1)
     delta_m: float | None = setting(
@@ -170,7 +172,9 @@ class TRPORobustSettings(TRPOSettings):
     calibration_scenario: str = setting(
         "payload-25g", "variant 3: the disturbance whose delta_m is measured (Eq. 6.12)"
     )
-    filter: DeltaFilter = setting(DeltaFilter.EMA, "how the measured delta_m is smoothed before the policy sees it (§6.4: none)")
+    filter: DeltaFilter = setting(
+        DeltaFilter.EMA, "how the measured delta_m is smoothed before the policy sees it (§6.4: none)"
+    )
     filter_steps: int = setting(10, "the filter's length in steps (ema: time constant; window: steps)", ge=1, le=1000)
     min_coordinate: float = setting(
         0.1, "a coordinate closer to rest than this (in data stds) keeps the last ratio (no 0/0)", gt=0, le=10
