@@ -46,7 +46,7 @@ def harness_controllers() -> list[harness.ControllerRecord]:
             name="trpo-robust",
             factory="harness_plugins.controllers.trpo_robust:TRPORobustController",
             description=(
-                "closed loop: TRPO with delta_m (measured over a parallel forward model's prediction) as an input (§6.4)"
+                "closed loop: TRPO with delta_m (the measured tip over a parallel forward model's) as an input (§6.4)"
             ),
             version="3",
             settings=f"{_S}:TRPORobustSettings",
