@@ -276,7 +276,7 @@ def test_a_refusal_at_the_first_case_gives_the_run_directory_back(capsys, tmp_pa
 
     art = _trained_ik(tmp_path)
     meta = json.loads((art / "ik" / "meta.json").read_text())
-    meta["robot_spec"]["actuation_high"] = [50.0, 50.0, 50.0]  # another arm
+    meta["robot_spec"]["actuation_high"] = [150.0, 150.0, 150.0]  # another arm: one that went further
     (art / "ik" / "meta.json").write_text(json.dumps(meta))
     (art / "ik" / "SHA256SUMS").unlink()
     Cache().path(art.name).joinpath("SHA256SUMS").unlink()
