@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -26,6 +27,13 @@ def _isolated(monkeypatch, tmp_path):
     plugins.reset_registry()
     yield
     plugins.reset_registry()
+
+
+def sigint_default() -> None:
+    """``preexec_fn`` for a child that a test interrupts with SIGINT: a test run in the
+    background inherits SIGINT ignored, and Python then never turns it into
+    KeyboardInterrupt; the child gets the default, as from a terminal."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def cli_env(**extra: str) -> dict[str, str]:

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import cli_env
+from conftest import cli_env, sigint_default
 
 from harness.cli import main
 
@@ -292,7 +292,12 @@ def test_a_refusal_at_the_first_case_gives_the_run_directory_back(capsys, tmp_pa
 def _spawn(args: list[str], tmp_path: Path) -> subprocess.Popen:
     env = cli_env(HARNESS_CACHE_DIR=str(tmp_path / "cache"))
     return subprocess.Popen(
-        [sys.executable, "-m", "harness.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+        [sys.executable, "-m", "harness.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        preexec_fn=sigint_default,
     )
 
 

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import cli_env
+from conftest import cli_env, sigint_default
 
 from harness.hardware import FrameTransform, load_frame
 from harness.hardware.rig import Rig, RigOptions
@@ -21,15 +21,9 @@ from harness.hardware.rig import Rig, RigOptions
 HARNESS = [sys.executable, "-m", "harness.cli"]
 
 
-def _sigint_default() -> None:
-    # A test run in the background inherits SIGINT ignored, and Python then never turns it
-    # into KeyboardInterrupt: give the child the default, as a terminal would.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 def popen(cmd: list[str]) -> subprocess.Popen:
     return subprocess.Popen(
-        cmd, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default
+        cmd, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=sigint_default
     )
 
 

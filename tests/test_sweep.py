@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import TESTS, cli_env
+from conftest import TESTS, cli_env, sigint_default
 
 from harness import plugins, report, runner, sweep
 from harness.artifacts import Cache
@@ -430,7 +430,9 @@ def _start(tmp_path: Path, train: bool) -> tuple[subprocess.Popen, Path, list[st
     d = tmp_path / "s"
     args = [*HARNESS, "sweep", str(spec), "--workers", "2", "--out", str(d)]
     env = cli_env(HARNESS_CACHE_DIR=str(tmp_path / "cache"))
-    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    p = subprocess.Popen(
+        args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, preexec_fn=sigint_default
+    )
     return p, d, args, 8
 
 
