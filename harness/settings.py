@@ -112,7 +112,7 @@ def coerce(name: str, value: Any, tp: Any, bounds: dict[str, float] | None = Non
 def _coerce(name: str, value: Any, tp: Any, bounds: dict[str, float], what: str = "setting") -> Any:
     """``value`` as type ``tp`` inside ``bounds``, or a ``SettingError``."""
     base, optional = _unwrap_optional(tp)
-    if value is None and optional:
+    if optional and (value is None or value == ""):  # empty: ``--set key=`` on the command line
         return None
 
     def bad(extra: str = "") -> SettingError:

@@ -31,6 +31,10 @@ def test_defaults_and_coercion():
     assert d.mode is Mode.EXACT and d.cap == 2.0
     assert Demo().substeps == 5 and Demo().cap is None
     assert d.to_dict()["mode"] == "exact"
+    # empty, as `--set cap=` gives it, is an optional setting's None; a required one refuses it
+    assert Demo.from_config({"cap": ""}).cap is None and Demo.from_config({"label": ""}).label == ""
+    with pytest.raises(SettingError, match="noise_mm must be a number"):
+        Demo.from_config({"noise_mm": ""})
 
 
 @pytest.mark.parametrize(
