@@ -197,6 +197,8 @@ def add_calibrate_action(
 
 
 def _configure_delta_m(p: argparse.ArgumentParser) -> None:
+    from harness.cli import _seed  # the command line's seed check (cli is loaded by now)
+
     p.add_argument("--robot", required=True, help="the arm (a twin, or a real one)")
     p.add_argument("--scenario", required=True, help="the disturbance, e.g. payload-25g")
     p.add_argument(
@@ -207,7 +209,7 @@ def _configure_delta_m(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting")
     p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
     p.add_argument("--laps", type=int, default=1, help="laps of the circle (default 1)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="the robot's seed (default 0)")
     p.add_argument("--min-fraction", type=float, default=0.25, help="steps that count: |u| >= this x max |u|")
     p.add_argument("--json", action="store_true", help="machine-readable output")
 

@@ -98,7 +98,13 @@ def _path(text: str) -> Path:
 def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", required=True, help="controller name (see 'harness plugins')")
     p.add_argument("--robot", required=True, help="robot name (see 'harness plugins')")
-    p.add_argument("--seed", type=_seed, action="append", dest="seeds", help="seed (repeatable; default: the suite's)")
+    p.add_argument(
+        "--seed",
+        type=_seed,
+        action="append",
+        dest="seeds",
+        help="seed (repeatable: each trains its own artifact; default: the suite's)",
+    )
     p.add_argument("--scenario", action="append", dest="scenarios", help="scenario, e.g. payload-25g (repeatable)")
     p.add_argument("--out", type=_path, help="run directory (default runs/<suite>/<controller>--<robot>/<time>)")
     p.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting (repeatable)")

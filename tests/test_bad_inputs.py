@@ -107,6 +107,8 @@ def test_bad_collect_numbers(capsys, tmp_path, flag, value):
 @pytest.mark.parametrize("seed", [str(2**64), str(2**32), "-1", "x"])
 def test_seeds_out_of_range(capsys, seed):
     one_line_exit_2(capsys, ["run", "suite", *ARM, "--seed", seed], "seed must be an integer in 0..4294967295")
+    calibrate = ["calibrate", "delta-m", "--robot", "test-arm", "--scenario", "payload-25g", "--seed", seed]
+    one_line_exit_2(capsys, calibrate, "seed must be an integer in 0..4294967295")
 
 
 # --------------------------------------------------------------------------- suites and trajectories
