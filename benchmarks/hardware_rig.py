@@ -104,6 +104,18 @@ def twin_with_integer_digits(artifact: str, suite_name: str) -> dict[str, float]
     return out
 
 
+def hw_run_args(
+    suite: str, artifact: str, rig: RigProcess, out: Path, settle_s: float, extra: list[str] | None = None
+) -> list[str]:
+    """``harness`` arguments: ``id`` (the twin's artifact) on ``i-support-hw`` through ``rig``."""
+    return [
+        *("run", "suite", suite, "--controller", "id", "--robot", "i-support-hw", "--artifact", artifact),
+        *rig.use,
+        *("--robot-set", f"reset_settle_s={settle_s}", *(extra or [])),
+        *("--out", str(out), "--no-plots", "--quiet"),
+    ]
+
+
 def wait_for_lines(path: Path, n: int, timeout: float = 300.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -156,26 +168,8 @@ def main() -> None:
     rig = RigProcess(work, env, args.rig_args.split())
     hw_dir = work / "hw"
     t0 = time.monotonic()
-    harness(
-        "run",
-        "suite",
-        args.suite,
-        "--controller",
-        "id",
-        "--robot",
-        "i-support-hw",
-        "--artifact",
-        artifact,
-        *rig.use,
-        "--robot-set",
-        f"reset_settle_s={args.settle}",
-        *[a for kv in args.robot_set for a in ("--robot-set", kv)],
-        "--out",
-        str(hw_dir),
-        "--no-plots",
-        "--quiet",
-        env=env,
-    )
+    extra = [a for kv in args.robot_set for a in ("--robot-set", kv)]
+    harness(*hw_run_args(args.suite, artifact, rig, hw_dir, args.settle, extra), env=env)
     took = time.monotonic() - t0
     load_after_run = loadavg()
     rig.stop()
@@ -212,25 +206,7 @@ def main() -> None:
     rig = RigProcess(work, env, args.rig_args.split())
     kill_dir = work / "killed"
     proc = subprocess.Popen(
-        [
-            *HARNESS,
-            "run",
-            "suite",
-            args.suite,
-            "--controller",
-            "id",
-            "--robot",
-            "i-support-hw",
-            "--artifact",
-            artifact,
-            *rig.use,
-            "--robot-set",
-            "reset_settle_s=0.5",
-            "--out",
-            str(kill_dir),
-            "--no-plots",
-            "--quiet",
-        ],
+        [*HARNESS, *hw_run_args(args.suite, artifact, rig, kill_dir, 0.5)],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -256,25 +232,7 @@ def main() -> None:
     rig = RigProcess(work, env, args.rig_args.split())
     int_dir = work / "interrupted"
     proc = subprocess.Popen(
-        [
-            *HARNESS,
-            "run",
-            "suite",
-            args.suite,
-            "--controller",
-            "id",
-            "--robot",
-            "i-support-hw",
-            "--artifact",
-            artifact,
-            *rig.use,
-            "--robot-set",
-            "reset_settle_s=0.5",
-            "--out",
-            str(int_dir),
-            "--no-plots",
-            "--quiet",
-        ],
+        [*HARNESS, *hw_run_args(args.suite, artifact, rig, int_dir, 0.5)],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,

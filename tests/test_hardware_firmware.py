@@ -44,34 +44,27 @@ int main(int, char **argv) {
 """
 
 
-@pytest.fixture(scope="module")
-def firmware_core(tmp_path_factory):
+def _compile(source: Path, exe: Path, *flags: str) -> None:
+    """Build ``source`` with the firmware folder on the include path, warnings as errors."""
     cxx = shutil.which("g++") or shutil.which("c++") or shutil.which("clang++")
     if cxx is None:
         pytest.skip("no C++ compiler on this machine to build the firmware's protocol core")
-    d = tmp_path_factory.mktemp("fw")
-    (d / "driver.cpp").write_text(DRIVER)
-    exe = d / "box"
     built = subprocess.run(
-        [
-            cxx,
-            "-std=c++11",
-            "-Wall",
-            "-Wextra",
-            "-Werror",
-            "-O1",
-            f"-I{FIRMWARE}",
-            str(d / "driver.cpp"),
-            "-o",
-            str(exe),
-        ],
+        [cxx, "-std=c++11", "-Wall", "-Werror", *flags, f"-I{FIRMWARE}", str(source), "-o", str(exe)],
         check=False,
         capture_output=True,
         text=True,
     )
     assert built.returncode == 0, built.stderr
-    assert exe.exists(), "the firmware's protocol core does not compile warning-free"
-    return exe
+    assert exe.exists(), f"{source.name} does not compile warning-free"
+
+
+@pytest.fixture(scope="module")
+def firmware_core(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fw")
+    (d / "driver.cpp").write_text(DRIVER)
+    _compile(d / "driver.cpp", d / "box", "-Wextra", "-O1")
+    return d / "box"
 
 
 def _script(seed: int, channels: int, cap: int) -> list[tuple[str, int, bytes]]:
@@ -182,30 +175,13 @@ int main() {
 
 
 def test_the_sketch_builds_and_drives_its_outputs(firmware_core, tmp_path):
-    cxx = shutil.which("g++") or shutil.which("c++") or shutil.which("clang++")
     (tmp_path / "shim.h").write_text(SHIM)
     lines = (encode("H") + encode("S", 1, 10, 20, 30)).decode()
     escaped = lines.encode("unicode_escape").decode()
     main = f'#include "shim.h"\n#include "harness_box.ino"\n#define INPUT_LINES "{escaped}"\n' + SKETCH_MAIN
     (tmp_path / "main.cpp").write_text(main)
     exe = tmp_path / "sketch"
-    built = subprocess.run(
-        [
-            cxx,
-            "-std=c++11",
-            "-Wall",
-            "-Werror",
-            f"-I{FIRMWARE}",
-            f"-I{tmp_path}",
-            str(tmp_path / "main.cpp"),
-            "-o",
-            str(exe),
-        ],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert built.returncode == 0, built.stderr
+    _compile(tmp_path / "main.cpp", exe, f"-I{tmp_path}")
     power_up, armed, tripped = (
         part.splitlines()
         for part in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split("#\n")[:3]
