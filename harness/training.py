@@ -56,10 +56,19 @@ def controller_versions(name: str) -> dict[str, str]:
     return out
 
 
+def keyed_config(name: str, config: dict[str, Any], spec: RobotSpec) -> dict[str, Any]:
+    """What an artifact is keyed on: the user's settings over the defaults the robot declares
+    for the controller (``RobotSpec.training_defaults``), so that a robot whose defaults
+    change does not reuse what was trained with the old ones."""
+    return {**spec.training_defaults.get(name, {}), **config}
+
+
 def artifact_key(name: str, config: dict[str, Any], spec: RobotSpec, seed: int) -> str:
     """The cache key ``ensure`` uses for controller ``name`` with the user's settings
     ``config`` on a robot with ``spec`` and training seed ``seed``; nothing is trained."""
-    return cache_key("controller", name, config, spec.to_dict(), seed, controller_versions(name))
+    return cache_key(
+        "controller", name, keyed_config(name, config, spec), spec.to_dict(), seed, controller_versions(name)
+    )
 
 
 def ensure(
@@ -91,6 +100,7 @@ def ensure(
         return None
     cache = cache or Cache()
     key = artifact_key(name, config, spec, seed)
+    config = keyed_config(name, config, spec)  # what meta.json records, and the key reproduces
     hit = None if force else cache.get(key)
     if hit is None:
         _may_train(name, spec, allow_train, allow_hardware, confirm)

@@ -36,6 +36,23 @@ def test_cache_key_depends_on_every_input():
         assert cache_key(**{**base, field: value}) != k
 
 
+def test_a_robots_training_defaults_are_part_of_the_artifact_key():
+    """A robot that changes the defaults it gives a controller must not reuse what was trained
+    with the old ones; the same settings given explicitly find the same artifact."""
+    from dataclasses import replace
+
+    from harness import plugins
+    from harness.training import artifact_key
+
+    spec = plugins.instantiate(plugins.get_robot("am-i-support"), {}).spec
+    key = artifact_key("trpo", {}, spec, 0)
+    trpo = spec.training_defaults["trpo"]
+    changed = replace(spec, training_defaults={**spec.training_defaults, "trpo": {**trpo, "steps": 5}})
+    assert artifact_key("trpo", {}, changed, 0) != key
+    assert artifact_key("trpo", dict(trpo), spec, 0) == key
+    assert artifact_key("trpo", {"steps": 5}, spec, 0) == artifact_key("trpo", {}, changed, 0) != key
+
+
 def _meta(name="ok", seed=0):
     return dict(kind="controller", name=name, config={}, robot_spec={"name": "r"}, seed=seed, versions={"h": "1"})
 
