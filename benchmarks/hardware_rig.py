@@ -69,9 +69,10 @@ class RigProcess:
         return json.loads(self.log.read_text())
 
 
-def twin_with_integer_digits(artifact: str, suite_name: str) -> dict[str, float]:
-    """The same controller on the twin with its actuations rounded to whole box digits, as the
-    8-bit box applies them: how much of a gap to the twin is the box's quantisation."""
+def twin_with_whole_digits(artifact: str, suite_name: str, mode: str) -> dict[str, float]:
+    """The same controller on the twin fed whole box digits, as the 8-bit box applies them
+    (``mode`` as the hardware robot's ``quantise``): how much of a gap to the twin is the
+    box's quantisation, and how much of that the error diffusion takes back."""
     import torch
 
     from harness import NOMINAL, Controller, plugins, runner, suite
@@ -79,15 +80,20 @@ def twin_with_integer_digits(artifact: str, suite_name: str) -> dict[str, float]
 
     torch.set_num_threads(1)
 
-    class Rounded(Controller):
+    class WholeDigits(Controller):
         def __init__(self, inner: Controller) -> None:
             self.inner = inner
+            self.residual = 0.0
 
         def reset(self, spec, trajectory, seed=0, *, n_lead_in=0):  # type: ignore[no-untyped-def]
             self.inner.reset(spec, trajectory, seed)
+            self.residual = 0.0
 
         def act(self, obs, target_next):  # type: ignore[no-untyped-def]
-            return torch.round(self.inner.act(obs, target_next))  # I-Support: one digit per unit
+            wanted = self.inner.act(obs, target_next) + (self.residual if mode == "diffuse" else 0.0)
+            digits = torch.round(wanted).clamp(0.0, 100.0)  # I-Support: one digit per unit, 0-100
+            self.residual = (wanted - digits).clamp(-0.5, 0.5)
+            return digits
 
     twin = plugins.instantiate(plugins.get_robot("i-support"), {})
     s = suite.load(suite_name)
@@ -98,7 +104,7 @@ def twin_with_integer_digits(artifact: str, suite_name: str) -> dict[str, float]
             controller.load(Path(artifact))
             traj = trajs.build(case.trajectory, twin.spec, case.params, seed=s.seeds[0], lead_in_s=s.lead_in_s)
             _, m = runner.run_case(
-                twin, Rounded(controller), traj, seed=s.seeds[0], scenario=NOMINAL, log_path=Path(tmp) / "c.mcap"
+                twin, WholeDigits(controller), traj, seed=s.seeds[0], scenario=NOMINAL, log_path=Path(tmp) / "c.mcap"
             )
             out[case.name] = m["e_mean_mm"]
     return out
@@ -163,7 +169,8 @@ def main() -> None:
         env=env,
     )
     twin = {r["trajectory"]: r for r in results(twin_dir)}
-    rounded = twin_with_integer_digits(artifact, args.suite)
+    rounded = twin_with_whole_digits(artifact, args.suite, "round")
+    diffused = twin_with_whole_digits(artifact, args.suite, "diffuse")
 
     rig = RigProcess(work, env, args.rig_args.split())
     hw_dir = work / "hw"
@@ -176,7 +183,8 @@ def main() -> None:
     hw = results(hw_dir)
 
     print(f"\n{args.suite} on the rig ({took:.0f} s wall clock; load average after: {load_after_run})")
-    head = ("case", "status", "twin mm", "twin int", "rig mm", "ratio", "p99 loop", "p99 cmd", "p1 cmd", "overruns")
+    head = ("case", "status", "twin mm", "twin rnd", "twin dif", "rig mm", "ratio")
+    head += ("p99 loop", "p99 cmd", "p1 cmd", "overruns")
     print(f"{head[0]:<13}{head[1]:<8}" + "".join(f"{h:>10}" for h in head[2:]) + f"{'dropped':>9}")
     worst_ratio, worst_p99 = 0.0, 0.0
     for r in hw:
@@ -184,7 +192,7 @@ def main() -> None:
         ratio = r["e_mean_mm"] / tw["e_mean_mm"] if r["status"] == "ok" else float("nan")
         worst_ratio = max(worst_ratio, abs(ratio - 1.0))
         worst_p99 = max(worst_p99, abs(t["period_p99_ms"] - 100.0), abs(t["command_period_p99_ms"] - 100.0))
-        cells = (tw["e_mean_mm"], rounded[name], r["e_mean_mm"] or 0.0, ratio)
+        cells = (tw["e_mean_mm"], rounded[name], diffused[name], r["e_mean_mm"] or 0.0, ratio)
         times = (t["period_p99_ms"], t["command_period_p99_ms"], t["command_period_p1_ms"])
         print(
             f"{name:<13}{r['status']:<8}"
@@ -198,8 +206,9 @@ def main() -> None:
         f"largest p99 deviation from 100 ms: {worst_p99:.2f} ms (target < 5 ms)"
     )
     print(
-        "('twin int': the twin fed whole digits, as the 8-bit box applies them; 'p99 loop': the period "
-        "between the steps' ends; 'p99 cmd', 'p1 cmd': command to command)"
+        "('twin rnd', 'twin dif': the twin fed whole digits, as the 8-bit box applies them, rounded or "
+        "with the rounding error diffused as the hardware robot does by default; 'p99 loop': the schedule's period "
+        "between its ticks; 'p99 cmd', 'p1 cmd': command to command)"
     )
 
     # SIGKILL mid-case: the box's watchdog must vent.

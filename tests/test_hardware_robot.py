@@ -239,6 +239,24 @@ def test_a_slew_limit_spreads_a_jump_over_steps(rig):
         robot.close()
 
 
+def test_whole_digits_carry_their_rounding_error_and_stay_inside_the_bounds(rig):
+    """The box takes whole digits: by default each chamber's rounding error goes into its next
+    command, so the digits average to what was asked; 'round' holds the bias instead."""
+    asked = [37.3, 0.0, 99.8]
+    for mode, expect_mean in (("diffuse", asked), ("round", [37.0, 0.0, 100.0])):
+        robot = hw(rig, quantise=mode)
+        try:
+            robot.reset()
+            for _ in range(10):
+                robot.step(torch.tensor([asked], dtype=torch.float64))
+            digits = np.array([r.digits for r in robot.timing.rows])
+            assert digits.mean(axis=0) == pytest.approx(expect_mean, abs=1e-9)
+            assert set(digits[:, 0]) <= {37, 38} and digits.max() <= 100  # never past the bound
+            assert np.array(set_lines(rig)[-10:]).tolist() == digits.tolist()  # what the box received
+        finally:
+            robot.close()
+
+
 def test_the_robot_reads_the_rig_through_the_motioncapture_package(rig):
     """The real tracker path end to end: the package's OptiTrack client against the rig's NatNet."""
     host, port = rig.tracker_address

@@ -19,6 +19,26 @@ class FakeClock:
         return self.now
 
 
+def test_nudges_lock_the_pacers_phase_to_another_clock_a_little_each_period():
+    """The hardware robot nudges the schedule so that the tracker's frame arrives just after
+    each period's end: bounded steps, the rate unchanged once locked."""
+    clock = FakeClock()
+    pacer = Pacer(0.1, spin_s=1.0, clock=clock)
+    pacer.start()
+    frames = 0.1 + 0.0071  # a 100 Hz tracker whose frames arrive 7.1 ms after each deadline
+    waits, periods = [], []
+    for _ in range(40):
+        period, _ = pacer.wait()
+        tick = clock.now
+        arrival = tick + ((frames - tick) % 0.01)  # the next frame of the 10 ms grid
+        waits.append(arrival - tick)
+        periods.append(period)
+        assert abs(pacer.nudge(waits[-1] - 0.002)) <= 0.0005 + 1e-12
+    assert waits[0] == pytest.approx(0.0071, abs=2e-4)
+    assert waits[-1] == pytest.approx(0.002, abs=6e-4)  # locked: 2 ms after the period's end
+    assert all(abs(p - 0.1) <= 0.0006 for p in periods[1:])  # at most 0.5 ms a period, plus the spin
+
+
 def test_the_pacer_keeps_an_absolute_schedule_and_restarts_after_an_overrun():
     clock = FakeClock()
     pacer = Pacer(0.1, spin_s=1.0, clock=clock)  # spin_s > period: never sleeps, only spins

@@ -26,7 +26,7 @@
 static const uint8_t CHANNELS = 3;          // 3 for the I-Support, 6 for the AM-I-Support
 static const uint8_t CAP = 255;             // highest digit ever applied (lower it to protect an arm)
 static const uint32_t WATCHDOG_MS = 500;    // vent after this long without a valid command
-static const uint32_t BAUD = 115200;
+static const uint32_t BAUD = 250000;     // exact on a 16 MHz AVR and on the Due (115200 is 2.1 % off on an AVR)
 // PWM pins by default (filter them with an RC to get a voltage); replace writeChamber()
 // for a DAC: the Due's DAC0/DAC1 (analogWrite(DAC0, d) with analogWriteResolution(8)),
 // or an external one such as an MCP4728 over I2C.

@@ -50,7 +50,7 @@ def _configure_rig(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=_seed, default=0, help="the twin's noise seed")
     p.add_argument("--watchdog-ms", type=float, default=500.0, help="box: vent after this long without a valid command")
     p.add_argument("--cap", type=int, default=255, help="box: the firmware's digit cap (0-255)")
-    p.add_argument("--baud", type=int, default=115200, help="box: emulate this line speed (0: no delay)")
+    p.add_argument("--baud", type=int, default=250000, help="box: emulate this line speed (0: no delay)")
     p.add_argument(
         "--full-scale-bar", type=float, help="box: bar at digit 255 (default: 1.5 I-Support, 4 AM-I-Support)"
     )

@@ -76,7 +76,7 @@ class BoxDriver:
         self,
         port: str,
         *,
-        baud: int = 115200,
+        baud: int = 250000,
         limit: int = MAX_DIGIT,
         ack_timeout_s: float = 0.05,
         boot_s: float = 3.0,

@@ -65,7 +65,7 @@ class FakeBox:
         *,
         cap: int = 255,
         watchdog_s: float = 0.5,
-        baud: int | None = 115200,
+        baud: int | None = 250000,
         on_command: Callable[[list[int], float, str], None] | None = None,
         poll: Callable[[float], None] | None = None,
     ) -> None:
@@ -299,7 +299,7 @@ class RigOptions:
     seed: int = 0
     watchdog_s: float = 0.5
     cap: int = 255
-    baud: int | None = 115200
+    baud: int | None = 250000
     full_scale_bar: float | None = None  # default: FULL_SCALE_BAR[robot]
     rate_hz: float = 100.0
     latency_s: float = 0.0

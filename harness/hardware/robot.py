@@ -3,12 +3,18 @@
 :class:`HardwareRobot` is what the first-party ``i-support-hw`` / ``am-i-support-hw``
 build, and what a lab with another box-and-mocap arm can build too. One step::
 
-    digits = round(actuation * digits_per_unit)   # after an optional slew-rate limit
+    digits = quantise(actuation * digits_per_unit)  # after an optional slew-rate limit
     box.set_all(digits)                           # checked, acknowledged (or BoxStalled)
     pacer.wait()                                  # until the period's end, wall clock
     pose = the next tracker frame                 # fresh? else hold the last one and count
+    pacer.nudge(...)                              # keep that frame just after the period's end
 
 so ``step`` returns once per period, with the pose at the period's end, as a twin's does.
+The box takes whole digits; by default the rounding error of each chamber is carried into
+its next command (first-order error diffusion), so that the digits applied average to the
+actuation asked for over a few periods, which the regulators' lag smooths; plain rounding
+(``quantise="round"``) instead holds a bias of up to half a digit for as long as the
+command stays.
 Each step's timing goes into ``timing`` (a :class:`~harness.hardware.timing.TimingLog`),
 which the runner writes to the case's ``/timing`` channel and ``results.json`` and
 judges at the end of the case (too many overruns or dropped frames fail it).
@@ -60,7 +66,14 @@ class Safety:
     # Read the first frame that arrives after each period's end (waiting at most one
     # max_pose_age) rather than the newest one before it: the pose is then sampled at the
     # period's end, not up to a frame period earlier, which at 100 Hz is 10 % of a step.
+    # The schedule's phase is then locked so that this frame arrives ``frame_margin_s``
+    # after the period's end: with frames arriving right at it, a little jitter would flip
+    # between this frame and the next one, a whole frame period later.
     sync_to_frame: bool = True
+    frame_margin_s: float = 0.002
+    # "diffuse": carry each chamber's rounding error into its next command (the digits then
+    # average to what was asked); "round": round each command on its own.
+    quantise: str = "diffuse"
 
 
 class HardwareRobot(Robot):
@@ -91,11 +104,14 @@ class HardwareRobot(Robot):
             raise ValueError("a HardwareRobot needs a spec with hardware=True")
         if len(tracker.bodies) != spec.n_points:
             raise ValueError("one tracker body per tracked point")
+        safety = safety or Safety()
+        if safety.quantise not in ("diffuse", "round"):
+            raise ValueError(f"quantise is 'diffuse' or 'round', not {safety.quantise!r}")
         self.spec = spec
         self.box = box
         self.tracker = tracker
         self.frame = frame or FrameTransform()
-        self.safety = safety or Safety()
+        self.safety = safety
         k = spec.n_actuators
         self.digits_per_unit = np.broadcast_to(np.asarray(digits_per_unit, dtype=np.float64), (k,)).copy()
         self.timing = TimingLog(spec.dt, limits)
@@ -103,6 +119,7 @@ class HardwareRobot(Robot):
         self._low = np.asarray(spec.actuation_low, dtype=np.float64)
         self._high = np.asarray(spec.actuation_high, dtype=np.float64)
         self._prev_units = np.zeros(k)
+        self._residual = np.zeros(k)  # digits asked for but not yet applied (error diffusion)
         self._last_obs: np.ndarray | None = None
         self._last_seq = 0
         self._stale = 0
@@ -125,7 +142,12 @@ class HardwareRobot(Robot):
 
     # ------------------------------------------------------------------ conversions
     def to_digits(self, units: np.ndarray) -> list[int]:
-        """Device units ``(k,)`` -> box digits, refusing anything outside the spec's bounds."""
+        """Device units ``(k,)`` -> box digits, refusing anything outside the spec's bounds.
+
+        With ``quantise="diffuse"`` the rounding error of the last command is added first
+        (and the result kept inside the bounds), so this call has a state: the robot resets
+        it with every episode.
+        """
         if units.shape != (self.spec.n_actuators,) or not np.isfinite(units).all():
             raise UnsafeCommand(f"actuation {units!r} is not {self.spec.n_actuators} finite numbers")
         tol = 1e-9 * np.maximum(1.0, np.abs(self._high))
@@ -133,7 +155,16 @@ class HardwareRobot(Robot):
             raise UnsafeCommand(
                 f"actuation {units.tolist()} is outside the bounds {self._low.tolist()}..{self._high.tolist()}"
             )
-        return [int(d) for d in np.rint(np.clip(units, self._low, self._high) * self.digits_per_unit)]
+        low, high = self._low * self.digits_per_unit, self._high * self.digits_per_unit
+        wanted = np.clip(units, self._low, self._high) * self.digits_per_unit
+        if self.safety.quantise == "diffuse":
+            wanted = wanted + self._residual
+        # Whole digits inside the bounds (a bound that is not a whole digit rounds inwards).
+        digits = np.clip(np.rint(wanted), np.ceil(low - 1e-9), np.floor(high + 1e-9))
+        if self.safety.quantise == "diffuse":
+            # At most half a digit carried: a bound clipped a command, its excess is dropped.
+            self._residual = np.clip(wanted - digits, -0.5, 0.5)
+        return [int(d) for d in digits]
 
     def _observe(self, frame: Frame) -> np.ndarray:
         pts = np.stack([frame.bodies[b] for b in self.tracker.bodies])
@@ -162,6 +193,7 @@ class HardwareRobot(Robot):
             time.sleep(self.safety.reset_settle_s)  # vented: the arm comes to rest
         self.box.hello(self.spec.n_actuators)  # arms the box again, chambers at 0; its watchdog runs from here
         self._prev_units = np.zeros(self.spec.n_actuators)
+        self._residual = np.zeros(self.spec.n_actuators)
         frame = self.tracker.wait_for_frame(self.safety.first_pose_timeout_s, after_seq=self._last_seq)
         now = time.monotonic()
         if not self._fresh(frame, now):
@@ -198,9 +230,13 @@ class HardwareRobot(Robot):
         compute = None if first else t_send - self._t_end
         self._t_send = t_send
         period, late = self.pacer.wait()
+        tick = time.monotonic()
         frame = self.tracker.latest()
         if self.safety.sync_to_frame:
-            frame = self.tracker.wait_for_frame(self.safety.max_pose_age_s, frame.seq if frame else 0) or frame
+            synced = self.tracker.wait_for_frame(self.safety.max_pose_age_s, frame.seq if frame else 0)
+            if synced is not None:  # lock the phase: the next such frame frame_margin_s after the tick
+                self.pacer.nudge(synced.received - tick - self.safety.frame_margin_s)
+            frame = synced or frame
         now = self._t_end = time.monotonic()
         fresh = self._fresh(frame, now)
         if fresh:

@@ -62,6 +62,14 @@ class Pacer:
         self.deadline = (now if late > 0.1 * self.period else self.deadline) + self.period
         return period, late
 
+    def nudge(self, shift_s: float, limit_s: float = 0.0005) -> float:
+        """Move the next deadline by ``shift_s``, at most ``limit_s`` either way; return the
+        shift applied. Small nudges step by step lock the schedule's phase to another clock
+        (the tracker's frames) without changing its rate by more than ``limit_s`` a period."""
+        applied = min(max(shift_s, -limit_s), limit_s)
+        self.deadline += applied
+        return applied
+
 
 @dataclass(frozen=True)
 class TimingLimits:

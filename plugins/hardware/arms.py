@@ -104,6 +104,7 @@ class HardwareArm(HardwareRobot):
                     max_pose_age_s=s.max_pose_age_ms / 1000.0,
                     reset_settle_s=s.reset_settle_s,
                     sync_to_frame=s.sync_to_frame,
+                    quantise=str(s.quantise),
                 ),
             )
         except BaseException:

@@ -37,13 +37,20 @@ class MocapType(StrEnum):
     MOCK = "mock"  # the package's static test source
 
 
+class Quantise(StrEnum):
+    """How device units become the box's whole digits."""
+
+    DIFFUSE = "diffuse"  # each chamber's rounding error is carried into its next command
+    ROUND = "round"  # each command rounded on its own
+
+
 @dataclass(frozen=True)
 class ArmSettings(Settings):
     """What both arms share: the box, the tracker, the frame, safety and timing limits."""
 
     config: str = setting("", "lab TOML file whose [robot] table holds these settings; other --robot-set values win")
     port: str = setting("", "serial port of the pressure box, e.g. /dev/ttyACM0 ('harness rig' prints one)")
-    baud: int = setting(115200, "serial line speed (the firmware's)", ge=1200, le=4_000_000)
+    baud: int = setting(250000, "serial line speed (the firmware's)", ge=1200, le=4_000_000)
     ack_timeout_ms: float = setting(
         50.0, "wait this long for the box's acknowledgement before it counts as stalled", gt=0, le=2000
     )
@@ -63,6 +70,10 @@ class ArmSettings(Settings):
     tracker_options: str = setting("", "more motioncapture configuration: key=value pairs separated by commas")
     tip_body: str = setting("tip", "name of the tip's rigid body in the motion-capture system")
     frame: str = setting("", "frame file from 'harness calibrate frame' (empty: the tracker frame is the base frame)")
+    quantise: Quantise = setting(
+        Quantise.DIFFUSE,
+        "whole digits for the box: diffuse (carry each chamber's rounding error into its next command) or round",
+    )
     max_slew: float | None = setting(None, "largest change per step and chamber, device units (empty: no limit)", gt=0)
     reset_settle_s: float = setting(3.0, "vented wait at each reset for the arm to come to rest (s)", ge=0, le=120)
     max_pose_age_ms: float = setting(50.0, "a pose older than this is not fresh (ms)", gt=0, le=2000)
