@@ -104,6 +104,30 @@ def test_in_the_simulator_the_read_out_is_scaled_the_state_is_not_and_the_policy
     assert close.float().mean() > 0.6, (seen, core.delta)
 
 
+def test_rescale_shows_the_policy_the_arm_the_model_knows(sim_dir):
+    """With ``rescale`` the positions and targets are divided by delta_m about rest: once the
+    ratio is measured, a scaled arm tracking scaled targets looks like the model's arm
+    tracking the targets unscaled (what the policy was trained on)."""
+    core = _core(sim_dir, filter="none", rescale=True)
+    core.reset()
+    for _ in range(5):
+        obs, *_ = core.step(0.3 * torch.ones(core.B, 3))
+    task, sim, rest = core.task, core.backend, core.rest
+    measured = core.estimator.estimate
+    ok = ((measured - core.delta).abs() < 1e-4).all(dim=1)  # rows whose every axis is measured
+    assert ok.sum() >= 2
+    unscaled = task.unscaled(measured, rest, core._target(1), core.hist, core._target(0), core._preview(), core.err_avg)
+    # the history is the model's own positions (the simulator's state), the targets moved with it
+    torch.testing.assert_close(unscaled[1][ok, 0], sim.prediction[ok], atol=1e-5, rtol=0)
+    d, tip = core.delta[ok], rest[:3]
+    torch.testing.assert_close(unscaled[0][ok], tip + (core._target(1)[ok] - tip) / d, atol=1e-6, rtol=0)
+    plain = task.observe(*unscaled[:3], core.tau_prev, measured - 1.0, unscaled[3], unscaled[4])
+    torch.testing.assert_close(obs, plain)
+    # a ratio through 0 (a coordinate crossing rest) is bounded, never an inf in the observation
+    wild = torch.zeros(core.B, 3)
+    assert torch.isfinite(task.unscaled(wild, rest, core._target(1), core.hist, core._target(0), None, None)[1]).all()
+
+
 def test_variant_2_jitters_each_step_and_the_env_keeps_torchrl_specs(sim_dir):
     from torchrl.envs.utils import check_env_specs
 

@@ -48,7 +48,7 @@ def harness_controllers() -> list[harness.ControllerRecord]:
             description=(
                 "closed loop: TRPO with delta_m (the measured tip over a parallel forward model's) as an input (§6.4)"
             ),
-            version="3",
+            version="4",
             settings=f"{_S}:TRPORobustSettings",
         ),
     ]

@@ -80,6 +80,12 @@ class TaskSettings(Settings):
     gain_jitter: float = setting(
         0.15, "training only: each episode scales each actuator's command by U(1 - jitter, 1 + jitter)", ge=0, lt=1
     )
+    offset_jitter: float = setting(
+        0.0,
+        "training only: each episode shifts the observed arm by U(-this, this) per axis (m), an offset to remove",
+        ge=0,
+        le=0.1,
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -178,6 +184,10 @@ class TRPORobustSettings(TRPOSettings):
     filter_steps: int = setting(10, "the filter's length in steps (ema: time constant; window: steps)", ge=1, le=1000)
     min_coordinate: float = setting(
         0.1, "a coordinate closer to rest than this (in data stds) keeps the last ratio (no 0/0)", gt=0, le=10
+    )
+    rescale: bool = setting(
+        False,
+        "the policy also sees positions, targets and errors divided by delta_m about rest: the arm the model knows",
     )
 
     def __post_init__(self) -> None:

@@ -552,8 +552,9 @@ class TRPOController(harness.TrainableController):
             self._err_avg = torch.zeros(b, 3)
         else:  # e(t) of the observation just received, as the training episodes fold it in
             self._err_avg = self.task.average_error(self._err_avg, self._target_now, self._hist)
+        extra = self._features(x)
         o = self.task.observe(
-            tgt, self._hist, self._target_now, self._tau_prev, self._features(x), self._preview(b), self._err_avg
+            tgt, self._hist, self._target_now, self._tau_prev, extra, self._preview(b), self._err_avg, self._unscale()
         )
         self._t += 1
         with torch.no_grad():
@@ -573,6 +574,10 @@ class TRPOController(harness.TrainableController):
 
     def _features(self, x: Tensor) -> Tensor | None:
         """The observation features a variant adds, from the newest observation ``x (B, P)``."""
+        return None
+
+    def _unscale(self) -> tuple[Tensor, Tensor] | None:
+        """A scale and rest positions the observation is divided by (trpo-robust's ``rescale``)."""
         return None
 
     def _acted(self, x: Tensor, tau: Tensor) -> None:

@@ -101,11 +101,19 @@ class Task:
         extra: Tensor | None = None,
         preview: Tensor | None = None,
         error_average: Tensor | None = None,
+        unscale: tuple[Tensor, Tensor] | None = None,
     ) -> Tensor:
         """Observation from the next target ``(B, 3)``, the observed history ``(B, 4, P)``
         (newest first), the current target ``(B, 3)``, the last actuation ``(B, k)``, the
         ``n_extra`` features a variant adds ``(B, n_extra)`` and the targets after the next
-        one ``(B, preview, 3)``."""
+        one ``(B, preview, 3)``. ``unscale``, a scale ``(B, 3)`` and the rest positions
+        ``(P,)``: every position and target is first divided by the scale per axis about
+        its rest (the errors with them), so that an arm whose reach is that scale of the
+        model's is seen as the model's (trpo-robust's ``rescale``)."""
+        if unscale is not None:
+            target_next, hist, target_now, preview, error_average = self.unscaled(
+                *unscale, target_next, hist, target_now, preview, error_average
+            )
         tip_mean, tip_std = self.mean[:3], self.std[:3]
         parts = [(target_next - tip_mean) / tip_std, (hist[:, 0] - self.mean) / self.std]
         obs = self.settings.observation
@@ -125,6 +133,38 @@ class Task:
             assert extra is not None and extra.shape[-1] == self.n_extra
             parts.append(extra)
         return torch.cat(parts, dim=1)
+
+    def unscaled(
+        self,
+        delta: Tensor,
+        rest: Tensor,
+        target_next: Tensor,
+        hist: Tensor,
+        target_now: Tensor,
+        preview: Tensor | None,
+        error_average: Tensor | None,
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor | None, Tensor | None]:
+        """The inputs of :meth:`observe` divided by ``delta`` ``(B, 3)`` about ``rest`` (every
+        tracked point about its own rest by the same per-axis scale, as the simulator's
+        ``scale`` applies it in training)."""
+        rest = rest.reshape(1, -1, 3).to(hist.dtype)
+        # a ratio near 0 (a coordinate crossing rest) must not blow the positions up
+        d = delta.clamp(0.5, 2.0).reshape(-1, 1, 3)
+        tip = rest[:, :1]
+
+        def pos(p: Tensor) -> Tensor:  # (B, m, 3) positions of the tip
+            return tip + (p - tip) / d
+
+        b = len(hist)
+        h = hist.reshape(b, 4, -1, 3)
+        h = (rest[:, None] + (h - rest[:, None]) / d[:, None]).reshape(b, 4, -1)
+        return (
+            pos(target_next[:, None])[:, 0],
+            h,
+            pos(target_now[:, None])[:, 0],
+            None if preview is None else pos(preview),
+            None if error_average is None else error_average / d[:, 0],
+        )
 
     def reward(self, err_mm: Tensor, prev_err_mm: Tensor, dtau: Tensor) -> Tensor:
         """Reward per batch element from this and the previous tracking error (mm)."""
@@ -194,6 +234,7 @@ class TrackingCore:
         self.err_prev = torch.zeros(batch_size)
         self.err_avg = torch.zeros(batch_size, 3)
         self.gain = torch.ones(batch_size, k)  # the episode's actuator efficiency (gain_jitter)
+        self.offset = torch.zeros(batch_size, P)  # the episode's shift of the observed arm (offset_jitter)
         self.ep_err_sum = torch.zeros(batch_size)
         self.ep_steps = torch.zeros(batch_size)
         self.rows = torch.arange(batch_size)
@@ -235,6 +276,10 @@ class TrackingCore:
         jitter = self.task.settings.gain_jitter
         if jitter:  # an arm whose chambers push more or less than the model's: the policy must correct
             self.gain[idx] = 1 + jitter * (2 * torch.rand(len(idx), self.task.k, generator=self.gen) - 1)
+        shift = self.task.settings.offset_jitter
+        if shift:  # an arm that sits elsewhere than the model says (a sag, a weight): the same per point
+            d = shift * (2 * torch.rand(len(idx), 3, generator=self.gen) - 1)
+            self.offset[idx] = d.repeat(1, self.task.P // 3)
         self.ep_err_sum[idx] = 0.0
         self.ep_steps[idx] = 0.0
         return self.observation()
@@ -268,6 +313,8 @@ class TrackingCore:
         """Apply ``action`` ``(B, k)``; return (observation, reward, done, info)."""
         tau = self.task.actuation(action)  # finite and inside the bounds by construction
         x = self._advance(tau).reshape(self.B, self.task.P).to(torch.float32)
+        if self.task.settings.offset_jitter:
+            x = x + self.offset  # the read-out only: the simulator keeps its own state
         target = self._target(1)
         err_mm = (x[:, :3] - target).norm(dim=1) * 1000.0
         reward = self.task.reward(err_mm, self.err_prev, tau - self.tau_prev)

@@ -34,6 +34,11 @@ steps, which weights each step by how far from rest it is and so never divides b
 coordinate near zero); the same filter runs in training. A coordinate closer to rest
 than ``min_coordinate`` (in the data's stds) keeps the last ratio rather than divide
 0 by 0. The ratio is clipped to [0, 3].
+
+``--set rescale=true`` (the I-Support's default) also shows the policy every position,
+target and error divided by delta_m about rest (``Task.unscaled``, delta_m bounded to
+[0.5, 2] there): an arm whose reach is a scale of the model's then looks like the model's
+arm, in training (where the simulator's read-out is that scale) as on the arm.
 """
 
 from __future__ import annotations
@@ -141,8 +146,9 @@ class RobustCore(TrackingCore):
 
     def observation(self) -> Tensor:
         extra = self.estimator.estimate - 1.0
+        unscale = (self.estimator.estimate, self.rest) if self.settings.rescale else None
         return self.task.observe(
-            self._target(1), self.hist, self._target(0), self.tau_prev, extra, self._preview(), self.err_avg
+            self._target(1), self.hist, self._target(0), self.tau_prev, extra, self._preview(), self.err_avg, unscale
         )
 
 
@@ -216,6 +222,9 @@ class TRPORobustController(TRPOController):
         if self._predicted is not None:
             self.estimator.update(x[:, :3], self._predicted[:, :3])
         return self.estimator.estimate - 1.0
+
+    def _unscale(self) -> tuple[Tensor, Tensor] | None:
+        return (self.estimator.estimate, self.rest) if self.settings.rescale else None
 
     def _acted(self, x: Tensor, tau: Tensor) -> None:
         # the parallel model: the forward model fed the actuations sent and its own

@@ -104,11 +104,16 @@ TWIN_SCENARIOS = (
 # Defaults a controller should use on each arm (thesis §6.5.2: 750 000 steps on the
 # I-Support, 3 000 000 on the AM-I-Support, which reaches its precision in 1 000 000 with
 # the discount and preview of docs/learning.md; Table 6.4: Model 3 / Model 4).
+# On the AM-I-Support trpo's training episodes also shift the observed arm by up to 1 cm
+# per axis (``offset_jitter``: a sag or a weight moves it; docs/learning.md); measured on
+# the I-Support it cost precision at nominal, and trpo-robust does not take it.
 I_SUPPORT_TRAINING = {"observation": "model3", "steps": 750_000}
-AM_TRAINING = {"observation": "model4", "steps": 1_000_000}
+AM_TRAINING = {"observation": "model4", "steps": 1_000_000, "offset_jitter": 0.01}
 # trpo-robust learns a harder task (an arm that changes from episode to episode): about
-# 1.47 times trpo's steps, measured on the I-Support (docs/learning.md)
-ROBUST_STEPS = {"i-support": 1_100_000, "am-i-support": 1_470_000}
+# 1.47 times trpo's steps, measured on the I-Support; on the I-Support its policy also sees
+# the arm divided by the measured delta_m (``rescale``), which measured worse on the
+# AM-I-Support (docs/learning.md)
+ROBUST_TRAINING = {"i-support": {"steps": 1_100_000, "rescale": True}, "am-i-support": {"steps": 1_470_000}}
 
 
 def am_module(area: float, gain: float, c_bend: float, c_axial: float, base: Module = AM_MODULE) -> Module:
@@ -127,9 +132,11 @@ def as_points(points: Any) -> Tensor:
     return torch.as_tensor(np.asarray(points, dtype=np.float64) if not isinstance(points, Tensor) else points).to(_F64)
 
 
-def training_defaults(settings: dict[str, Any], robust_steps: int) -> dict[str, dict[str, Any]]:
-    """The spec's ``training_defaults``: ``trpo``'s, and ``trpo-robust``'s with its steps."""
-    return {"trpo": dict(settings), "trpo-robust": {**settings, "steps": robust_steps}}
+def training_defaults(settings: dict[str, Any], robust: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The spec's ``training_defaults``: ``trpo``'s, and ``trpo-robust``'s with its own on top
+    (and without trpo's shifted episodes: trpo-robust measures the arm's change instead)."""
+    shared = {k: v for k, v in settings.items() if k != "offset_jitter"}
+    return {"trpo": dict(settings), "trpo-robust": {**shared, **robust}}
 
 
 class PCCTwin(harness.Robot):
@@ -489,7 +496,7 @@ class ISupport(PCCTwin):
             trajectory_size=0.04,
             trajectory_depth=0.04,
             settings=settings,
-            training_defaults=training_defaults(I_SUPPORT_TRAINING, ROBUST_STEPS["i-support"]),
+            training_defaults=training_defaults(I_SUPPORT_TRAINING, ROBUST_TRAINING["i-support"]),
         )
 
     def static_inverse(self, points: Any) -> Tensor:
@@ -527,7 +534,7 @@ class AMISupport(PCCTwin):
             trajectory_size=0.15,
             trajectory_depth=0.03,
             settings=settings,
-            training_defaults=training_defaults(AM_TRAINING, ROBUST_STEPS["am-i-support"]),
+            training_defaults=training_defaults(AM_TRAINING, ROBUST_TRAINING["am-i-support"]),
         )
 
     def single_module(self, index: int = 0, gravity: float = 0.0) -> PCCTwin:
