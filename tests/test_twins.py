@@ -399,8 +399,15 @@ def test_the_twins_declare_their_training_defaults_and_their_control_period(isup
     assert isup.spec.training_defaults["trpo"] == {"observation": "model3", "steps": 750_000}
     assert am.spec.training_defaults["trpo"] == {"observation": "model4", "steps": 1_000_000, "offset_jitter": 0.01}
     # trpo-robust: the same task, about 1.47 times the steps, without trpo's shifted episodes;
-    # on the I-Support the policy sees the arm rescaled by delta_m
-    isup_robust = {"observation": "model3", "steps": 1_100_000, "rescale": True}
+    # on the I-Support the policy sees the arm rescaled by delta_m (filtered over 20 steps)
+    # and its own, smaller shifts
+    isup_robust = {
+        "observation": "model3",
+        "steps": 1_100_000,
+        "rescale": True,
+        "filter_steps": 20,
+        "offset_jitter": 0.002,
+    }
     assert isup.spec.training_defaults["trpo-robust"] == isup_robust
     assert am.spec.training_defaults["trpo-robust"] == {"observation": "model4", "steps": 1_470_000}
     assert isup.spec.dt == pytest.approx(0.1) and isup.h == pytest.approx(isup.spec.dt / isup.substeps)

@@ -110,10 +110,14 @@ TWIN_SCENARIOS = (
 I_SUPPORT_TRAINING = {"observation": "model3", "steps": 750_000}
 AM_TRAINING = {"observation": "model4", "steps": 1_000_000, "offset_jitter": 0.01}
 # trpo-robust learns a harder task (an arm that changes from episode to episode): about
-# 1.47 times trpo's steps, measured on the I-Support; on the I-Support its policy also sees
-# the arm divided by the measured delta_m (``rescale``), which measured worse on the
-# AM-I-Support (docs/learning.md)
-ROBUST_TRAINING = {"i-support": {"steps": 1_100_000, "rescale": True}, "am-i-support": {"steps": 1_470_000}}
+# 1.47 times trpo's steps, measured on the I-Support. On the I-Support its policy also sees
+# the arm divided by the measured delta_m (``rescale``, which measured worse on the
+# AM-I-Support), that ratio filtered over 20 steps, and episodes shifted by up to 2 mm
+# (docs/learning.md).
+ROBUST_TRAINING = {
+    "i-support": {"steps": 1_100_000, "rescale": True, "filter_steps": 20, "offset_jitter": 0.002},
+    "am-i-support": {"steps": 1_470_000},
+}
 
 
 def am_module(area: float, gain: float, c_bend: float, c_axial: float, base: Module = AM_MODULE) -> Module:
