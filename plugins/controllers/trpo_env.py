@@ -314,7 +314,9 @@ class TrackingCore:
         tau = self.task.actuation(action)  # finite and inside the bounds by construction
         x = self._advance(tau).reshape(self.B, self.task.P).to(torch.float32)
         if self.task.settings.offset_jitter:
-            x = x + self.offset  # the read-out only: the simulator keeps its own state
+            # the read-out only: the simulator keeps its own state (and trpo-robust's delta_m,
+            # measured in _advance, is the simulator's scale without the shift)
+            x = x + self.offset
         target = self._target(1)
         err_mm = (x[:, :3] - target).norm(dim=1) * 1000.0
         reward = self.task.reward(err_mm, self.err_prev, tau - self.tau_prev)

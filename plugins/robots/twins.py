@@ -106,7 +106,8 @@ TWIN_SCENARIOS = (
 # the discount and preview of docs/learning.md; Table 6.4: Model 3 / Model 4).
 # On the AM-I-Support trpo's training episodes also shift the observed arm by up to 1 cm
 # per axis (``offset_jitter``: a sag or a weight moves it; docs/learning.md); measured on
-# the I-Support it cost precision at nominal, and trpo-robust does not take it.
+# the I-Support it cost precision at nominal. trpo-robust does not inherit it (its own
+# defaults below may set a smaller one).
 I_SUPPORT_TRAINING = {"observation": "model3", "steps": 750_000}
 AM_TRAINING = {"observation": "model4", "steps": 1_000_000, "offset_jitter": 0.01}
 # trpo-robust learns a harder task (an arm that changes from episode to episode): about
@@ -138,7 +139,7 @@ def as_points(points: Any) -> Tensor:
 
 def training_defaults(settings: dict[str, Any], robust: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """The spec's ``training_defaults``: ``trpo``'s, and ``trpo-robust``'s with its own on top
-    (and without trpo's shifted episodes: trpo-robust measures the arm's change instead)."""
+    of trpo's, less trpo's shifted episodes (``robust`` sets its own)."""
     shared = {k: v for k, v in settings.items() if k != "offset_jitter"}
     return {"trpo": dict(settings), "trpo-robust": {**shared, **robust}}
 
