@@ -73,27 +73,30 @@ def twin_with_whole_digits(artifact: str, suite_name: str, mode: str) -> dict[st
     """The same controller on the twin fed whole box digits, as the 8-bit box applies them
     (``mode`` as the hardware robot's ``quantise``): how much of a gap to the twin is the
     box's quantisation, and how much of that the error diffusion takes back."""
+    import numpy as np
     import torch
 
     from harness import NOMINAL, Controller, plugins, runner, suite
     from harness import trajectories as trajs
+    from harness.hardware.robot import whole_digits
 
     torch.set_num_threads(1)
 
     class WholeDigits(Controller):
-        def __init__(self, inner: Controller) -> None:
+        """The hardware robot's digits (I-Support: one digit per unit, the spec's bounds)."""
+
+        def __init__(self, inner: Controller, spec) -> None:  # type: ignore[no-untyped-def]
             self.inner = inner
-            self.residual = 0.0
+            self.low, self.high = np.asarray(spec.actuation_low), np.asarray(spec.actuation_high)
 
         def reset(self, spec, trajectory, seed=0, *, n_lead_in=0):  # type: ignore[no-untyped-def]
             self.inner.reset(spec, trajectory, seed)
-            self.residual = 0.0
+            self.residual = np.zeros_like(self.low)
 
         def act(self, obs, target_next):  # type: ignore[no-untyped-def]
-            wanted = self.inner.act(obs, target_next) + (self.residual if mode == "diffuse" else 0.0)
-            digits = torch.round(wanted).clamp(0.0, 100.0)  # I-Support: one digit per unit, 0-100
-            self.residual = (wanted - digits).clamp(-0.5, 0.5)
-            return digits
+            wanted = self.inner.act(obs, target_next).detach().numpy()[0]
+            digits, self.residual = whole_digits(wanted, self.residual, self.low, self.high, diffuse=mode == "diffuse")
+            return torch.as_tensor(digits[None], dtype=torch.float64)
 
     twin = plugins.instantiate(plugins.get_robot("i-support"), {})
     s = suite.load(suite_name)
@@ -103,9 +106,8 @@ def twin_with_whole_digits(artifact: str, suite_name: str, mode: str) -> dict[st
             controller = runner.make_controller("id", {}, twin.spec)
             controller.load(Path(artifact))
             traj = trajs.build(case.trajectory, twin.spec, case.params, seed=s.seeds[0], lead_in_s=s.lead_in_s)
-            _, m = runner.run_case(
-                twin, WholeDigits(controller), traj, seed=s.seeds[0], scenario=NOMINAL, log_path=Path(tmp) / "c.mcap"
-            )
+            digits = WholeDigits(controller, twin.spec)
+            _, m = runner.run_case(twin, digits, traj, seed=s.seeds[0], scenario=NOMINAL, log_path=Path(tmp) / "c.mcap")
             out[case.name] = m["e_mean_mm"]
     return out
 

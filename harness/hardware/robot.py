@@ -76,6 +76,22 @@ class Safety:
     quantise: str = "diffuse"
 
 
+def whole_digits(
+    wanted: np.ndarray, residual: np.ndarray, low: np.ndarray, high: np.ndarray, *, diffuse: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Box digits for ``wanted`` (fractional digits inside ``[low, high]``) and the residual
+    to carry into the next command. ``diffuse``: ``residual`` is added first and the new
+    one returned (first-order error diffusion); otherwise each command is rounded on its
+    own and the residual stays 0. The digits are whole and inside the bounds (a bound that
+    is not a whole digit rounds inwards)."""
+    if diffuse:
+        wanted = wanted + residual
+    digits = np.clip(np.rint(wanted), np.ceil(low - 1e-9), np.floor(high + 1e-9))
+    # At most half a digit carried: where a bound clipped a command, its excess is dropped.
+    carried = np.clip(wanted - digits, -0.5, 0.5) if diffuse else np.zeros_like(digits)
+    return digits, carried
+
+
 class HardwareRobot(Robot):
     """A box-and-tracker arm (see the module docstring).
 
@@ -155,15 +171,13 @@ class HardwareRobot(Robot):
             raise UnsafeCommand(
                 f"actuation {units.tolist()} is outside the bounds {self._low.tolist()}..{self._high.tolist()}"
             )
-        low, high = self._low * self.digits_per_unit, self._high * self.digits_per_unit
-        wanted = np.clip(units, self._low, self._high) * self.digits_per_unit
-        if self.safety.quantise == "diffuse":
-            wanted = wanted + self._residual
-        # Whole digits inside the bounds (a bound that is not a whole digit rounds inwards).
-        digits = np.clip(np.rint(wanted), np.ceil(low - 1e-9), np.floor(high + 1e-9))
-        if self.safety.quantise == "diffuse":
-            # At most half a digit carried: a bound clipped a command, its excess is dropped.
-            self._residual = np.clip(wanted - digits, -0.5, 0.5)
+        digits, self._residual = whole_digits(
+            np.clip(units, self._low, self._high) * self.digits_per_unit,
+            self._residual,
+            self._low * self.digits_per_unit,
+            self._high * self.digits_per_unit,
+            diffuse=self.safety.quantise == "diffuse",
+        )
         return [int(d) for d in digits]
 
     def _observe(self, frame: Frame) -> np.ndarray:
@@ -230,12 +244,11 @@ class HardwareRobot(Robot):
         compute = None if first else t_send - self._t_end
         self._t_send = t_send
         period, late = self.pacer.wait()
-        tick = time.monotonic()
         frame = self.tracker.latest()
         if self.safety.sync_to_frame:
             synced = self.tracker.wait_for_frame(self.safety.max_pose_age_s, frame.seq if frame else 0)
             if synced is not None:  # lock the phase: the next such frame frame_margin_s after the tick
-                self.pacer.nudge(synced.received - tick - self.safety.frame_margin_s)
+                self.pacer.nudge(synced.received - self.pacer.last - self.safety.frame_margin_s)
             frame = synced or frame
         now = self._t_end = time.monotonic()
         fresh = self._fresh(frame, now)
