@@ -216,12 +216,13 @@ def tables(args: argparse.Namespace) -> None:
 
 
 def settings_tables(args: argparse.Namespace) -> None:
-    """The settings of every shipped robot as Markdown tables (from the dataclasses)."""
+    """The settings of every shipped simulated robot as Markdown tables (from the dataclasses;
+    the hardware robots' are in docs/hardware.md)."""
     from harness.settings import markdown_table
 
     for name, record in plugins.registry().records("robot").items():
         schema = record.load_settings()
-        if schema is not None and record.distribution == "harness":
+        if schema is not None and record.distribution == plugins.SELF_DIST and "hardware" not in record.capabilities:
             print(f"`{name}` (`{schema.__name__}`):\n\n{markdown_table(schema)}\n")
 
 

@@ -256,7 +256,9 @@ class ISupportR1(RealisticMixin, ISupport):
     """
 
     def __init__(self, settings: ISupportR1Settings | None = None, **overrides: Any) -> None:
-        self._init_isupport(ISupportR1Settings.build(settings, overrides), [I_SUPPORT_R1_MODULE], "i-support-r1")
+        s = ISupportR1Settings.build(settings, overrides)
+        module = replace(I_SUPPORT_R1_MODULE, c_bend=s.c_bend, c_axial=s.c_axial)
+        self._init_isupport(s, [module], "i-support-r1")
         self._effects_setup()
         self.check_stable()
 

@@ -115,7 +115,11 @@ class RealisticEffects(Settings):
 
 @dataclass(frozen=True)
 class ISupportR1Settings(RealisticEffects, ISupportSettings):
-    """The realistic I-Support twin: the I-Support's settings plus the effects."""
+    """The realistic I-Support twin: the I-Support's settings plus the effects, and the
+    damping of its module."""
+
+    c_bend: float = setting(3.8, "bending damping of the module (N s/m)", ge=0, le=500)
+    c_axial: float = setting(1.6, "axial damping of the module (N s/m)", ge=0, le=500)
 
 
 @dataclass(frozen=True)
