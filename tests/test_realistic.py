@@ -200,10 +200,8 @@ def test_i_support_r1_keeps_fig_6_10s_task_space_and_settles_within_two_seconds(
 
 def test_i_support_r1_damping_settings_set_its_modules_damping() -> None:
     """``c_bend`` / ``c_axial`` replace the module's damping: less damping, a longer settle."""
-    assert (ISupportR1().arm.modules[0].c_bend, ISupportR1().arm.modules[0].c_axial) == (
-        I_SUPPORT_R1_MODULE.c_bend,
-        I_SUPPORT_R1_MODULE.c_axial,
-    )
+    default = ISupportR1().arm.modules[0]
+    assert (default.c_bend, default.c_axial) == (I_SUPPORT_R1_MODULE.c_bend, I_SUPPORT_R1_MODULE.c_axial)
     soft = _r1(c_bend=1.0, c_axial=0.8)
     assert (soft.arm.modules[0].c_bend, soft.arm.modules[0].c_axial) == (1.0, 0.8)
     assert measurements.settle_time(soft, n=4) > measurements.settle_time(_r1(), n=4)

@@ -152,17 +152,16 @@ class Task:
         d = delta.clamp(0.5, 2.0).reshape(-1, 1, 3)
         tip = rest[:, :1]
 
-        def pos(p: Tensor) -> Tensor:  # (B, m, 3) positions of the tip
-            return tip + (p - tip) / d
+        def about(p: Tensor, r: Tensor, scale: Tensor) -> Tensor:  # p scaled about its rest r
+            return r + (p - r) / scale
 
         b = len(hist)
-        h = hist.reshape(b, 4, -1, 3)
-        h = (rest[:, None] + (h - rest[:, None]) / d[:, None]).reshape(b, 4, -1)
+        h = about(hist.reshape(b, 4, -1, 3), rest[:, None], d[:, None]).reshape(b, 4, -1)
         return (
-            pos(target_next[:, None])[:, 0],
+            about(target_next[:, None], tip, d)[:, 0],
             h,
-            pos(target_now[:, None])[:, 0],
-            None if preview is None else pos(preview),
+            about(target_now[:, None], tip, d)[:, 0],
+            None if preview is None else about(preview, tip, d),
             None if error_average is None else error_average / d[:, 0],
         )
 
