@@ -7,12 +7,13 @@ Two modes, both on one thread, everything seeded (seed 0), artifacts in the harn
 the thesis's values and says which hold::
 
     python benchmarks/realistic_twins.py targets --robot i-support-r1 [--parts physical,fm,openloop]
-        [--robot-set friction_n=0.02 ...] [--fm-epochs 300] [--horizons 1,2,3,4]
+        [--robot-set friction_n=0.02 ...] [--fm-epochs 300] [--horizons 1,2,3,4] [--delta 0.2]
 
 - ``physical``: what ``harness robots describe`` prints (task space, settle time, δm of 25 g,
   hysteresis loop, creep, repeatability);
-- ``fm``: Alg. 2 babbling (10 000 samples) and the held-out one-step errors of fm-lstm
-  and fm-ann at each horizon (Tables 6.2 and 6.3; what ``harness models sweep`` fits);
+- ``fm``: Alg. 2 babbling (10 000 samples, steps of at most ``--delta`` of the range) and
+  the held-out one-step errors of fm-lstm and fm-ann at each horizon (Tables 6.2 and 6.3;
+  what ``harness models sweep`` fits);
 - ``openloop``: the ``ik`` and ``id`` pipelines trained on the robot and run on the
   ``standard`` and ``random-test`` suites (Tables 5.2 and 5.3; what ``harness run suite``
   does).
@@ -73,12 +74,19 @@ def measure_physical(robot_name: str, config: dict[str, Any]) -> dict[str, Any]:
 
 
 def measure_fm(
-    robot_name: str, config: dict[str, Any], horizons: list[int], epochs: int | None, samples: int = 10000
+    robot_name: str,
+    config: dict[str, Any],
+    horizons: list[int],
+    epochs: int | None,
+    samples: int = 10000,
+    delta: float = 0.1,
 ) -> list[dict[str, Any]]:
-    """Alg. 2 dataset (seed 0) and the sweep of fm-lstm and fm-ann over ``horizons``."""
+    """Alg. 2 dataset (seed 0, steps of at most ``delta`` of the range) and the sweep of
+    fm-lstm and fm-ann over ``horizons``."""
     robot = plugins.instantiate(plugins.get_robot(robot_name), config)
     with tempfile.TemporaryDirectory() as tmp:
-        data = datasets.collect(robot, "dynamic", samples, Path(tmp) / "dynamic.mcap", seed=0, progress=False)
+        path = Path(tmp) / "dynamic.mcap"
+        data = datasets.collect(robot, "dynamic", samples, path, seed=0, delta=delta, progress=False)
         sets = {} if epochs is None else {"epochs": epochs}
         return modeling.sweep(["fm-lstm", "fm-ann"], data, horizons, sets, progress=False, echo=lambda s: None)
 
@@ -149,7 +157,7 @@ def targets(args: argparse.Namespace) -> None:
         print(f"(describe took {d['describe_wall_s']:.1f} s)")
     if "fm" in parts:
         horizons = [int(h) for h in args.horizons.split(",")]
-        rows = measure_fm(args.robot, cfg, horizons, args.fm_epochs)
+        rows = measure_fm(args.robot, cfg, horizons, args.fm_epochs, delta=args.delta)
         by = {(r["model"], r["horizon"]): r for r in rows}
         for r in rows:
             m, h = r["model"], r["horizon"]
@@ -236,6 +244,9 @@ def main() -> None:
     t.add_argument("--robot-set", action="append")
     t.add_argument("--fm-epochs", type=int, default=None, help="cap the FM fits' epochs (quick iterations)")
     t.add_argument("--horizons", default="1,2,3,4")
+    t.add_argument(
+        "--delta", type=float, default=0.1, help="babbling step, fraction of the range (Alg. 2: 0.1; §6.1's text: 0.2)"
+    )
     tb = sub.add_parser("tables")
     tb.add_argument("--robots", default="i-support,i-support-r1,am-i-support,am-i-support-r1")
     tb.add_argument("--controllers", default="ik,id")

@@ -632,7 +632,18 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt as exc:
         done = _INTERRUPTED.get(command[0] if command else "", "nothing was lost that had been written")
         print(f"harness: {'terminated' if isinstance(exc, Terminated) else 'interrupted'}; {done}", file=sys.stderr)
+        _forget_interrupt()
         return 143 if isinstance(exc, Terminated) else 130
+
+
+def _forget_interrupt() -> None:
+    """Let the exit code stand after a handled Ctrl-C.
+
+    CPython marks an interrupt as unhandled when it leaves code run by ``exec`` of a string,
+    which is how ``dataclasses`` builds its methods while a module imports; run as ``python -m
+    harness.cli``, the process then ends by SIGINT instead of with 130, although the interrupt
+    was handled here. The next ``exec`` of a string that finishes clears the mark."""
+    exec("pass")  # a constant string, run only to clear that mark
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -8,6 +8,7 @@ the command in a subprocess.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -315,6 +316,30 @@ def test_signals_during_training_are_one_line_and_keep_the_work(tmp_path, sig, c
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
     assert "Traceback" not in err and f"harness: {word}; finished steps are kept" in err
+
+
+# A Ctrl-C that lands while a module imports (here: while dataclasses builds a method with
+# exec) once ended `python -m harness.cli` by SIGINT (-2) although the CLI had handled it.
+_INTERRUPT_IN_EXEC = """
+import sys
+import harness.cli as cli
+
+def interrupted(argv):
+    exec("raise KeyboardInterrupt")
+
+cli._dispatch = interrupted
+sys.exit(cli.main(["plugins"]))
+"""
+
+
+def test_ctrl_c_during_an_import_still_exits_130(tmp_path):
+    (tmp_path / "interrupted_cli.py").write_text(_INTERRUPT_IN_EXEC, encoding="utf-8")
+    env = cli_env()
+    env["PYTHONPATH"] = os.pathsep.join([str(tmp_path), env["PYTHONPATH"]])
+    cmd = [sys.executable, "-m", "interrupted_cli"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=60)
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr.strip() == "harness: interrupted; nothing was lost that had been written"
 
 
 def test_ctrl_c_in_the_first_second(tmp_path):
