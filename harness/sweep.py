@@ -688,6 +688,7 @@ class LocalExecutor:
     def run(self, units: Sequence[Unit], echo: Callable[[str], None]) -> Iterator[tuple[Unit, dict[str, Any]]]:
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+        from concurrent.futures.process import BrokenProcessPool
 
         ctx = mp.get_context("spawn")  # no fork of a driver that may hold torch's threads
         waiting = list(units)
@@ -702,22 +703,28 @@ class LocalExecutor:
                     pool = ProcessPoolExecutor(
                         self.workers, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(),)
                     )
+                broken = False
                 for u in [u for u in waiting if all(d in results for d in u.deps)]:
                     if len(running) >= self.workers:
                         break
+                    try:
+                        f = pool.submit(run_unit, u, *(results[d] for d in u.deps))
+                    except BrokenProcessPool:  # a worker died since the last wait; u never started
+                        broken = True
+                        break
                     waiting.remove(u)
-                    running[pool.submit(run_unit, u, *(results[d] for d in u.deps))] = u
-                if not running:  # pragma: no cover - a dependency outside the plan
-                    raise RuntimeError(f"units wait on work that is not in the plan: {[u.id for u in waiting]}")
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
-                broken = False
-                for f in list(done):
-                    u = running.pop(f)
-                    r, died = _outcome(f, u, lost, waiting)
-                    broken = broken or died
-                    if r is not None:
-                        results[u.id] = r
-                        yield u, r
+                    running[f] = u
+                if not broken:
+                    if not running:  # pragma: no cover - a dependency outside the plan
+                        raise RuntimeError(f"units wait on work that is not in the plan: {[u.id for u in waiting]}")
+                    done, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for f in list(done):
+                        u = running.pop(f)
+                        r, died = _outcome(f, u, lost, waiting)
+                        broken = broken or died
+                        if r is not None:
+                            results[u.id] = r
+                            yield u, r
                 if broken:
                     # every unit of a broken pool fails with it: they start again in a new pool
                     for f in wait(running).done:

@@ -512,6 +512,38 @@ def test_a_killed_worker_is_replaced_and_no_cell_runs_twice(tmp_path):
     _finish_and_check(d, args, finished_before, n_cells, tmp_path / "cache")
 
 
+def test_a_pool_that_breaks_between_two_submissions_is_rebuilt(tmp_path, monkeypatch):
+    """A worker can die after the driver's wait and before its next submit: the submit
+    raises, that unit has not started, and the sweep goes on in a new pool (this race once
+    ended the killed-worker test above with a traceback)."""
+    import concurrent.futures
+    from concurrent.futures.process import BrokenProcessPool
+
+    pools: list[concurrent.futures.ProcessPoolExecutor] = []
+
+    class BreaksAtItsThirdSubmit(concurrent.futures.ProcessPoolExecutor):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            pools.append(self)
+            self.submitted = 0
+
+        def submit(self, *args, **kwargs):
+            self.submitted += 1
+            if self is pools[0] and self.submitted == 3:
+                raise BrokenProcessPool("a worker died")
+            return super().submit(*args, **kwargs)
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", BreaksAtItsThirdSubmit)
+    monkeypatch.setenv("HARNESS_CACHE_DIR", str(tmp_path / "cache"))
+    plan = sweep.make_plan(sweep.load_file(grid(tmp_path, seeds="[0]")), tmp_path / "s")
+    lines: list[str] = []
+    out = sweep.run(plan, sweep.LocalExecutor(2), echo=lines.append)
+    assert out.code == 0 and out.finished == out.total == 4
+    assert len(pools) == 2 and any("a worker process died" in line for line in lines)
+    units = [json.loads(x)["unit"] for x in (plan.dir / "journal.jsonl").read_text().splitlines()]
+    assert len(units) == len(set(units)) == 5  # one training and four cells, each once
+
+
 # --------------------------------------------------------------------------- Ray
 
 
