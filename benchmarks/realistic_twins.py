@@ -29,6 +29,7 @@ settings tables of docs/robots.md, generated from their settings dataclasses::
 from __future__ import annotations
 
 import argparse
+import math
 import tempfile
 import time
 import tomllib
@@ -234,6 +235,17 @@ def settings_tables(args: argparse.Namespace) -> None:
             print(f"`{name}` (`{schema.__name__}`):\n\n{markdown_table(schema)}\n")
 
 
+def _fraction(text: str) -> float:
+    """An argparse type: a babbling step in (0, 1], refused before any measurement starts."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a fraction of the range in (0, 1]")
+    return value
+
+
 def main() -> None:
     """Parse the arguments and run one mode."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -245,7 +257,7 @@ def main() -> None:
     t.add_argument("--fm-epochs", type=int, default=None, help="cap the FM fits' epochs (quick iterations)")
     t.add_argument("--horizons", default="1,2,3,4")
     t.add_argument(
-        "--delta", type=float, default=0.1, help="babbling step, fraction of the range (Alg. 2: 0.1; §6.1's text: 0.2)"
+        "--delta", type=_fraction, default=0.1, help="babbling step, a fraction of the range (Alg. 2: 0.1; §6.1: 0.2)"
     )
     tb = sub.add_parser("tables")
     tb.add_argument("--robots", default="i-support,i-support-r1,am-i-support,am-i-support-r1")
