@@ -11,7 +11,8 @@ the thesis's values and says which hold::
 
 - ``physical``: what ``harness robots describe`` prints (task space, settle time, δm of 25 g,
   hysteresis loop, creep, repeatability);
-- ``fm``: Alg. 2 babbling (10 000 samples, steps of at most ``--delta`` of the range) and
+- ``fm``: Alg. 2 babbling (10 000 samples, steps of at most ``--delta`` of the range, by
+  default the robot's: 0.2 on the realistic twins, §6.1's, 0.1 on the clean ones) and
   the held-out one-step errors of fm-lstm and fm-ann at each horizon (Tables 6.2 and 6.3;
   what ``harness models sweep`` fits);
 - ``openloop``: the ``ik`` and ``id`` pipelines trained on the robot and run on the
@@ -80,10 +81,11 @@ def measure_fm(
     horizons: list[int],
     epochs: int | None,
     samples: int = 10000,
-    delta: float = 0.1,
+    delta: float | None = None,
 ) -> list[dict[str, Any]]:
-    """Alg. 2 dataset (seed 0, steps of at most ``delta`` of the range) and the sweep of
-    fm-lstm and fm-ann over ``horizons``."""
+    """Alg. 2 dataset (seed 0, steps of at most ``delta`` of the range; by default the
+    robot's own, 0.2 on the realistic twins) and the sweep of fm-lstm and fm-ann over
+    ``horizons``."""
     robot = plugins.instantiate(plugins.get_robot(robot_name), config)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "dynamic.mcap"
@@ -144,9 +146,9 @@ def targets(args: argparse.Namespace) -> None:
                 v = float(d[f"delta_m_25g_{axis}"])
                 print(_row(f"δm 25 g, {axis}", "0.6", "0.52-0.68", v, abs(v - 0.6) <= 0.08))
             print(_row("δm 25 g, z", "0.6", "-", float(d["delta_m_25g_z"]), None))
-        print(
-            _row("settle time (s)", "2 (Alg. 1)", "<= 2", float(d["settle_time_s"]), float(d["settle_time_s"]) <= 2.0)
-        )
+        # Alg. 1's 2 s pause is the I-Support's; the clean AM-I-Support already settles in 4.6 s.
+        settle = float(d["settle_time_s"])
+        print(_row("settle time (s)", "2 (Alg. 1)", "-" if am else "<= 2", settle, None if am else settle <= 2.0))
         for key in (
             "static_inverse_10hz_error_mm",
             "hysteresis_200s_triangle_mm",
@@ -257,7 +259,9 @@ def main() -> None:
     t.add_argument("--fm-epochs", type=int, default=None, help="cap the FM fits' epochs (quick iterations)")
     t.add_argument("--horizons", default="1,2,3,4")
     t.add_argument(
-        "--delta", type=_fraction, default=0.1, help="babbling step, a fraction of the range (Alg. 2: 0.1; §6.1: 0.2)"
+        "--delta",
+        type=_fraction,
+        help="babbling step, a fraction of the range (default: the robot's; Alg. 2: 0.1, §6.1: 0.2)",
     )
     tb = sub.add_parser("tables")
     tb.add_argument("--robots", default="i-support,i-support-r1,am-i-support,am-i-support-r1")

@@ -217,7 +217,9 @@ def _add_learning_commands(sub: Any) -> None:
         "--chains", type=_count(1, 10_000), help="chains side by side (default 20 static, 10 dynamic; 1 on hardware)"
     )
     co.add_argument(
-        "--delta", type=_number(0, 1, low_open=True), default=0.1, help="step as a fraction of the range (Alg. 1/2)"
+        "--delta",
+        type=_number(0, 1, low_open=True),
+        help="step as a fraction of the range (Alg. 1/2; default 0.1, dynamic: the robot's own, 0.2 on the -r1 twins)",
     )
     co.add_argument(
         "--settle", type=_number(0, 600, low_open=True), default=2.0, help="static: seconds to settle per reading"
@@ -242,6 +244,11 @@ def _add_learning_commands(sub: Any) -> None:
     src.add_argument("--data", type=_path, help="dataset file")
     src.add_argument("--robot", help="collect a fresh dynamic dataset on this robot (forward models)")
     sw.add_argument("--samples", type=_count(100, 100_000_000), default=10000, help="with --robot: dynamic samples")
+    sw.add_argument(
+        "--delta",
+        type=_number(0, 1, low_open=True),
+        help="with --robot: babbling step, a fraction of the range (default: the robot's; 0.2 on the -r1 twins)",
+    )
     sw.add_argument("--seed", type=_seed, default=0)
     sw.add_argument("--out", type=_path, help="CSV file for the table (default: sweep-<robot or data>.csv)")
     sw.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE")
@@ -548,6 +555,8 @@ def _cmd_models(args: argparse.Namespace) -> int:
             f"{', '.join(inverse)} need a dataset of IK-played trajectories: run 'harness train --controller id "
             f"--robot {args.robot}' and pass --data <its artifact>/trajectories.mcap (see 'harness cache list')"
         )
+    if args.data is not None and args.delta is not None:
+        raise UserError("--delta sets the babbling of --robot; a --data file was babbled already")
     out = args.out or Path(f"sweep-{args.robot or Path(args.data).stem}.csv")
     _atomic.check_writable(out)
     with tempfile.TemporaryDirectory() as tmp:
@@ -556,7 +565,13 @@ def _cmd_models(args: argparse.Namespace) -> int:
             robot, _ = make_robot(args.robot, {})
             with robot:
                 data = datasets.collect(
-                    robot, "dynamic", args.samples, Path(tmp) / "dynamic.mcap", seed=args.seed, progress=not args.quiet
+                    robot,
+                    "dynamic",
+                    args.samples,
+                    Path(tmp) / "dynamic.mcap",
+                    seed=args.seed,
+                    delta=args.delta,
+                    progress=not args.quiet,
                 )
         rows = modeling.sweep(
             args.models, data, args.horizons, _parse_sets(args.sets, "--set"), progress=not args.quiet

@@ -25,7 +25,9 @@ reading follows a settle). A resumed dataset is valid babbling, not bit-identica
 uninterrupted one.
 
 Alg. 2 writes delta = 10 % of the range while the text of §6.1 says 20 %; ``delta``
-is a parameter defaulting to Alg. 2's 10 %.
+is a parameter defaulting to Alg. 2's 10 %, or for dynamic babbling to the step a robot
+declares for its closed-loop pipeline (:func:`default_delta`; the realistic twins declare
+§6.1's 20 %, docs/robots.md).
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ from harness.spec import NOMINAL, RobotSpec
 from harness.training import versions
 
 FORMAT = "harness.dataset/1"
+DEFAULT_DELTA = 0.1  # Alg. 1's and Alg. 2's step: 10 % of the actuation range
 
 
 class Babbling(StrEnum):
@@ -192,6 +195,15 @@ class _Plan:
     steps_total: int
     settle_steps: int
     params: dict[str, Any]
+
+
+def default_delta(spec: RobotSpec, algorithm: str) -> float:
+    """The babbling step when none is given: :data:`DEFAULT_DELTA`, or for dynamic babbling
+    the ``delta`` of the robot's ``training_defaults["trpo"]``, so that ``harness collect
+    dynamic`` and ``harness models sweep`` babble as the robot's closed-loop pipeline does."""
+    if algorithm == Babbling.DYNAMIC:
+        return float(spec.training_defaults.get("trpo", {}).get("delta", DEFAULT_DELTA))
+    return DEFAULT_DELTA
 
 
 def _plan(
@@ -354,7 +366,7 @@ def collect(
     *,
     seed: int = 0,
     chains: int | None = None,
-    delta: float = 0.1,
+    delta: float | None = None,
     settle_s: float = 2.0,
     reposition_every: int = 200,
     resume: bool = False,
@@ -364,11 +376,14 @@ def collect(
 ) -> Path:
     """Run Alg. 1 (``static``) or Alg. 2 (``dynamic``) on ``robot`` and write an MCAP dataset.
 
-    ``samples`` is rounded up to a multiple of ``chains``. On a simulated robot the
+    ``samples`` is rounded up to a multiple of ``chains``; ``delta`` defaults to
+    :func:`default_delta`. On a simulated robot the
     settle pause of Alg. 1 is simulated by stepping the robot for ``settle_s``. The
     robot is closed (left safe) when the collection ends, however it ends.
     """
     spec, out = robot.spec, Path(out)
+    if delta is None:
+        delta = default_delta(spec, algorithm)
     plan = _plan(spec, algorithm, samples, chains, delta, settle_s, reposition_every)
     state = _resume_state(out, resume, plan, spec, seed, log)
     meta = {

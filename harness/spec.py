@@ -42,7 +42,9 @@ class RobotSpec:
         hardware: True for a real arm; training on it needs an explicit opt-in.
         training_defaults: settings a controller should use on this robot unless the user
             sets them, by controller name (``{"trpo": {"steps": 3000000}}``): what depends
-            on the arm is declared by the arm, never guessed from its other fields.
+            on the arm is declared by the arm, never guessed from its other fields. The
+            ``delta`` of ``"trpo"`` is also the step of the robot's dynamic babbling
+            (:func:`harness.datasets.default_delta`).
         extra: free-form facts for tools and plugins (units, pressures per unit, ...).
     """
 

@@ -155,6 +155,8 @@ def test_trajectory_outside_workspace_is_one_line_exit_2():
             "parameter size must be a number",
         ),
         (["models", "sweep", "fm-lstm", "id-lstm", "--data", "x.mcap"], "separately"),
+        (["models", "sweep", "fm-lstm", "--data", "x.mcap", "--delta", "0.2"], "babbled already"),
+        (["models", "sweep", "fm-lstm", "--robot", "test-arm", "--delta", "0"], "--delta"),
     ],
 )
 def test_other_bad_inputs_are_one_line_exit_2(args, needle):

@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -19,6 +21,21 @@ def test_dynamic_babbling_follows_alg_2_and_aligns_tau_t_with_x_t(tmp_path):
         # tau_t applied at x_t leads to x_{t+1}: the test arm's own law, exactly
         goal = np.asarray(REST) + (a[:-1] / 100.0) @ GAIN.T
         np.testing.assert_allclose(x[1:], x[:-1] + 0.6 * (goal - x[:-1]), atol=1e-12)
+
+
+def test_dynamic_babbling_defaults_to_the_step_the_robots_closed_loop_declares(tmp_path):
+    """A robot whose ``trpo`` defaults carry a babbling step (the realistic twins: §6.1's
+    20 %) babbles dynamically at that step unless told otherwise; static babbling keeps 10 %."""
+    arm = LagArm(alpha=0.6)
+    arm.spec = replace(arm.spec, training_defaults={"trpo": {"delta": 0.3}})
+    out = datasets.collect(arm, "dynamic", 300, tmp_path / "d.mcap", seed=1, chains=1, progress=False)
+    ds = datasets.load(out)
+    assert ds.meta["params"]["delta"] == 0.3
+    steps = np.abs(np.diff(ds.actuation, axis=0))
+    assert steps.max() <= 30.0 + 1e-9 and steps.max() > 20.0  # U(-30, 30): some step beyond 20 % of the range
+    assert datasets.default_delta(arm.spec, "static") == datasets.DEFAULT_DELTA == 0.1
+    given = datasets.collect(arm, "dynamic", 30, tmp_path / "g.mcap", seed=1, chains=1, delta=0.05, progress=False)
+    assert datasets.load(given).meta["params"]["delta"] == 0.05
 
 
 def test_static_babbling_follows_alg_1(tmp_path):

@@ -50,7 +50,9 @@ def test_registered_conformant_and_shaped_like_the_clean_twins() -> None:
             base.tracked_points,
             base.actuation_high,
         )
-        assert spec.training_defaults == base.training_defaults and spec.scenarios == base.scenarios
+        # The clean twin's controller defaults, with §6.1's 20 % babbling on top.
+        assert spec.training_defaults == {n: {**d, "delta": 0.2} for n, d in base.training_defaults.items()}
+        assert spec.scenarios == base.scenarios
         assert spec.extra["units"] == base.extra["units"]
 
 
@@ -211,3 +213,15 @@ def test_i_support_r1_payload_delta_m_is_the_thesis_0_6() -> None:
     """§6.4: a 25 g weight on the open-loop circle gave δm of about 0.6 (the clean twin: 0.8)."""
     dm = measurements.payload_delta_m(ISupportR1())
     assert dm.mean[0] == pytest.approx(0.6, abs=0.08) and dm.mean[1] == pytest.approx(0.6, abs=0.08)
+
+
+def test_the_am_bench_module_is_built_for_a_delay_beyond_one_period() -> None:
+    """Fig. 2.4's bench test runs one module without the effects: a realistic delay longer
+    than a period (allowed on the -r1 twins, not on the clean ones) must not refuse it."""
+    arm = AMISupportR1(delay_s=0.15)
+    bench = arm.single_module(0)
+    assert bench.delay_s == 0.05 and bench.spec.n_actuators == 3
+    rest = bench.reset(seed=0)
+    for _ in range(30):
+        moved = bench.step(torch.full((1, 3), 50.0, dtype=F64))
+    assert float((moved - rest).norm()) > 0.01  # the chambers extend the module

@@ -40,7 +40,7 @@ def harness_robots() -> list[harness.RobotRecord]:
         harness.RobotRecord(
             name="i-support-r1",
             factory=f"{_P}.realistic:ISupportR1",
-            description="realistic I-Support: regulators, delay jitter, braid friction, creep, tracker noise",
+            description="realistic I-Support: regulators, transport delay, braid friction, creep, tracker noise",
             version="1",
             capabilities=_TWIN_CAPS,
             settings=f"{_S}:ISupportR1Settings",
@@ -48,7 +48,7 @@ def harness_robots() -> list[harness.RobotRecord]:
         harness.RobotRecord(
             name="am-i-support-r1",
             factory=f"{_P}.realistic:AMISupportR1",
-            description="realistic AM-I-Support: regulators, delay jitter, braid friction, creep, tracker noise",
+            description="realistic AM-I-Support: regulators, transport delay, braid friction, creep, tracker noise",
             version="1",
             capabilities=_TWIN_CAPS,
             settings=f"{_S}:AMISupportR1Settings",

@@ -62,7 +62,7 @@ import torch
 import harness
 from harness_plugins.robots import measurements
 from harness_plugins.robots.pcc import MassLayout, Module
-from harness_plugins.robots.settings import AMISupportR1Settings, ISupportR1Settings, RealisticEffects
+from harness_plugins.robots.settings import AMISupportR1Settings, ISupportR1Settings, RealisticEffects, TwinSettings
 from harness_plugins.robots.twins import AMISupport, ISupport, PCCTwin, am_module
 
 Tensor = torch.Tensor
@@ -88,6 +88,14 @@ I_SUPPORT_R1_MODULE = Module(
 )
 
 
+# The dynamic babbling of the realistic twins' closed-loop pipeline (``trpo``,
+# ``trpo-robust``; and so of ``harness collect dynamic`` and ``harness models sweep``):
+# §6.1's 20 % of the range, not Alg. 2's 10 %. The thesis's forward-model tables (6.2,
+# 6.3), measured on the real arm, fit 20 % (docs/robots.md, "Calibration of the realistic
+# twins"); the clean twins keep 10 %, so their baselines stay.
+BABBLING_DELTA = 0.2
+
+
 def _process_seed(seed: int) -> int:
     """The process generator's seed, derived from ``reset``'s seed and kept apart from it."""
     return int(np.random.SeedSequence([seed, 1]).generate_state(1, dtype=np.uint64)[0] >> 1)
@@ -99,6 +107,8 @@ class RealisticMixin(PCCTwin):
     settings: RealisticEffects  # type: ignore[assignment]
 
     def _effects_setup(self) -> None:
+        defaults = {name: {**d, "delta": BABBLING_DELTA} for name, d in self.spec.training_defaults.items()}
+        self.spec = replace(self.spec, training_defaults=defaults)
         e = self.settings
         k, n = self.nominal.n_chambers, self.nominal.n
         self._band = e.regulator_band_mbar * MBAR
@@ -277,6 +287,7 @@ class AMISupportR1(RealisticMixin, AMISupport):
         self._effects_setup()
         self.check_stable()
 
-    def single_module(self, index: int = 0, gravity: float = 0.0) -> PCCTwin:
-        """One module alone on the bench, without the effects (Fig. 2.4 is a static test)."""
-        return super().single_module(index, gravity)
+    def single_module(self, index: int = 0, gravity: float = 0.0, delay_s: float | None = None) -> PCCTwin:
+        """One module alone on the bench, without the effects (Fig. 2.4 is a static test):
+        the clean twin's pneumatics, whose delay stays inside one period (this arm's may not)."""
+        return super().single_module(index, gravity, TwinSettings().delay_s if delay_s is None else delay_s)

@@ -81,10 +81,10 @@ class RealisticEffects(Settings):
         0.05, "time constant of the chamber pressure's first-order lag (s), after the delay", ge=0.05, le=5
     )
     delay_s: float = setting(
-        0.1, "mean transport delay from a command to the chamber (s); may exceed a period", ge=0, le=0.3
+        0.075, "mean transport delay from a command to the chamber (s); may exceed a period", ge=0, le=0.3
     )
     delay_jitter_s: float = setting(
-        0.02, "the transport delay varies per step and chamber, uniform in delay_s +- this (s)", ge=0, le=0.05
+        0.0, "the transport delay varies per step and chamber, uniform in delay_s +- this (s)", ge=0, le=0.05
     )
     quantum: float = setting(1.0, "command resolution (device units): commands are rounded to it; 0 = off", ge=0, le=10)
     regulator_band_mbar: float = setting(
@@ -106,7 +106,7 @@ class RealisticEffects(Settings):
     )
     creep_tau_s: float = setting(8.0, "creep: relaxation time of the Maxwell arm (s)", ge=0.1, le=600)
     tracker_noise_mm_per_m_s: float = setting(
-        8.0, "tracker noise growing with the point's speed (mm per m/s), on top of noise_mm", ge=0, le=50
+        3.0, "tracker noise growing with the point's speed (mm per m/s), on top of noise_mm", ge=0, le=50
     )
     sampling_jitter_s: float = setting(
         0.005, "the tracker reads the arm up to this long before the control tick, uniform (s)", ge=0, le=0.05
@@ -146,7 +146,7 @@ class AMISupportR1Settings(RealisticEffects, AMISupportSettings):
     )
     friction_n: float = setting(0.2, "braid friction: the Dahl model's sliding force per chamber (N)", ge=0, le=5)
     tracker_noise_mm_per_m_s: float = setting(
-        2.0,
+        0.5,
         "tracker noise growing with the point's speed (mm per m/s), on top of noise_mm (calibrated per arm: "
         "the AM-I-Support moves several times faster)",
         ge=0,

@@ -542,8 +542,9 @@ class AMISupport(PCCTwin):
             training_defaults=training_defaults(AM_TRAINING, ROBUST_TRAINING["am-i-support"]),
         )
 
-    def single_module(self, index: int = 0, gravity: float = 0.0) -> PCCTwin:
-        """One module alone on the bench (Fig. 2.4 is measured with gravity off), tip tracked."""
+    def single_module(self, index: int = 0, gravity: float = 0.0, delay_s: float | None = None) -> PCCTwin:
+        """One module alone on the bench (Fig. 2.4 is measured with gravity off), tip tracked;
+        ``delay_s`` defaults to this arm's."""
         return PCCTwin(
             [self.modules[index]],
             name="am-i-support-module",
@@ -557,7 +558,7 @@ class AMISupport(PCCTwin):
                 noise_mm=0.0,
                 substeps=self.substeps,
                 pressure_tau=self.pressure_tau,
-                delay_s=self.delay_s,
+                delay_s=self.delay_s if delay_s is None else delay_s,
                 actuation_high=self.u_high,
                 gravity=gravity,
             ),
