@@ -53,6 +53,9 @@ def test_registered_conformant_and_shaped_like_the_clean_twins() -> None:
         # The clean twin's controller defaults, with §6.1's 20 % babbling on top.
         assert spec.training_defaults == {n: {**d, "delta": 0.2} for n, d in base.training_defaults.items()}
         assert spec.scenarios == base.scenarios
+        # The calibration keys the cache: an arm at its defaults writes no settings, so a
+        # model trained on the first calibration's defaults must not match this one.
+        assert spec.extra["calibration"] == 2 and "settings" not in spec.extra
         assert spec.extra["units"] == base.extra["units"]
 
 

@@ -94,6 +94,11 @@ I_SUPPORT_R1_MODULE = Module(
 # 6.3), measured on the real arm, fit 20 % (docs/robots.md, "Calibration of the realistic
 # twins"); the clean twins keep 10 %, so their baselines stay.
 BABBLING_DELTA = 0.2
+# The calibration the defaults belong to, written into ``spec.extra``: an arm at its defaults
+# writes no settings there, and the spec keys the artifact cache, so without it a model
+# trained on an earlier calibration's defaults would be reused on this one. Bump it with
+# any change of a default that changes the arm or its data.
+CALIBRATION = 2
 
 
 def _process_seed(seed: int) -> int:
@@ -108,7 +113,8 @@ class RealisticMixin(PCCTwin):
 
     def _effects_setup(self) -> None:
         defaults = {name: {**d, "delta": BABBLING_DELTA} for name, d in self.spec.training_defaults.items()}
-        self.spec = replace(self.spec, training_defaults=defaults)
+        extra = {**self.spec.extra, "calibration": CALIBRATION}
+        self.spec = replace(self.spec, training_defaults=defaults, extra=extra)
         e = self.settings
         k, n = self.nominal.n_chambers, self.nominal.n
         self._band = e.regulator_band_mbar * MBAR
