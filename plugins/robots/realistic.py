@@ -97,7 +97,8 @@ BABBLING_DELTA = 0.2
 # The calibration the defaults belong to, written into ``spec.extra``: an arm at its defaults
 # writes no settings there, and the spec keys the artifact cache, so without it a model
 # trained on an earlier calibration's defaults would be reused on this one. Bump it with
-# any change of a default that changes the arm or its data.
+# any change of a default that changes the arm or its data, and the robot records' version
+# with it (plugins/robots/__init__.py).
 CALIBRATION = 2
 
 
