@@ -113,7 +113,9 @@ class RealisticMixin(PCCTwin):
     settings: RealisticEffects  # type: ignore[assignment]
 
     def _effects_setup(self) -> None:
-        defaults = {name: {**d, "delta": BABBLING_DELTA} for name, d in self.spec.training_defaults.items()}
+        defaults = dict(self.spec.training_defaults)
+        for name in ("trpo", "trpo-robust"):  # the controllers that babble (their ``delta``)
+            defaults[name] = {**defaults.get(name, {}), "delta": BABBLING_DELTA}
         extra = {**self.spec.extra, "calibration": CALIBRATION}
         self.spec = replace(self.spec, training_defaults=defaults, extra=extra)
         e = self.settings
