@@ -21,6 +21,7 @@ import contextlib
 import hashlib
 import json
 import os
+import re
 import shutil
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -109,9 +110,14 @@ def read_meta(directory: str | Path) -> dict[str, Any]:
     if not p.is_file():
         raise UserError(f"{directory} is not an artifact (no {META})")
     try:
-        return json.loads(p.read_text())
-    except json.JSONDecodeError as exc:
+        meta = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise UserError(f"{p} is not valid JSON: {exc}") from None
+    except RecursionError:  # nested deeper than any artifact writes
+        raise UserError(f"{p} is not an artifact's {META}: nested too deeply") from None
+    if not isinstance(meta, dict):
+        raise UserError(f"{p}: expected a JSON object, got {type(meta).__name__}")
+    return meta
 
 
 # What makes a trained artifact apply to a robot: the arm (actuators, bounds, tracked
@@ -202,12 +208,47 @@ def verify_manifest(folder: Path, strict: bool = True) -> str | None:
     return None
 
 
+# A cache entry's folder name, as ``cache_key`` makes it: ``<kind>-<name>-<16 hex digits>``.
+_KEY_NAME = re.compile(r"[a-z0-9][a-z0-9._-]*-[0-9a-f]{16}")
+# The cache marks its root as the Cache Directory Tagging Specification says (backup tools
+# skip it), and ``clear`` trusts only a root whose every item it recognises.
+CACHE_TAG = "CACHEDIR.TAG"
+_TAG_TEXT = (
+    "Signature: 8a477f597d28d172789f06886806bc55\n"
+    "# This folder is the artifact cache of the soft-robot harness; 'harness cache clear' empties it.\n"
+)
+
+
 class Cache:
     """The artifact cache: ``get(key)``, ``lock(key)``, ``workdir(key)`` + ``commit(key, ...)``,
     ``entries()``, ``remove(key)``, ``clear()``."""
 
     def __init__(self, root: str | Path | None = None) -> None:
         self.root = Path(root) if root is not None else cache_root()
+
+    def _make_root(self) -> None:
+        """Create the root (and its tag) before anything is written into it."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        if not (self.root / CACHE_TAG).exists():
+            _atomic.write_text(self.root / CACHE_TAG, _TAG_TEXT)
+
+    def _recognised(self, p: Path) -> bool:
+        """Whether ``p``, an item of the root, is the cache's own: an entry, the build
+        locks and work folders, an entry moved aside by ``commit``, or the tag."""
+        name = p.name
+        if name == CACHE_TAG:
+            return p.is_file()
+        if name in (".locks", ".work"):
+            return p.is_dir()
+        if name.startswith(".") and name.endswith(".old"):
+            return p.is_dir() and _KEY_NAME.fullmatch(name[1:-4]) is not None
+        return p.is_dir() and _KEY_NAME.fullmatch(name) is not None and (p / META).is_file()
+
+    def foreign(self) -> list[str]:
+        """The names of the root's items that are not the cache's own (sorted)."""
+        if not self.root.is_dir():
+            return []
+        return sorted(p.name for p in self.root.iterdir() if not self._recognised(p))
 
     def path(self, key: str) -> Path:
         """Where entry ``key`` lives (whether or not it exists)."""
@@ -234,14 +275,16 @@ class Cache:
         if problem:
             return problem
         try:
-            meta = json.loads((p / META).read_text())
+            meta = read_meta(p)
             fields = [meta[k] for k in ("kind", "name", "config", "robot_spec", "seed", "versions")]
             if not isinstance(fields[2], dict) or not isinstance(fields[3], dict) or not isinstance(fields[5], dict):
                 return f"{META} has a malformed config, robot_spec or versions"
             if cache_key(*fields) != key:
                 return f"its {META} does not describe this entry (edited?)"
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-            return f"{META} is not valid JSON"
+        except UserError:
+            return f"{META} is not a valid JSON object"
+        except OSError:
+            return f"{META} cannot be read"
         except (KeyError, TypeError):
             return f"{META} lacks kind, name, config, robot_spec, seed or versions"
         return None
@@ -252,8 +295,9 @@ class Cache:
         another process holds it and this one waits."""
         import fcntl
 
+        self._make_root()
         locks = self.root / ".locks"
-        locks.mkdir(parents=True, exist_ok=True)
+        locks.mkdir(exist_ok=True)
         with open(locks / f"{key}.lock", "a+") as f:
             try:
                 fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -269,6 +313,7 @@ class Cache:
     def workdir(self, key: str) -> Path:
         """A persistent scratch folder for building entry ``key``; it survives a crash so
         that a resumable pipeline can pick up its finished steps (hold ``lock(key)``)."""
+        self._make_root()
         p = self.root / ".work" / key
         p.mkdir(parents=True, exist_ok=True)
         return p
@@ -298,11 +343,9 @@ class Cache:
             if p.name.startswith(".") or not (p / META).is_file():
                 continue
             try:
-                meta = json.loads((p / META).read_text())
-                if not isinstance(meta, dict):
-                    meta = {}
-            except (UnicodeDecodeError, json.JSONDecodeError):
-                meta = {}
+                meta = read_meta(p)
+            except UserError:
+                meta = {}  # check() below says what is wrong with it
             size = sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
             out.append({**meta, "key": p.name, "path": str(p), "size_bytes": size, "damaged": self.check(p.name)})
         return out
@@ -317,13 +360,25 @@ class Cache:
         return existed
 
     def clear(self) -> int:
-        """Delete every entry (and leftovers of interrupted builds); return how many entries went."""
+        """Delete every entry (and leftovers of interrupted builds); return how many entries went.
+
+        Only what the cache recognises as its own is removed, and a root holding anything
+        else (``HARNESS_CACHE_DIR`` pointed at a home or project folder) is refused whole:
+        a ``UserError``, nothing removed."""
         if not self.root.is_dir():
             return 0
+        foreign = self.foreign()
+        if foreign:
+            shown = ", ".join(repr(n) for n in foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3 else "")
+            raise UserError(
+                f"{self.root} does not look like a harness cache: it holds {shown}, which no cache entry is; "
+                "nothing was removed (point HARNESS_CACHE_DIR at the cache itself)"
+            )
         n = 0
         for p in self.root.iterdir():
-            if p.is_dir():
-                if not p.name.startswith("."):
-                    n += 1
-                shutil.rmtree(p)
+            if p.name in (CACHE_TAG, ".locks"):
+                continue  # a lock may be held by a build going on now: its file stays
+            if p.name != ".work" and not p.name.startswith("."):
+                n += 1
+            shutil.rmtree(p)
         return n

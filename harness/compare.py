@@ -25,6 +25,7 @@ confidence interval (Student's t); with one seed, the mean and the std over the 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import re
 import statistics
@@ -34,6 +35,7 @@ from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import escape, quoteattr
 
+from harness.argtypes import nonempty_path
 from harness.errors import UserError
 from harness.results import load_results
 
@@ -211,9 +213,60 @@ def compare_rows(
     return out
 
 
+def compared(comps: list[Comparison]) -> int:
+    """How many cases both runs hold: what the gate actually compared."""
+    return sum(bool(c.before.rows and c.after.rows) for c in comps)
+
+
 def regressed(comps: list[Comparison], allow_missing: bool = False) -> bool:
-    """What the gate fails on: a case worse or failed, or missing unless allowed."""
-    return any(c.worse or (c.missing and not allow_missing) for c in comps)
+    """What the gate fails on: a case worse or failed, missing unless allowed, or no case
+    in both runs at all (an empty or disjoint comparison proves nothing)."""
+    return not compared(comps) or any(c.worse or (c.missing and not allow_missing) for c in comps)
+
+
+def _identity(run: Path, rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """What a run measured, beyond its cases' names: its suites and robots (from the rows),
+    its controllers, and each case's trajectory and parameters (from ``config.toml``)."""
+    import tomllib
+
+    out: dict[str, Any] = {
+        col: sorted({str(r[col]) for r in rows if r.get(col)}) for col in ("suite", "robot", "controller")
+    }
+    cases: dict[str, str] = {}
+    config = (run if run.is_dir() else run.parent) / "config.toml"
+    try:
+        listed = tomllib.loads(config.read_text()).get("cases", [])
+        for case in listed if isinstance(listed, list) else []:
+            if isinstance(case, dict) and "name" in case:
+                what = {"trajectory": case.get("trajectory"), "params": case.get("params", {})}
+                cases[str(case["name"])] = json.dumps(what, sort_keys=True, default=str)
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, AttributeError):
+        pass  # a sweep, or a run without its config: the rows still name suite and robot
+    out["cases"] = cases
+    return out
+
+
+def check_same_benchmark(
+    base: Path, new: Path, base_rows: Sequence[dict[str, Any]], new_rows: Sequence[dict[str, Any]]
+) -> list[str]:
+    """Refuse (``UserError``) two runs of different benchmarks: other robots, other suites,
+    or a case of the same name with another trajectory or parameters. Return warnings for
+    what may differ on purpose (another controller)."""
+    b, n = _identity(base, base_rows), _identity(new, new_rows)
+    hint = "; pass --allow-different to compare them anyway"
+    for col, what in (("robot", "robots"), ("suite", "suites")):
+        if b[col] and n[col] and b[col] != n[col]:
+            raise UserError(
+                f"{base} and {new} ran on different {what} ({', '.join(b[col])} against {', '.join(n[col])}){hint}"
+            )
+    for name in sorted(set(b["cases"]) & set(n["cases"])):
+        if b["cases"][name] != n["cases"][name]:
+            raise UserError(
+                f"case {name!r} is another trajectory in {new} ({n['cases'][name]} against {b['cases'][name]}){hint}"
+            )
+    if b["controller"] and n["controller"] and b["controller"] != n["controller"]:
+        return [f"comparing controller {', '.join(n['controller'])} against {', '.join(b['controller'])}'s baseline"]
+    return []
 
 
 def _md(text: str) -> str:
@@ -233,11 +286,19 @@ def compare_markdown(
     alpha: float = DEFAULT_ALPHA,
     only_changed: bool = False,
     allow_missing: bool = False,
+    allow_different: bool = False,
+    warn: Callable[[str], None] | None = None,
 ) -> tuple[str, list[Comparison]]:
-    """The Markdown of ``harness compare`` and every comparison (shown or not)."""
-    comps = compare_rows(
-        load_results(base_dir), load_results(new_dir), tolerance=tolerance, tolerance_mm=tolerance_mm, alpha=alpha
-    )
+    """The Markdown of ``harness compare`` and every comparison (shown or not).
+
+    Runs of different benchmarks are refused unless ``allow_different``; ``warn`` is told
+    what may differ on purpose (another controller)."""
+    base_rows, new_rows = load_results(base_dir), load_results(new_dir)
+    if not allow_different:
+        for line in check_same_benchmark(base_dir, new_dir, base_rows, new_rows):
+            if warn is not None:
+                warn(line)
+    comps = compare_rows(base_rows, new_rows, tolerance=tolerance, tolerance_mm=tolerance_mm, alpha=alpha)
     lines = ["| Change | Before | After | Ratio | Case |", "|:------:|-------:|------:|------:|:-----|"]
     for c in comps:
         if only_changed and c.change == " ":
@@ -258,7 +319,12 @@ def compare_markdown(
         + "."
     )
     lost = missing and not allow_missing
-    verdict = "ERRORS INCREASED." if worse else "CASES MISSING FROM THE NEW RUN." if lost else "No case got worse."
+    if not compared(comps):
+        verdict = "NOTHING COMPARED: no case is in both runs."
+    elif worse:
+        verdict = "ERRORS INCREASED."
+    else:
+        verdict = "CASES MISSING FROM THE NEW RUN." if lost else "No case got worse."
     return "\n".join([*lines, "", summary, "", verdict]) + "\n", comps
 
 
@@ -274,6 +340,10 @@ def junit_xml(comps: list[Comparison], suite: str = "harness", allow_missing: bo
             )
             body = f"<failure message={quoteattr(why)}>{escape(detail)}</failure>"
         cases.append(f"  <testcase classname={quoteattr(suite)} name={quoteattr(c.name)}>{body}</testcase>")
+    if not compared(comps):  # a dashboard must not show an empty comparison as green
+        why = "no case is in both runs: nothing was compared"
+        body = f"<failure message={quoteattr(why)}>{escape(why)}</failure>"
+        cases.append(f"  <testcase classname={quoteattr(suite)} name={quoteattr('cases compared')}>{body}</testcase>")
     failures = sum(1 for x in cases if "<failure" in x)
     head = f'<testsuite name={quoteattr(suite)} tests="{len(cases)}" failures="{failures}">'
     return '<?xml version="1.0" encoding="utf-8"?>\n' + "\n".join([head, *cases, "</testsuite>"]) + "\n"
@@ -288,6 +358,12 @@ def write_junit(path: Path, comps: list[Comparison], suite: str, allow_missing: 
 # --------------------------------------------------------------------------- CLI
 
 
+def _warn(line: str) -> None:
+    import sys
+
+    print(f"harness: warning: {line}", file=sys.stderr)
+
+
 def _gate(args: argparse.Namespace, base: Path, new: Path) -> int:
     """Print the comparison, write the JUnit file, and the gate's exit code."""
     text, comps = compare_markdown(
@@ -298,10 +374,14 @@ def _gate(args: argparse.Namespace, base: Path, new: Path) -> int:
         alpha=args.alpha,
         only_changed=args.only_changed,
         allow_missing=args.allow_missing,
+        allow_different=args.allow_different,
+        warn=_warn,
     )
     print(text, end="")
     if args.junit is not None:
         write_junit(args.junit, comps, re.sub(r"\s+", "_", str(new)), args.allow_missing)
+    if not compared(comps):  # nothing compared is never a pass, whatever else was asked
+        return 1
     return 1 if getattr(args, "fail_on_regression", True) and regressed(comps, args.allow_missing) else 0
 
 
@@ -321,7 +401,13 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
     if args.junit is not None:
         _atomic.check_writable(args.junit)
+    # Everything the gate will read or parse is checked before the suite runs (minutes).
+    compare_rows([], [], tolerance=parse_tolerance(args.tolerance), tolerance_mm=args.tolerance_mm, alpha=args.alpha)
     base = runner.read_config(args.baseline)
+    baseline = args.baseline.parent if args.baseline.name == "config.toml" else args.baseline
+    base_rows = load_results(baseline)
+    if not base_rows:
+        raise UserError(f"{baseline} holds no case (an interrupted run?): there is nothing to gate against")
     request = runner.RunRequest(
         suite=base.suite,
         controller=args.controller,
@@ -336,7 +422,6 @@ def _cmd_check(args: argparse.Namespace) -> int:
     run_dir, results = runner.run(request, args.out, progress=not args.quiet, confirm=_confirm(False))
     _finish(run_dir, results, plots=False, quiet=args.quiet)
     print()
-    baseline = args.baseline.parent if args.baseline.name == "config.toml" else args.baseline
     return _gate(args, baseline, run_dir)
 
 
@@ -345,6 +430,11 @@ def _gate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tolerance-mm", type=float, default=0.0, help="absolute tolerance in mm (default 0)")
     p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA, help="significance with several seeds (0.05)")
     p.add_argument("--allow-missing", action="store_true", help="cases missing from the new run are no regression")
+    p.add_argument(
+        "--allow-different",
+        action="store_true",
+        help="compare runs of other robots, suites or trajectory parameters (refused otherwise)",
+    )
     p.add_argument("--only-changed", action="store_true", help="list only the flagged cases")
     p.add_argument("--junit", type=Path, metavar="FILE", help="also write JUnit XML, one test case per suite case")
 
@@ -352,8 +442,8 @@ def _gate_args(p: argparse.ArgumentParser) -> None:
 def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
     """Add ``compare`` and ``check`` to the ``harness`` subcommands; return their handlers."""
     cp = sub.add_parser("compare", help="Markdown table of the tracking error per case, base vs new (asv style)")
-    cp.add_argument("base", type=Path, metavar="BASE_RUN", help="the run (or sweep) to compare against")
-    cp.add_argument("new", type=Path, metavar="NEW_RUN", help="the new run")
+    cp.add_argument("base", type=nonempty_path, metavar="BASE_RUN", help="the run (or sweep) to compare against")
+    cp.add_argument("new", type=nonempty_path, metavar="NEW_RUN", help="the new run")
     cp.add_argument(
         "--fail-on-regression", action="store_true", help="exit 1 when a case got worse, failed, or is missing"
     )
@@ -367,7 +457,7 @@ def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
     ck.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
     ck.add_argument("--artifact", type=Path, help="use this trained artifact instead of the cache")
     ck.add_argument("--no-train", action="store_true", help="fail instead of training")
-    ck.add_argument("--out", type=Path, help="run directory of the new run")
+    ck.add_argument("--out", type=nonempty_path, help="run directory of the new run (new or empty)")
     ck.add_argument("--quiet", action="store_true")
     _gate_args(ck)
     return {"compare": _cmd_compare, "check": _cmd_check}

@@ -358,6 +358,21 @@ def _babble(
         bar.update(plan.chains)
 
 
+def continue_in_pipeline(out: Path, spec: RobotSpec) -> bool:
+    """Whether a training pipeline should continue the interrupted collection ``out``
+    (``collect(..., resume=...)``) rather than babble again from the start.
+
+    Only on hardware: there babbling again costs the arm's time, and no two collections
+    are the same anyway. A resumed collection is valid babbling but not the uninterrupted
+    one, so on a simulated robot the partial file is removed here and the babbling starts
+    again: one cache key then always means one artifact, however often it was killed."""
+    if spec.hardware:
+        return out.exists()
+    out.unlink(missing_ok=True)
+    out.with_name(out.name + ".resume.tmp").unlink(missing_ok=True)
+    return False
+
+
 def collect(
     robot: Robot,
     algorithm: str,

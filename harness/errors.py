@@ -7,3 +7,8 @@ class UserError(Exception):
 
 class PluginError(UserError):
     """A plugin could not be found, loaded or is registered twice."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every ``finally`` runs (robots are vented); the
+    CLI exits 143 on it, 130 on Ctrl-C."""

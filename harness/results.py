@@ -20,6 +20,7 @@ from typing import Any
 from harness import _atomic
 from harness.errors import UserError
 from harness.metrics import METRIC_COLUMNS
+from harness.spec import MAX_SEED
 
 Key = tuple[str, str, int, str]  # trajectory, scenario, seed, variant ("" outside a sweep)
 REQUIRED_COLUMNS = ("trajectory", "scenario", "seed", "status", "e_mean_mm", "e_std_mm")
@@ -224,15 +225,7 @@ def load_results(run: Path) -> list[dict[str, Any]]:
                 line = reader.line_num
                 if None in row or any(v is None for v in row.values()):
                     raise UserError(f"{path} line {line}: malformed row (wrong number of fields)")
-                try:
-                    row["seed"] = int(row["seed"])
-                    if row.get("steps") not in (None, ""):
-                        row["steps"] = int(row["steps"])
-                    for c in METRIC_COLUMNS:
-                        if c in row:
-                            row[c] = float(row[c]) if row[c] != "" else None
-                except ValueError as exc:
-                    raise UserError(f"{path} line {line}: not a number ({exc})") from None
+                _check_row(row, f"{path} line {line}")
                 key = case_key(row)
                 if key in seen:
                     raise UserError(f"{path} line {line}: case {format_key(key)} appears twice")
@@ -243,6 +236,35 @@ def load_results(run: Path) -> list[dict[str, Any]]:
     except csv.Error as exc:
         raise UserError(f"{path}: malformed CSV ({exc})") from None
     return rows
+
+
+def _integer(row: dict[str, Any], column: str, high: int, where: str) -> int:
+    """``row[column]`` as an integer in ``0..high``, or a ``UserError`` naming the place."""
+    text = row[column].strip()
+    if not (text.isascii() and text.isdigit()) or len(text) > len(str(high)) or int(text) > high:
+        raise UserError(f"{where}: {column} must be an integer in 0..{high}, got {text[:40]!r}")
+    return int(text)
+
+
+def _check_row(row: dict[str, Any], where: str) -> None:
+    """Type- and range-check one row of ``results.csv`` in place: the seed an integer in
+    ``0..MAX_SEED``, the steps a count, every metric a number >= 0 (or empty: a failed case)."""
+    row["seed"] = _integer(row, "seed", MAX_SEED, where)
+    if row.get("steps") not in (None, ""):
+        row["steps"] = _integer(row, "steps", 10**12, where)
+    for c in METRIC_COLUMNS:
+        if c not in row:
+            continue
+        if row[c] == "":
+            row[c] = None
+            continue
+        try:
+            value = float(row[c])
+        except ValueError:
+            raise UserError(f"{where}: {c} must be a number in mm, got {row[c][:40]!r}") from None
+        if value < 0:  # every column is a mean, spread or norm of an error: never negative
+            raise UserError(f"{where}: {c} must be a number >= 0 (mm), got {row[c][:40]!r}")
+        row[c] = value
 
 
 def case_key(row: dict[str, Any]) -> Key:

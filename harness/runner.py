@@ -45,7 +45,7 @@ from harness.progress import Progress
 from harness.recording import McapWriter, line_strip, pose_in_frame
 from harness.results import CaseResult, ResultsWriter, safe_name
 from harness.spec import MAX_SEED, MM_PER_M, RobotSpec, Scenario
-from harness.suite import Case, Suite
+from harness.suite import Case, Suite, check_distinct
 
 
 class CaseFailure(Exception):
@@ -71,6 +71,10 @@ class RunRequest:
     train_on_hardware: bool = False
     artifact: Path | None = None
     """A trained artifact to use instead of the cache (``--artifact``)."""
+
+    def __post_init__(self) -> None:
+        check_distinct(self.resolved_seeds(), "the run's seeds (--seed)")
+        check_distinct(self.resolved_scenarios(), "the run's scenarios (--scenario)")
 
     def resolved_seeds(self) -> tuple[int, ...]:
         return tuple(self.seeds) if self.seeds else self.suite.seeds
@@ -398,15 +402,20 @@ _RUN_FILES = ("results.csv", "results.json", "summary.md", "config.toml", "env.j
 
 
 def claim_run_dir(run_dir: Path) -> bool:
-    """Make ``run_dir`` this run's, atomically and before any work: ``results.csv`` is
-    created exclusively, so a second run to the same directory is refused at once.
+    """Make ``run_dir`` this run's, atomically and before any work: the directory must be
+    new or empty (a user's files are never overwritten), and ``results.csv`` is created
+    exclusively, so a second run to the same directory is refused at once.
     Returns whether the directory itself was created here."""
-    if str(run_dir) == "":
+    if str(run_dir).strip() == "":
         raise UserError("--out must name a directory")
     if run_dir.exists() and not run_dir.is_dir():
         raise UserError(f"{run_dir} exists and is not a directory; choose another --out")
     created = not run_dir.exists()
     try:
+        if not created and any(run_dir.iterdir()):
+            if (run_dir / "results.csv").exists():
+                raise UserError(f"{run_dir} already holds a run; choose another --out (nothing was overwritten)")
+            raise UserError(f"{run_dir} is not empty and holds no run; choose another --out (nothing was touched)")
         run_dir.mkdir(parents=True, exist_ok=True)
         fd = os.open(run_dir / "results.csv", os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
     except FileExistsError:
@@ -419,7 +428,8 @@ def claim_run_dir(run_dir: Path) -> bool:
 
 def release_run_dir(run_dir: Path, created: bool) -> None:
     """Give back a claimed run directory in which no case started: remove what this run
-    wrote (and the directory, if the run created it and it is now empty)."""
+    wrote (the directory was new or empty when it was claimed, so every run file in it is
+    this run's), and the directory itself if the run created it and it is now empty."""
     for name in _RUN_FILES:
         (run_dir / name).unlink(missing_ok=True)
     cases = run_dir / "cases"

@@ -22,6 +22,7 @@ malformed scenario is a ``UserError`` naming the file and the key.
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -105,6 +106,16 @@ def _check_table(where: str, table: dict[str, Any], keys: dict[str, Any], requir
             raise UserError(f"{where}: missing required key {k!r}")
 
 
+def check_distinct(values: Sequence[Any], what: str) -> None:
+    """Refuse a list of seeds or scenarios that names one twice: results are keyed by
+    (case, scenario, seed), so a repeat would write two rows that no reader accepts."""
+    seen: set[Any] = set()
+    for v in values:
+        if v in seen:
+            raise UserError(f"{what} names {v!r} twice; list each once")
+        seen.add(v)
+
+
 def from_dict(data: dict[str, Any], source: str = "<suite>", known_trajectories: set[str] | None = None) -> Suite:
     """Validate a parsed suite file."""
     for k in data:
@@ -127,6 +138,8 @@ def from_dict(data: dict[str, Any], source: str = "<suite>", known_trajectories:
             Scenario.parse(s)
         except UserError as exc:
             raise UserError(f"{source} [suite]: {exc}") from None
+    check_distinct(seeds, f"{source} [suite]: 'seeds'")
+    check_distinct(scenarios, f"{source} [suite]: 'scenarios'")
     lead_in_s = float(head.get("lead_in_s", 3.0))
     if not 0 <= lead_in_s <= 60:
         raise UserError(f"{source} [suite]: 'lead_in_s' must be between 0 and 60 seconds")

@@ -77,7 +77,7 @@ def test_entries_appear_only_when_committed(tmp_path):
     (again / "new").write_text("y")
     cache.commit(k1, again, meta)
     assert (path / "new").exists() and not (path / "half").exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".work", k1]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".work", "CACHEDIR.TAG", k1]
     assert cache.clear() == 1 and cache.entries() == []
 
 

@@ -359,3 +359,197 @@ def test_same_out_reusable_after_an_interrupted_training(tmp_path):
     proc.communicate(timeout=60)
     assert proc.returncode == 130
     assert not (out / "results.csv").exists()  # no case had started: the directory was given back
+
+
+# --------------------------------------------------------------------------- second pass: a user's files and folders
+
+
+@pytest.mark.parametrize("controller", ["test-inverse", "ik"])
+def test_a_folder_of_the_users_is_never_a_run_directory(capsys, tmp_path, controller):
+    """A non-empty --out without a run is refused before anything, and the files stay as they were."""
+    proj = tmp_path / "proj"
+    proj.mkdir()
+    mine = {name: f"mine: {name}\n" for name in ("config.toml", "summary.md", "env.json", "results.json", "notes.txt")}
+    for name, text in mine.items():
+        (proj / name).write_text(text)
+    argv = ["run", "suite", "--controller", controller, "--robot", "test-arm", "--no-train", "--out", proj, "--quiet"]
+    one_line_exit_2(capsys, argv, "is not empty and holds no run")
+    assert {p.name: p.read_text() for p in proj.iterdir()} == mine
+
+
+def test_check_into_the_current_directory_touches_nothing(capsys, tmp_path, base_run, monkeypatch):
+    """``harness check --out ""`` is refused, and so is a non-empty current directory."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "summary.md").write_text("mine\n")
+    check = ["check", base_run, *ARM, "--quiet"]
+    one_line_exit_2(capsys, [*check, "--out", ""], "expected a path")
+    one_line_exit_2(capsys, [*check, "--out", "."], "is not empty and holds no run")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.md"]
+    assert (tmp_path / "summary.md").read_text() == "mine\n"
+
+
+def test_an_empty_existing_folder_is_a_run_directory_and_given_back(capsys, tmp_path):
+    out = tmp_path / "empty"
+    out.mkdir()
+    one_line_exit_2(capsys, ["run", "suite", *IK_ARM, "--no-train", "--out", out, "--quiet"], "--no-train")
+    assert out.is_dir() and not any(out.iterdir())  # what the run wrote went; the user's folder stayed
+    assert main(["run", "suite", *ARM, "--out", str(out), "--quiet", "--no-plots"]) == 0
+
+
+def test_cache_clear_refuses_a_folder_that_is_not_a_cache(capsys, tmp_path, monkeypatch):
+    home = tmp_path / "h"
+    for rel, text in {"Documents/thesis/ch1.tex": "x", ".ssh/id_rsa": "k", "projects/a/b.py": "y"}.items():
+        (home / rel).parent.mkdir(parents=True, exist_ok=True)
+        (home / rel).write_text(text)
+    before = sorted(str(p.relative_to(home)) for p in home.rglob("*"))
+    monkeypatch.setenv("HARNESS_CACHE_DIR", str(home))
+    one_line_exit_2(capsys, ["cache", "clear"], "does not look like a harness cache")
+    assert sorted(str(p.relative_to(home)) for p in home.rglob("*")) == before
+    assert main(["cache", "list"]) == 0
+    assert "no cache entries" in capsys.readouterr().out
+
+
+def test_cache_clear_removes_its_own_entries_only(capsys, tmp_path):
+    from harness.artifacts import CACHE_TAG, Cache
+
+    _trained_ik(tmp_path)
+    cache = Cache()
+    assert (cache.root / CACHE_TAG).is_file() and len(cache.entries()) == 1
+    (cache.root / ".work" / "leftover").mkdir(parents=True)
+    assert main(["cache", "clear"]) == 0
+    assert "removed 1 cached artifact(s)" in capsys.readouterr().out
+    assert sorted(p.name for p in cache.root.iterdir()) == [".locks", CACHE_TAG]
+    (cache.root / "mine.txt").write_text("x")  # a file of the user's, put in later, is never removed
+    one_line_exit_2(capsys, ["cache", "clear"], "'mine.txt'")
+    assert (cache.root / "mine.txt").read_text() == "x"
+
+
+@pytest.mark.parametrize("text", ["[1, 2]", '"a string"', "[" * 100_000 + "]" * 100_000])
+def test_a_meta_json_that_is_no_object(capsys, tmp_path, text):
+    from harness.artifacts import Cache
+
+    art = _trained_ik(tmp_path)
+    (art / "meta.json").write_text(text)
+    one_line_exit_2(capsys, ["run", "suite", *IK_ARM, "--artifact", art, "--out", tmp_path / "r", "--quiet"], "meta.json")
+    assert main(["cache", "list"]) == 0
+    assert "DAMAGED" in capsys.readouterr().out
+    assert Cache().entries()[0]["damaged"]
+
+
+# --------------------------------------------------------------------------- the gate: nothing compared, other benchmarks
+
+
+def _copy_run(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_the_gate_fails_when_nothing_is_compared(capsys, tmp_path, base_run):
+    """A baseline killed during its first case (header only) proves nothing: exit 1, one verdict."""
+    empty = _copy_run(base_run, tmp_path / "empty")
+    header = (empty / "results.csv").read_text().splitlines()[0]
+    (empty / "results.csv").write_text(header + "\n")
+    for base, new, extra in [(empty, base_run, []), (empty, empty, []), (empty, base_run, ["--allow-missing"])]:
+        assert main(["compare", str(base), str(new), *extra]) == 1
+        out = capsys.readouterr().out
+        assert "NOTHING COMPARED: no case is in both runs." in out and "No case got worse" not in out
+    junit = tmp_path / "j.xml"
+    assert main(["compare", str(empty), str(base_run), "--fail-on-regression", "--junit", str(junit)]) == 1
+    assert 'failures="1"' in junit.read_text()
+    one_line_exit_2(capsys, ["check", empty, *ARM, "--out", tmp_path / "new"], "holds no case")
+    assert not (tmp_path / "new").exists()  # refused before the suite ran
+
+
+def test_the_pytest_gate_fails_against_an_empty_baseline(tmp_path, base_run):
+    from harness import compare
+
+    empty = _copy_run(base_run, tmp_path / "empty")
+    (empty / "results.csv").write_text((empty / "results.csv").read_text().splitlines()[0] + "\n")
+    _, comps = compare.compare_markdown(empty, base_run)
+    assert compare.regressed(comps) and compare.regressed(comps, allow_missing=True)
+
+
+@pytest.mark.parametrize(
+    "column, value, needle",
+    [
+        ("robot", "am-i-support", "different robots"),
+        ("suite", "robustness", "different suites"),
+    ],
+)
+def test_compare_refuses_runs_of_another_benchmark(capsys, tmp_path, base_run, column, value, needle):
+    import csv
+
+    other = _copy_run(base_run, tmp_path / "other")
+    with open(other / "results.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        r[column] = value
+    with open(other / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    one_line_exit_2(capsys, ["compare", base_run, other], needle)
+    assert main(["compare", str(base_run), str(other), "--allow-different"]) == 0
+
+
+def test_compare_refuses_a_case_with_other_trajectory_parameters(capsys, tmp_path, base_run):
+    other = _copy_run(base_run, tmp_path / "other")
+    config = (other / "config.toml").read_text()
+    assert "laps = 2" in config
+    (other / "config.toml").write_text(config.replace("laps = 2", "laps = 1", 1))
+    one_line_exit_2(capsys, ["compare", base_run, other], "is another trajectory")
+
+
+def test_compare_warns_on_another_controllers_baseline(capsys, tmp_path, base_run):
+    other = _copy_run(base_run, tmp_path / "other")
+    text = (other / "results.csv").read_text().replace(",test-inverse,", ",test-other,")
+    (other / "results.csv").write_text(text)
+    assert main(["compare", str(base_run), str(other)]) == 0
+    assert "warning: comparing controller test-other against test-inverse's baseline" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "column, value, needle",
+    [
+        ("seed", "1" + "0" * 26, "seed must be an integer in 0..4294967295"),
+        ("seed", "-1", "seed must be an integer"),
+        ("seed", "²", "seed must be an integer"),
+        ("steps", "1e3", "steps must be an integer"),
+        ("e_mean_mm", "-0.5", "e_mean_mm must be a number >= 0"),
+        ("e_mean_mm", "abc", "e_mean_mm must be a number"),
+    ],
+)
+def test_results_csv_fields_are_checked_at_the_boundary(capsys, tmp_path, base_run, column, value, needle):
+    import csv
+
+    other = _copy_run(base_run, tmp_path / "other")
+    with open(other / "results.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    rows[0][column] = value
+    with open(other / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    line = one_line_exit_2(capsys, ["compare", base_run, other], needle)
+    assert "results.csv line 2" in line
+
+
+def test_check_parses_its_options_before_running(capsys, tmp_path, base_run):
+    for extra, needle in [(["--tolerance", "abc"], "--tolerance"), (["--alpha", "2"], "--alpha")]:
+        one_line_exit_2(capsys, ["check", base_run, *ARM, "--out", tmp_path / "new", *extra], needle)
+        assert not (tmp_path / "new").exists()
+
+
+# --------------------------------------------------------------------------- seeds and scenarios named twice
+
+
+def test_duplicate_seeds_or_scenarios_are_refused_before_any_work(capsys, tmp_path):
+    one_line_exit_2(capsys, ["run", "suite", *ARM, "--seed", "1", "--seed", "1", "--out", tmp_path / "r"], "names 1 twice")
+    argv = ["run", "suite", *ARM, "--scenario", "nominal", "--scenario", "nominal", "--out", tmp_path / "r"]
+    one_line_exit_2(capsys, argv, "names 'nominal' twice")
+    p = tmp_path / "twice.toml"
+    p.write_text('[suite]\nname = "twice"\nseeds = [0, 0]\n[[cases]]\ntrajectory = "circle-v1"\n')
+    one_line_exit_2(capsys, ["run", "suite", p, *ARM, "--out", tmp_path / "r"], "'seeds' names 0 twice")
+    assert not (tmp_path / "r").exists()

@@ -95,10 +95,12 @@ def test_an_empty_or_cut_short_run_fails_the_gate(base_run, tmp_path, kept):
     lines = (new / "results.csv").read_text().splitlines()
     (new / "results.csv").write_text("\n".join(lines[: 1 + kept]) + "\n")  # the header, and `kept` cases
     out = sh("compare", str(base_run), str(new), "--fail-on-regression")
-    assert out.returncode == 1 and "CASES MISSING FROM THE NEW RUN." in out.stdout
+    verdict = "CASES MISSING FROM THE NEW RUN." if kept else "NOTHING COMPARED: no case is in both runs."
+    assert out.returncode == 1 and verdict in out.stdout
     assert f"{3 - kept} missing from the new run" in out.stdout
     allowed = sh("compare", str(base_run), str(new), "--fail-on-regression", "--allow-missing")
-    assert allowed.returncode == 0, allowed.stdout
+    # Missing cases may pass; a comparison of nothing never does.
+    assert allowed.returncode == (0 if kept else 1), allowed.stdout
 
 
 def _seeded(base: Path, dest: Path, values: dict[int, float]) -> Path:
