@@ -71,7 +71,7 @@ from typing import Any
 import tomli_w
 
 from harness import _atomic
-from harness.errors import UserError
+from harness.errors import Terminated, UserError
 from harness.suite import Suite
 
 MAX_CELLS = 10_000  # a grid that large is a typo, not a plan
@@ -1081,7 +1081,7 @@ def _run_locked(
     total, n = len(units), 0
     t_start = time.monotonic()
     failed: dict[str, str] = dict(skipped)
-    interrupted = False
+    interrupted = 0
     results = executor.run(units, echo) if units else _nothing()
     try:
         for unit, result in results:
@@ -1095,8 +1095,8 @@ def _run_locked(
             echo(f"[{n}/{total}] {unit.label}: {_said(unit, result, time.monotonic() - t_start)}")
             if unit.kind == "cell":
                 gather.write(_pending_notes(plan, done_cells, {**notes, **failed}))
-    except KeyboardInterrupt:
-        interrupted = True
+    except KeyboardInterrupt as exc:
+        interrupted = 143 if isinstance(exc, Terminated) else 130  # SIGTERM or Ctrl-C
     finally:
         results.close()  # stops the workers now, not when the generator is collected
     return _wrap_up(plan, gather, done_cells, {**notes, **failed}, failed, interrupted)
@@ -1108,7 +1108,7 @@ def _wrap_up(
     done_cells: set[str],
     pending: dict[str, str],
     failed: dict[str, str],
-    interrupted: bool,
+    interrupted: int,
 ) -> Outcome:
     """Gather what finished (a cell may finish while the driver is being interrupted),
     write the sweep's results and summary, and say how it went."""
@@ -1121,12 +1121,12 @@ def _wrap_up(
     cell_failures = {k: v for k, v in failed.items() if k in plan.cell_units}
     bad_cases = any(r.get("status") != "ok" for _, rows, _ in gather._rows.values() for r in rows)
     if interrupted:
-        code = 130
+        code = interrupted  # the exit code of the signal that stopped the driver
     elif cell_failures or bad_cases or finished < len(plan.cells):
         code = 1
     else:
         code = 0
-    return Outcome(code, finished, len(plan.cells), cell_failures, interrupted)
+    return Outcome(code, finished, len(plan.cells), cell_failures, bool(interrupted))
 
 
 def _schedule(
@@ -1324,7 +1324,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     previous = signal.getsignal(signal.SIGTERM)
 
     def _term(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
+        raise Terminated()
 
     signal.signal(signal.SIGTERM, _term)  # a scheduler's SIGTERM stops the sweep as Ctrl-C does
     try:
@@ -1339,7 +1339,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         print(f"FAILED {cid}: {why}", file=sys.stderr)
     if outcome.interrupted:
         print(
-            f"harness: interrupted; the {outcome.finished} finished cells are in {out}; the same command continues",
+            f"harness: {'terminated' if outcome.code == 143 else 'interrupted'}; the {outcome.finished} finished cells are in {out}; the same command continues",
             file=sys.stderr,
         )
     return outcome.code

@@ -553,3 +553,35 @@ def test_duplicate_seeds_or_scenarios_are_refused_before_any_work(capsys, tmp_pa
     p.write_text('[suite]\nname = "twice"\nseeds = [0, 0]\n[[cases]]\ntrajectory = "circle-v1"\n')
     one_line_exit_2(capsys, ["run", "suite", p, *ARM, "--out", tmp_path / "r"], "'seeds' names 0 twice")
     assert not (tmp_path / "r").exists()
+
+
+# --------------------------------------------------------------------------- one key, one artifact
+
+
+def test_a_training_killed_while_babbling_resumes_to_the_uninterrupted_artifact(tmp_path, monkeypatch):
+    """SIGKILL while the static babbling is on disk, the same command again: the artifact is
+    the one an uninterrupted training gives, file by file (the partial babbling is not resumed)."""
+    argv = ["train", *IK_ARM, "--set", "static_samples=6000", "--set", "ik_epochs=5", "--quiet"]
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "harness.cli", *argv],
+        env=cli_env(HARNESS_CACHE_DIR=str(killed)),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        partial = list(killed.glob(".work/*/static.mcap"))
+        if partial and partial[0].stat().st_size > 20_000:  # some chains' steps are on disk
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the training ended before it could be killed while babbling"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not list(killed.glob(".work/*/static.done"))  # killed mid-babbling
+    for cache in (killed, tmp_path / "clean"):
+        monkeypatch.setenv("HARNESS_CACHE_DIR", str(cache))
+        assert main(argv) == 0
+    sums = [sorted(c.glob("controller-*/SHA256SUMS")) for c in (killed, tmp_path / "clean")]
+    assert len(sums[0]) == len(sums[1]) == 1
+    assert sums[0][0].read_text() == sums[1][0].read_text()

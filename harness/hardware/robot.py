@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from harness.errors import Terminated
 from harness.hardware.driver import BoxDriver, HardwareError, UnsafeCommand
 from harness.hardware.frames import FrameTransform
 from harness.hardware.timing import Pacer, TimingLimits, TimingLog, TimingRow
@@ -48,10 +49,6 @@ from harness.spec import RobotSpec, Scenario
 
 class TrackerLost(HardwareError):
     """The tracker gave no fresh pose for too long (the case fails: never act on a stale pose)."""
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM arrived while a hardware robot was open (handled like Ctrl-C)."""
 
 
 @dataclass(frozen=True)

@@ -140,7 +140,7 @@ class OpenLoop(harness.TrainableController):
                 static,
                 seed=seed,
                 chains=chains,
-                resume=static.exists(),
+                resume=datasets.continue_in_pipeline(static, robot.spec),
                 progress=progress,
             )
             (workdir / "static.done").touch()

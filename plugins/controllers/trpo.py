@@ -449,14 +449,15 @@ class TRPOController(harness.TrainableController):
         s = self.settings
         data = workdir / "dynamic.mcap"
         if not (workdir / "dynamic.done").exists():
+            robot = robot_factory()
             datasets.collect(
-                robot_factory(),
+                robot,
                 "dynamic",
                 s.samples,
                 data,
                 seed=seed,
                 delta=s.delta,
-                resume=data.exists(),
+                resume=datasets.continue_in_pipeline(data, robot.spec),
                 progress=progress,
             )
             (workdir / "dynamic.done").touch()
