@@ -1,5 +1,6 @@
-"""The hardware path from the command line, against the simulated rig: a killed process, Ctrl-C,
-SIGTERM, collection, calibration, the rig command itself, and an install without the extra."""
+"""The hardware path from the command line, against the simulated rig: a killed process, Ctrl-C
+(exit 130), SIGTERM (exit 143), collection, calibration, the rig command itself, and an
+install without the extra."""
 
 from __future__ import annotations
 
@@ -96,8 +97,8 @@ def test_a_killed_harness_is_vented_by_the_box_watchdog(rig, tmp_path):
     assert trip.digits == (0, 0, 0) and rig.box.logic.outputs == [0, 0, 0]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_an_interrupt_vents_at_once_keeps_finished_cases_and_exits_130(rig, tmp_path, sig):
+@pytest.mark.parametrize("sig, code, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
+def test_an_interrupt_vents_at_once_keeps_finished_cases_and_exits_130_or_143(rig, tmp_path, sig, code, word):
     proc = start_run(rig, tmp_path)
     try:
         wait_for_second_case(rig, tmp_path)
@@ -108,8 +109,9 @@ def test_an_interrupt_vents_at_once_keeps_finished_cases_and_exits_130(rig, tmp_
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130, err
-    assert "Traceback" not in err and "interrupted" in err
+    assert proc.returncode == code, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"harness: {word}; every finished case"), err
     vent = next(e for e in rig.box.events()[n_events:] if e.kind == "vent")
     print(f"\n{signal.Signals(sig).name}: vented {(vent.t - t_sig) * 1000:.1f} ms after the signal")
     assert vent.t - t_sig < 0.2 and vent.digits == (0, 0, 0)

@@ -84,6 +84,17 @@ def test_a_watchdog_trip_and_a_refusal_are_faults(box):
     d.close()
 
 
+def test_a_vent_after_the_watchdog_tripped_is_not_a_fault(box):
+    d = BoxDriver(box.port, ack_timeout_s=0.2)
+    d.hello(3)
+    d.set_all([50, 50, 50])
+    time.sleep(0.45)  # the box's 300 ms watchdog vents it and reports so before the vent's answer
+    assert box.events("trip")
+    assert d.vent() < 0.2  # the arm is at 0 either way: the report is read past, not raised
+    assert box.logic.outputs == [0, 0, 0]
+    d.close()
+
+
 class _OtherProtocol(BoxLogic):
     def handle(self, line, now):
         out = super().handle(line, now)

@@ -216,6 +216,21 @@ def test_a_stalled_box_fails_the_case_and_its_watchdog_vents(rig, tmp_path):
         robot.close()
 
 
+def test_slow_waits_before_a_reset_or_a_first_command_do_not_trip_the_box(rig):
+    robot = hw(rig)  # its hello checked the box, then it was vented (disarmed)
+    try:
+        time.sleep(0.45)  # longer than the rig's 300 ms watchdog: a slow twin or artifact load
+        obs = robot.reset()
+        assert obs.shape == (1, 1, 3)
+        time.sleep(0.45)  # a controller planning its whole trajectory in its reset
+        robot.step(torch.tensor([[20.0, 0.0, 0.0]], dtype=torch.float64))
+        assert rig.box.logic.outputs == [20, 0, 0]  # armed for the first command, not at the reset
+        assert not rig.box.events("trip")
+        assert [e.kind for e in rig.box.events()][-2:] == ["hello", "set"]
+    finally:
+        robot.close()
+
+
 def test_overruns_fail_the_case_with_the_reason(rig, tmp_path):
     robot = hw(rig, max_overrun_pct=5, overrun_ms=5.0)
     slow = {i: (lambda: time.sleep(0.13)) for i in range(5, 9)}

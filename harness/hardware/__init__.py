@@ -11,7 +11,7 @@ when a tracker of that kind is built, and the twin only by the rig):
   :func:`import_motioncapture`;
 - :class:`FrameTransform`, :func:`fit_frame`, :func:`load_frame`, :func:`save_frame`;
 - :class:`Pacer`, :class:`TimingLog`, :class:`TimingLimits`;
-- :class:`HardwareRobot`, :class:`Safety`, :class:`TrackerLost`, :class:`Terminated`;
+- :class:`HardwareRobot`, :class:`Safety`, :class:`TrackerLost`, :class:`Terminated` (``harness.errors``'s);
 - ``harness.hardware.rig``: :class:`~harness.hardware.rig.Rig` (imports the twin's plugin
   through the registry when built).
 """

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import time
@@ -27,18 +28,55 @@ def _seed(text: str) -> int:
     return seed(text)
 
 
-def _triple_list(text: str, n: int, what: str) -> list[float]:
+def _path(text: str) -> Path:
+    from harness.cli import _path as path
+
+    return path(text)
+
+
+def _check_out_file(path: Path) -> None:
+    """Refuse, before the rig starts or the arm moves, an output file that could not be
+    written at the end: a folder, a missing parent folder, one this process cannot write in."""
+    import tempfile
+
+    from harness import _atomic
+
+    _atomic.check_writable(path)
+    parent = path.parent
+    if not parent.is_dir():
+        raise UserError(f"cannot write {path}: the folder {parent} does not exist")
+    try:
+        # Permission bits do not tell (root, read-only mounts, /proc): a file made and removed does.
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as exc:
+        raise UserError(f"cannot write {path}: {exc.strerror or exc} in {parent}") from None
+
+
+def _number_list(text: str, n: int) -> list[float]:
     try:
         values = [float(x) for x in text.split(",")]
     except ValueError:
         values = []
     if len(values) != n:
-        raise argparse.ArgumentTypeError(f"{what} expects {n} comma-separated numbers, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected {n} comma-separated numbers, got {text!r}")
     return values
 
 
 def _frame_offset(text: str) -> list[float]:
-    return _triple_list(text, 6, "--frame-offset")
+    """X,Y,Z in mm within the rig's room, ROLL,PITCH,YAW in degrees within one turn: a value
+    past these (or NaN, inf) is refused here, not in the tracker's thread at its first frame."""
+    from harness.hardware.rig import MAX_OFFSET_M
+
+    values = _number_list(text, 6)
+    limit_mm = MAX_OFFSET_M * 1000.0
+    if not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected finite numbers, got {text!r}")
+    if any(abs(v) > limit_mm for v in values[:3]) or any(abs(v) > 360.0 for v in values[3:]):
+        raise argparse.ArgumentTypeError(
+            f"expected X,Y,Z within +-{limit_mm:g} mm and ROLL,PITCH,YAW within +-360 degrees, got {text!r}"
+        )
+    return values
 
 
 # ---------------------------------------------------------------------------- rig
@@ -64,13 +102,15 @@ def _configure_rig(p: argparse.ArgumentParser) -> None:
         type=_frame_offset,
         default=None,
         metavar="X,Y,Z,ROLL,PITCH,YAW",
-        help="tracker: the base frame's pose in the tracker's frame (mm, degrees)",
+        help="tracker: the base frame's pose in the tracker's frame (mm within +-10000, degrees within +-360)",
     )
     p.add_argument("--tip-body", default="tip", help="tracker: the tip's rigid-body name")
     p.add_argument("--mid-body", default="mid", help="tracker: the mid-section's rigid-body name (two-module arms)")
     p.add_argument("--tracker-port", type=int, default=0, help="tracker: UDP command port (default: a free one)")
-    p.add_argument("--duration", type=float, help="stop after this many seconds (default: at Ctrl-C)")
-    p.add_argument("--log", type=Path, help="write the box's events and received lines here (JSON) at exit")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: at Ctrl-C or SIGTERM)")
+    p.add_argument(
+        "--log", type=_path, help="write the box's events and received lines here (JSON) at exit (checked at start)"
+    )
 
 
 def rig_options(args: argparse.Namespace) -> Any:
@@ -88,6 +128,7 @@ def rig_options(args: argparse.Namespace) -> Any:
         (1 <= args.drop_burst <= 1000, "--drop-burst must be 1..1000"),
         (0 <= args.tracker_port <= 65535, "--tracker-port must be 0..65535"),
         (args.full_scale_bar is None or 0 < args.full_scale_bar <= 20, "--full-scale-bar must be in (0, 20]"),
+        (args.duration is None or 0 < args.duration <= 1e7, "--duration must be in (0, 10000000] s"),
     ]
     for ok, message in checks:
         if not ok:
@@ -116,17 +157,53 @@ def rig_options(args: argparse.Namespace) -> Any:
 
 
 def _cmd_rig(args: argparse.Namespace) -> int:
-    import json
-
     from harness import _atomic
     from harness.hardware.rig import Rig
 
-    rig = Rig(rig_options(args))
+    options = rig_options(args)
+    if args.log is not None:
+        _check_out_file(args.log)  # now, not after a rehearsal of an hour
+    rig = Rig(options)
 
     def stop(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, stop)
+    # SIGTERM is the rig's ordinary stop, as Ctrl-C is: it closes, writes its log and exits 0.
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        _serve(rig, args)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        # A second signal must not cut the log short.
+        sigint = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        try:
+            rig.close()
+            if args.log is not None:
+                _atomic.write_text(args.log, _rig_log(rig))
+        finally:
+            signal.signal(signal.SIGINT, sigint)
+            signal.signal(signal.SIGTERM, previous)
+    ev = rig.box.events()
+    sets = sum(e.kind == "set" for e in ev)
+    vents = sum(e.kind == "vent" for e in ev)
+    trips = sum(e.kind == "trip" for e in ev)
+    print(
+        f"rig: stopped; {sets} set-all commands applied, {vents} vents, {trips} watchdog trips; slowest twin step "
+        f"{rig.max_tick_s * 1000:.1f} ms, longest box loop gap {rig.box.max_gap_s * 1000:.1f} ms",
+        file=sys.stderr,
+    )
+    if (why := rig.failure) is not None:
+        # Not bad input (that is refused before the rig starts): a rig that lost a part must
+        # not look like one that was stopped.
+        print(f"harness: rig failed: {why}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _serve(rig: Any, args: argparse.Namespace) -> None:
+    """Start the rig, print how to reach it, and serve until the duration, a signal or a failure."""
     rig.start()
     host, port = rig.tracker_address
     hw = f"{args.robot}-hw"
@@ -148,29 +225,23 @@ def _cmd_rig(args: argparse.Namespace) -> int:
         flush=True,
     )
     t0 = time.monotonic()
-    try:
-        while args.duration is None or time.monotonic() - t0 < args.duration:
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        rig.close()
-        if args.log is not None:
-            events = [
-                {"t": e.t, "kind": e.kind, "digits": list(e.digits), "detail": e.detail} for e in rig.box.events()
-            ]
-            lines = [{"t": t, "line": line.decode("ascii", "replace")} for t, line in rig.box.lines]
-            _atomic.write_text(args.log, json.dumps({"events": events, "lines": lines}, indent=1) + "\n")
-    ev = rig.box.events()
-    sets = sum(e.kind == "set" for e in ev)
-    vents = sum(e.kind == "vent" for e in ev)
-    trips = sum(e.kind == "trip" for e in ev)
-    print(
-        f"rig: stopped; {sets} set-all commands applied, {vents} vents, {trips} watchdog trips; slowest twin step "
-        f"{rig.max_tick_s * 1000:.1f} ms, longest box loop gap {rig.box.max_gap_s * 1000:.1f} ms",
-        file=sys.stderr,
-    )
-    return 0
+    while (args.duration is None or time.monotonic() - t0 < args.duration) and rig.failure is None:
+        time.sleep(0.05)
+
+
+def _rig_log(rig: Any) -> str:
+    """The ``--log`` file: the box's events, the lines it received, and what failed, if anything."""
+    import json
+
+    events = [{"t": e.t, "kind": e.kind, "digits": list(e.digits), "detail": e.detail} for e in rig.box.events()]
+    lines = [{"t": t, "line": line.decode("ascii", "replace")} for t, line in rig.box.lines]
+    log: dict[str, Any] = {"events": events, "lines": lines}
+    if rig.failure is not None:
+        log["failure"] = {
+            "reason": rig.failure,
+            "traceback": rig.box.error_traceback or rig.tracker.error_traceback,
+        }
+    return json.dumps(log, indent=1) + "\n"
 
 
 # ---------------------------------------------------------------------------- calibrate frame
@@ -179,7 +250,9 @@ def _cmd_rig(args: argparse.Namespace) -> int:
 def _configure_frame(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", required=True, help="the hardware robot (e.g. i-support-hw)")
     p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
-    p.add_argument("--out", type=Path, required=True, help="the frame file to write (TOML)")
+    p.add_argument(
+        "--out", type=_path, required=True, help="the frame file to write (TOML; checked before the arm moves)"
+    )
     p.add_argument("--level", type=float, default=0.6, help="each actuator in turn at this fraction of its range")
     p.add_argument("--settle", type=float, default=3.0, help="seconds to settle at each pose")
     p.add_argument("--samples", type=int, default=10, help="steps averaged at each pose")
@@ -196,6 +269,10 @@ def _cmd_frame(args: argparse.Namespace) -> int:
 
     if not 0 < args.settle <= 120 or not 1 <= args.samples <= 1000:
         raise UserError("--settle must be in (0, 120] s and --samples in 1..1000")
+    if not 0 < args.level <= 1:
+        raise UserError("--level must be in (0, 1] (a fraction of each actuator's range)")
+    # The calibration drives the arm for a minute or more: refuse an --out it could not write now.
+    _check_out_file(args.out)
     config = _parse_sets(args.robot_sets, "--robot-set")
     if config.get("frame"):
         print(f"calibrate: measuring in the tracker's frame; {config['frame']} is not applied", file=sys.stderr)

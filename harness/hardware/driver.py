@@ -17,6 +17,8 @@ from typing import Any
 
 from harness.errors import UserError
 from harness.hardware.protocol import (
+    ERRORS,
+    MAX_CHANNELS,
     MAX_DIGIT,
     MAX_LINE,
     PROTOCOL_VERSION,
@@ -28,6 +30,8 @@ from harness.hardware.protocol import (
 )
 
 _POLL_S = 0.002  # the serial read timeout: how often a wait for a reply looks at the clock
+MAX_WATCHDOG_MS = 60_000  # a box whose watchdog waits longer than a minute is no safety net
+MAX_FIRMWARE_NAME = 32
 
 
 class HardwareError(RuntimeError):
@@ -143,7 +147,8 @@ class BoxDriver:
 
     # ------------------------------------------------------------------ commands
     def hello(self, channels_needed: int) -> BoxInfo:
-        """Vent and arm the box, check its protocol version and channel count."""
+        """Vent and arm the box; check its protocol version, channel count and every other field
+        of its hello (one out of range is a ``UserError`` naming it)."""
         self._ser.reset_input_buffer()
         self._buf = b""
         deadline = time.monotonic() + self.boot_s
@@ -155,20 +160,55 @@ class BoxDriver:
                     tokens = decode(line)
                 except ProtocolError:
                     continue  # boot noise, or the tail of an old line
-                if tokens[0] == "H" and len(tokens) == 6:
-                    info = BoxInfo(int(tokens[1]), int(tokens[2]), int(tokens[3]), int(tokens[4]), tokens[5])
-                    return self._accept(info, channels_needed)
+                if tokens[0] == "H":
+                    return self._accept(self._parse_hello(tokens), channels_needed)
         raise UserError(
             f"the pressure box on {self.port_name} does not answer the hello within {self.boot_s:g} s "
             "(wrong port or baud rate, or firmware/harness_box not flashed)"
         )
 
-    def _accept(self, info: BoxInfo, channels_needed: int) -> BoxInfo:
-        if info.protocol != PROTOCOL_VERSION:
-            raise UserError(
-                f"the box on {self.port_name} speaks protocol {info.protocol}, this harness speaks "
-                f"{PROTOCOL_VERSION}: flash firmware/harness_box from this version"
+    def _parse_hello(self, tokens: list[str]) -> BoxInfo:
+        """The hello's fields, each checked against what protocol 1 allows (a box whose numbers
+        are out of range would otherwise size every later command: a ``UserError`` naming the field)."""
+
+        def bad(what: str, token: str, expected: str) -> UserError:
+            shown = token if len(token) <= 24 else token[:21] + "..."
+            return UserError(
+                f"the box on {self.port_name} sent a hello whose {what} is {shown!r}; expected {expected} "
+                "(flash firmware/harness_box from this version)"
             )
+
+        def uint(i: int, what: str, low: int, high: int) -> int:
+            token = tokens[i]
+            try:
+                value = parse_uint(token, high)
+            except ValueError:
+                value = -1
+            if value < low:
+                raise bad(what, token, f"an integer in {low}..{high}")
+            return value
+
+        # The version first: a box of another protocol may well send other fields.
+        protocol = uint(1, "protocol version", 0, 65535) if len(tokens) > 1 else -1
+        if protocol != PROTOCOL_VERSION:
+            raise UserError(
+                f"the box on {self.port_name} speaks protocol {tokens[1] if len(tokens) > 1 else '(none)'}, "
+                f"this harness speaks {PROTOCOL_VERSION}: flash firmware/harness_box from this version"
+            )
+        if len(tokens) != 6:
+            raise UserError(
+                f"the box on {self.port_name} sent a hello of {len(tokens) - 1} fields; protocol "
+                f"{PROTOCOL_VERSION} has 5 (protocol channels cap watchdog_ms firmware)"
+            )
+        channels = uint(2, "channel count", 1, MAX_CHANNELS)
+        cap = uint(3, "cap", 0, MAX_DIGIT)
+        watchdog_ms = uint(4, "watchdog_ms", 1, MAX_WATCHDOG_MS)
+        firmware = tokens[5]
+        if not firmware.isprintable() or len(firmware) > MAX_FIRMWARE_NAME:
+            raise bad("firmware name", firmware, f"printable ASCII of at most {MAX_FIRMWARE_NAME} characters")
+        return BoxInfo(protocol, channels, cap, watchdog_ms, firmware)
+
+    def _accept(self, info: BoxInfo, channels_needed: int) -> BoxInfo:
         if info.channels < channels_needed:
             raise UserError(
                 f"the box on {self.port_name} has {info.channels} channels; the arm needs {channels_needed}"
@@ -220,10 +260,15 @@ class BoxDriver:
         seq = self._next_seq()
         t0 = time.monotonic()
         self._write(encode("X", seq))
-        self._await_ack(seq, [0] * (self.info.channels if self.info else 0), t0, any_digits=self.info is None)
+        n = self.info.channels if self.info else 0
+        # A watchdog trip reported before the acknowledgement (the box sat armed without a
+        # command, e.g. after a failed case) vented the arm already: not a fault of the vent.
+        self._await_ack(seq, [0] * n, t0, any_digits=self.info is None, trip_is_fault=False)
         return time.monotonic() - t0
 
-    def _await_ack(self, seq: int, digits: list[int], t0: float, any_digits: bool = False) -> None:
+    def _await_ack(
+        self, seq: int, digits: list[int], t0: float, any_digits: bool = False, trip_is_fault: bool = True
+    ) -> None:
         deadline = t0 + self.ack_timeout_s
         while True:
             line = self._read_line(deadline)
@@ -237,13 +282,16 @@ class BoxDriver:
             except ProtocolError as exc:
                 raise BoxFault(f"garbled reply from the box: {exc}") from None
             kind = tokens[0]
-            if kind == "W":
+            if kind == "W" and trip_is_fault:
                 raise BoxFault("the box's watchdog vented the arm (no valid command reached it in time)")
             if kind == "E":
                 code = tokens[2] if len(tokens) > 2 else "?"
-                raise BoxFault(f"the box refused command {seq}: {code}")
+                # Only the protocol's codes are shown as they are: anything else could hold
+                # terminal control characters.
+                shown = f"{code} ({ERRORS[code]})" if code in ERRORS else f"unknown code {code[:24]!r}"
+                raise BoxFault(f"the box refused command {seq}: {shown}")
             if kind != "A":
-                continue
+                continue  # a trip while venting, or a line of no command of ours
             try:
                 got_seq = parse_uint(tokens[1], SEQ_MOD - 1)
                 got = [parse_uint(t, MAX_DIGIT) for t in tokens[2:]]

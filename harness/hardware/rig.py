@@ -23,6 +23,10 @@ the real arm (the same driver, protocol, watchdog, tracker client, frames and pa
   uniform ``jitter``), linearly interpolated between the twin's step ends, moved into
   the tracker's frame by ``frame_offset`` (the base frame's pose in the tracker frame);
   a fraction ``drop_rate`` of frames is not sent (in bursts of ``drop_burst``).
+
+The box and the tracker run in threads; what ends one of them is kept (``Rig.failure``,
+``Rig.check()``), so that ``harness rig`` stops with that reason rather than serving on
+with half a rig.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ import select
 import socket
 import threading
 import time
+import traceback
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -41,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from harness.errors import UserError
 from harness.hardware import natnet
 from harness.hardware.frames import FrameTransform
 from harness.hardware.protocol import BoxLogic
@@ -49,6 +55,8 @@ from harness.hardware.protocol import BoxLogic
 # 0-1.5 bar (§2.1); the AM-I-Support's modules work over 0-4 bar (§2.2).
 FULL_SCALE_BAR = {"i-support": 1.5, "am-i-support": 4.0}
 BAR = 1.0e5
+MAX_OFFSET_M = 10.0  # the base frame's distance from the tracker's origin: a room, not a float's range
+MAX_BODY_NAME = 64
 
 
 class FakeBox:
@@ -82,7 +90,9 @@ class FakeBox:
         tty.setraw(self._slave)  # no echo, no line discipline: bytes pass as they are
         self.port = os.ttyname(self._slave)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="fake-box", daemon=True)
+        self.error: BaseException | None = None  # what stopped the box's thread, if anything did
+        self.error_traceback = ""
+        self._thread = threading.Thread(target=_guarded(self, self._run), name="fake-box", daemon=True)
 
     def start(self) -> FakeBox:
         self._thread.start()
@@ -200,7 +210,9 @@ class FakeTracker:
         self._drop_left = 0
         self._stop = threading.Event()
         self._lock = threading.Lock()
-        self._thread = threading.Thread(target=self._run, name="fake-tracker", daemon=True)
+        self.error: BaseException | None = None  # what stopped the tracker's thread, if anything did
+        self.error_traceback = ""
+        self._thread = threading.Thread(target=_guarded(self, self._run), name="fake-tracker", daemon=True)
 
     def start(self) -> FakeTracker:
         self._thread.start()
@@ -282,12 +294,39 @@ class FakeTracker:
         self._cmd.close()
 
 
+def _guarded(part: FakeBox | FakeTracker, run: Callable[[], None]) -> Callable[[], None]:
+    """``run`` for a thread, keeping what ends it in ``part.error``: a rig whose box or tracker
+    died must say so (``Rig.failure``), not go on serving half a rig."""
+
+    def target() -> None:
+        try:
+            run()
+        except BaseException as exc:
+            part.error_traceback = "".join(traceback.format_exception(exc))
+            part.error = exc
+
+    return target
+
+
 def _free_udp_port(host: str) -> int:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind((host, 0))
     port = s.getsockname()[1]
     s.close()
     return port
+
+
+class RigFailure(RuntimeError):
+    """A thread of the rig (its box or its tracker) died: the rig no longer is one."""
+
+
+def _check_bodies(bodies: tuple[str, ...]) -> None:
+    """Rigid-body names the NatNet model definition can carry: printable ASCII, distinct."""
+    for name in bodies:
+        if not name or not name.isascii() or not name.isprintable() or len(name) > MAX_BODY_NAME:
+            raise UserError(f"rigid-body name {name[:24]!r} must be 1..{MAX_BODY_NAME} printable ASCII characters")
+    if len(set(bodies)) != len(bodies):
+        raise UserError(f"the tracked points need distinct rigid-body names, got {', '.join(bodies)}")
 
 
 @dataclass
@@ -322,14 +361,20 @@ class Rig:
         import torch
 
         from harness import plugins
-        from harness.errors import UserError
         from harness.interfaces import Robot
         from harness.spec import NOMINAL
 
         self.options = o = options or RigOptions()
+        if o.frame_offset is not None and np.abs(o.frame_offset.translation).max() > MAX_OFFSET_M:
+            raise UserError(f"the rig's frame offset must be within {MAX_OFFSET_M:g} m of the tracker's origin")
         twin = plugins.instantiate(plugins.get_robot(o.robot), o.robot_config)
         if not isinstance(twin, Robot) or twin.spec.hardware:
             raise UserError(f"the rig simulates a twin; {o.robot} is not one")
+        try:
+            _check_bodies(tuple(o.body_names.get(p, p) for p in twin.spec.tracked_points))
+        except UserError:
+            twin.close()
+            raise
         self.twin = twin
         self.spec = twin.spec
         full_scale = o.full_scale_bar if o.full_scale_bar is not None else FULL_SCALE_BAR.get(o.robot)
@@ -390,6 +435,19 @@ class Rig:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    @property
+    def failure(self) -> str | None:
+        """Why the rig stopped working (its box's or tracker's thread died), or None."""
+        for what, part in (("fake box", self.box), ("fake tracker", self.tracker)):
+            if part.error is not None:
+                return f"the {what} stopped: {type(part.error).__name__}: {part.error}"
+        return None
+
+    def check(self) -> None:
+        """Raise :class:`RigFailure` if a thread of the rig died."""
+        if (why := self.failure) is not None:
+            raise RigFailure(why)
 
     @property
     def port(self) -> str:

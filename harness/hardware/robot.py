@@ -19,7 +19,9 @@ Each step's timing goes into ``timing`` (a :class:`~harness.hardware.timing.Timi
 which the runner writes to the case's ``/timing`` channel and ``results.json`` and
 judges at the end of the case (too many overruns or dropped frames fail it).
 
-Safety: the box is vented when the robot is closed (normal exit, exception, a failed
+Safety: the box is armed (a hello) right before each episode's first command, so that its
+watchdog guards the commands and not the wait for them (the first pose, a controller's
+planning); it is vented when the robot is closed (normal exit, exception, a failed
 case), when a step fails (stalled box, lost tracker), and at once on SIGTERM, which is
 turned into an interruption (``Terminated``, a ``KeyboardInterrupt``) while the robot is
 open so that the run's cleanup and the finished cases' files happen as on Ctrl-C. The
@@ -38,8 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from harness.errors import Terminated
-from harness.hardware.driver import BoxDriver, HardwareError, UnsafeCommand
+from harness.errors import Terminated, UserError
+from harness.hardware.driver import BoxDriver, BoxFault, HardwareError, UnsafeCommand
 from harness.hardware.frames import FrameTransform
 from harness.hardware.timing import Pacer, TimingLimits, TimingLog, TimingRow
 from harness.hardware.tracker import Frame, Tracker
@@ -140,7 +142,8 @@ class HardwareRobot(Robot):
         self._step_i = 0
         self._closed = False
         self._old_sigterm: Any = None
-        box.hello(k)
+        box.hello(k)  # is it a box of this protocol, with enough channels? (one line if not)
+        self._vent_quietly()  # disarmed until the first command (see _arm): no watchdog trip while idle
         self._install_sigterm()
 
     # ------------------------------------------------------------------ signals
@@ -202,7 +205,8 @@ class HardwareRobot(Robot):
         self.box.vent()  # a box that does not answer fails the reset, and so the case
         if self.safety.reset_settle_s > 0:
             time.sleep(self.safety.reset_settle_s)  # vented: the arm comes to rest
-        self.box.hello(self.spec.n_actuators)  # arms the box again, chambers at 0; its watchdog runs from here
+        # The box stays disarmed until the first command (see _arm): what comes between, the
+        # first pose and the controller's reset, may take longer than the box's watchdog.
         self._prev_units = np.zeros(self.spec.n_actuators)
         self._residual = np.zeros(self.spec.n_actuators)
         frame = self.tracker.wait_for_frame(self.safety.first_pose_timeout_s, after_seq=self._last_seq)
@@ -227,8 +231,10 @@ class HardwareRobot(Robot):
         if self.safety.max_slew is not None:
             units = self._prev_units + np.clip(units - self._prev_units, -self.safety.max_slew, self.safety.max_slew)
         digits = self.to_digits(units)
-        t_send = time.monotonic()
         first = self._step_i == 0
+        if first:
+            self._arm()
+        t_send = time.monotonic()
         if first:
             self.pacer.start()  # the schedule starts with the first command, not at the reset
         try:
@@ -274,6 +280,15 @@ class HardwareRobot(Robot):
         return torch.as_tensor(self._last_obs[None], dtype=torch.float64)
 
     # ------------------------------------------------------------------ safety
+    def _arm(self) -> None:
+        """Arm the box (a hello: chambers at 0, its watchdog running from now) right before an
+        episode's first command, so that its watchdog guards the commands, not the wait for them."""
+        try:
+            self.box.hello(self.spec.n_actuators)
+        except (HardwareError, UserError) as exc:
+            self._vent_quietly()
+            raise BoxFault(f"the box did not arm for the first command: {exc}") from None
+
     def _vent_quietly(self) -> None:
         try:
             self.box.vent()
