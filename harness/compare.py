@@ -1,24 +1,34 @@
 """``harness compare`` and ``harness check``: the CI gate on tracking errors.
 
 Cases of two runs are matched by (trajectory, scenario, sweep variant); the seeds of a
-case are its samples. A case is flagged as in asv's ``asv compare``:
+case are its samples, and each seed of a trained controller is its own training, which
+moves every case of the suite together. The gate works on the log scale
+(``harness.stats``): a case's value is the geometric mean of its seeds' errors, its
+interval a ratio band that stays positive, a change a ratio. A change counts only when
+it is over the relative tolerance *and* over ``--tolerance-mm`` (a floor: changes of a
+few micrometres on a tiny error are no regression). Each case is flagged as in asv's
+``asv compare``:
 
-- ``+`` worse: the mean Euclidean error grew by more than the tolerance,
-  ``max(tolerance x before, tolerance_mm)``, and, when both runs have two or more seeds,
-  significantly so (one-sided Welch t-test at ``alpha``; seeds that give identical
-  errors make the difference exact; with one seed a side there is no spread to test,
-  and the tolerance alone decides). Not a rank test, as asv uses: with the 3-5 seeds a
-  CI job affords, Mann-Whitney U cannot reach 5 % (3 against 3: p >= 0.05);
+- ``+`` worse: over the tolerances and, when the runs hold two or more seeds of some
+  case, significantly so: a one-sided t-test of the log ratio against the seed spread
+  pooled over all cases and both runs (seeds that give identical errors make the
+  difference exact). Not a rank test, as asv uses: with the 3-5 seeds a CI job affords,
+  Mann-Whitney U cannot reach 5 %;
 - ``-`` better, the same the other way;
+- ``?`` over the tolerance, but not judged: one seed a side of a trained controller, whose
+  reseed alone moves a case by up to half (the suite row below judges instead);
 - ``!`` a seed failed in the new run while every seed of the base run worked;
 - ``x`` the new run has fewer seeds of the case than the base run, or none (it was cut
   short, or lost cases: a regression for the gate unless ``--allow-missing``), or the
-  case is only in the new run. The seeds themselves need not be the same: reruns with
-  other seeds are new samples of the same case.
+  case is only in the new run. The seeds themselves need not be the same.
 - blank: no change beyond noise and tolerance.
 
-The table shows each case's mean over seeds and, with two or more seeds, its 95 %
-confidence interval (Student's t); with one seed, the mean and the std over the steps.
+A last row, ``all cases``, judges the suite as a whole: per seed the geometric mean over
+the cases both runs hold, tested the same way against the spread of those seed means,
+which is where a training seed shows. With one seed a side there is no spread: an
+untrained controller's cases are judged by the tolerances alone, a trained one's suite
+row against at least ``ONE_SEED_TOLERANCE``, with a warning. The summary states the
+smallest ratio the gate detects at the seeds it was given.
 ``--junit FILE`` writes one JUnit test case per suite case for CI dashboards.
 """
 
@@ -28,24 +38,29 @@ import argparse
 import json
 import math
 import re
-import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import escape, quoteattr
 
+from harness import stats
 from harness.argtypes import nonempty_path
 from harness.errors import UserError
 from harness.results import load_results
 
 DEFAULT_TOLERANCE = 0.10  # like asv compare's factor 1.1
 DEFAULT_ALPHA = 0.05
+# The suite row's tolerance with one seed a side of a trained controller: reseeds of `id`
+# on the standard suite moved it by up to TODO (docs/reports.md, benchmarks/gate_power.py).
+ONE_SEED_TOLERANCE = 0.25
 GroupKey = tuple[str, str, str]  # trajectory, scenario, variant
+SUITE_ROW = "all cases"
 
 
 def parse_tolerance(text: str | float) -> float:
-    """``"5%"`` or ``0.05`` -> 0.05; a negative, NaN or unreadable one is a ``UserError``."""
+    """``"5%"`` or ``0.05`` -> 0.05. A bare number of 1 or more (``5``: 500 %?), a
+    negative, NaN or unreadable one is a ``UserError``."""
     raw = str(text).strip()
     try:
         value = float(raw[:-1]) / 100.0 if raw.endswith("%") else float(raw)
@@ -53,6 +68,10 @@ def parse_tolerance(text: str | float) -> float:
         raise UserError(f"--tolerance must be a fraction or a percentage (0.05 or 5%), got {text!r}") from None
     if not (math.isfinite(value) and value >= 0):
         raise UserError(f"--tolerance must be at least 0, got {text!r}")
+    if not raw.endswith("%") and value >= 1:
+        raise UserError(
+            f"--tolerance {raw} would be {100 * value:g} %: write a percentage ({raw}%) or a fraction below 1"
+        )
     return value
 
 
@@ -74,21 +93,15 @@ class Side:
 
     @property
     def mean(self) -> float:
-        return statistics.fmean(self.values) if self.values else math.nan
+        """The geometric mean over seeds, mm."""
+        return stats.geometric_mean(self.values)
 
     def interval(self) -> tuple[float, float] | None:
-        """The 95 % confidence interval of the mean over seeds (Student's t), or None."""
-        v = self.values
-        if len(v) < 2:
-            return None
-        from scipy import stats
-
-        half = stats.t.ppf(0.975, len(v) - 1) * statistics.stdev(v) / math.sqrt(len(v))
-        m = statistics.fmean(v)
-        return m - half, m + half
+        """The 95 % interval of the geometric mean over seeds (log scale), or None."""
+        return stats.log_interval(self.values)
 
     def cell(self) -> str:
-        """The table cell: mean [95 % interval] over seeds, or mean ± std of one seed."""
+        """The table cell: geometric mean [95 % interval] over seeds, or one seed's error."""
         if not self.rows:
             return "n/a"
         if not self.values:
@@ -96,9 +109,7 @@ class Side:
         ci = self.interval()
         if ci is not None:
             return f"{_num(self.mean)} [{_num(ci[0])}, {_num(ci[1])}] mm"
-        row = next(r for _, r in sorted(self.rows.items()) if _ok(r))
-        std = row.get("e_std_mm")
-        return f"{_num(self.mean)}" + (f"±{_num(std)}" if isinstance(std, float) else "") + " mm"
+        return f"{_num(self.mean)} mm"
 
 
 def _num(v: float) -> str:
@@ -109,15 +120,27 @@ def _num(v: float) -> str:
     return f"{v:.{digits}f}"
 
 
+def _seeds(seeds: Sequence[int]) -> str:
+    """``seed 0``, ``seeds 0-4``, ``seeds 0,2,7``."""
+    s = sorted(seeds)
+    if len(s) == 1:
+        return f"seed {s[0]}"
+    if s == list(range(s[0], s[-1] + 1)):
+        return f"seeds {s[0]}-{s[-1]}"
+    return "seeds " + ",".join(map(str, s))
+
+
 @dataclass
 class Comparison:
-    """One suite case of ``harness compare`` (all its seeds), before and after."""
+    """One suite case of ``harness compare`` (all its seeds), before and after; or, with
+    ``suite``, the row of the whole suite (per seed, the geometric mean over the cases)."""
 
     key: GroupKey
     before: Side
     after: Side
-    change: str = " "  # "+", "-", "!", "x" or " "
+    change: str = " "  # "+", "-", "?", "!", "x" or " "
     p_value: float | None = None
+    suite: bool = False
 
     @property
     def ratio(self) -> float | None:
@@ -134,20 +157,17 @@ class Comparison:
     @property
     def missing(self) -> bool:
         """The new run has fewer seeds of this case than the base run."""
-        return len(self.after.rows) < len(self.before.rows)
+        return not self.suite and len(self.after.rows) < len(self.before.rows)
 
     @property
     def name(self) -> str:
-        """``circle-v1 (nominal, seed 0)``; several seeds: ``(nominal, seeds 0-4)``; in a
-        sweep prefixed with the variant."""
+        """``circle-v1 (nominal, seeds 0-4)``; other seeds in the new run: ``(nominal,
+        seeds 0-4 against seeds 5-9)``; in a sweep prefixed with the variant."""
         traj, scen, variant = self.key
-        seeds = sorted(set(self.before.rows) | set(self.after.rows))
-        if len(seeds) == 1:
-            which = f"seed {seeds[0]}"
-        elif seeds == list(range(seeds[0], seeds[-1] + 1)):
-            which = f"seeds {seeds[0]}-{seeds[-1]}"
-        else:
-            which = "seeds " + ",".join(map(str, seeds))
+        b, a = sorted(self.before.rows), sorted(self.after.rows)
+        which = f"{_seeds(b)} against {_seeds(a)}" if a and b and a != b else _seeds(b or a)
+        if self.suite:
+            return f"{SUITE_ROW} ({which}, geometric mean)"
         return (f"{variant}: " if variant else "") + f"{traj} ({scen}, {which})"
 
 
@@ -159,7 +179,31 @@ def _groups(rows: Sequence[dict[str, Any]]) -> dict[GroupKey, Side]:
     return out
 
 
-def _judge(c: Comparison, tolerance: float, tolerance_mm: float, alpha: float) -> None:
+@dataclass(frozen=True)
+class Rule:
+    """How the gate judges a comparison: the tolerances, the significance, and the seed
+    spreads it found (``case`` over cases, ``seed`` over the suite's seed means)."""
+
+    tolerance: float
+    tolerance_mm: float
+    alpha: float
+    case: stats.Spread
+    seed: stats.Spread
+    trained: bool
+
+    @property
+    def one_seed(self) -> bool:
+        """No seed spread to test against: one seed a side in every case."""
+        return not self.case.known
+
+    @property
+    def suite_tolerance(self) -> float:
+        """The suite row's tolerance: with one seed a side of a trained controller, at least
+        ``ONE_SEED_TOLERANCE``."""
+        return max(self.tolerance, ONE_SEED_TOLERANCE) if self.one_seed and self.trained else self.tolerance
+
+
+def _judge(c: Comparison, rule: Rule) -> None:
     """Set ``c.change`` (and ``c.p_value``) by the rules of the module docstring."""
     b, a = c.before, c.after
     if not b.rows or c.missing:
@@ -171,24 +215,40 @@ def _judge(c: Comparison, tolerance: float, tolerance_mm: float, alpha: float) -
     if not b.values or not a.values:
         c.change = "-" if a.values else " "  # it used to fail and now works
         return
-    tol = max(tolerance * b.mean, tolerance_mm)
-    diff = a.mean - b.mean
-    if abs(diff) <= tol:
+    tolerance = rule.suite_tolerance if c.suite else rule.tolerance
+    ratio = a.mean / b.mean if b.mean > 0 else math.inf
+    over = ratio > 1 + tolerance or ratio < 1 / (1 + tolerance)
+    if not over or abs(a.mean - b.mean) <= rule.tolerance_mm:
         return
-    if len(b.values) >= 2 and len(a.values) >= 2:
-        c.p_value = _p_value(a.values, b.values, "greater" if diff > 0 else "less")
-        if c.p_value >= alpha:
+    spread = rule.seed if c.suite else rule.case
+    side = "greater" if ratio > 1 else "less"
+    if spread.known:
+        se = spread.sd * math.sqrt(1 / len(a.values) + 1 / len(b.values))
+        c.p_value = stats.p_worse(math.log(ratio), se, spread.df, side)
+        if c.p_value >= rule.alpha:
             return
-    c.change = "+" if diff > 0 else "-"
+    elif rule.trained and not c.suite:
+        c.change = "?"  # one seed a side of a trained controller: the suite row judges
+        return
+    c.change = "+" if ratio > 1 else "-"
 
 
-def _p_value(after: list[float], before: list[float], side: str) -> float:
-    """One-sided Welch t-test of ``after`` against ``before``; 0 when neither has spread."""
-    if statistics.pstdev(after) == 0 and statistics.pstdev(before) == 0:
-        return 0.0  # deterministic seeds: the difference is exact
-    from scipy import stats
+def _suite_row(cases: list[Comparison]) -> Comparison | None:
+    """Per seed, the geometric mean over the cases both runs hold with that seed's
+    error, for the seeds that have all of them (None under two such cases)."""
+    both = [c for c in cases if c.before.values and c.after.values]
+    if len(both) < 2:
+        return None
 
-    return float(stats.ttest_ind(after, before, equal_var=False, alternative=side).pvalue)
+    def side(pick: Callable[[Comparison], Side]) -> Side:
+        seeds = set.intersection(*({s for s, r in pick(c).rows.items() if _ok(r)} for c in both))
+        rows = {
+            s: {"status": "ok", "e_mean_mm": stats.geometric_mean([pick(c).rows[s]["e_mean_mm"] for c in both])}
+            for s in sorted(seeds)
+        }
+        return Side(rows)
+
+    return Comparison(("", "", ""), side(lambda c: c.before), side(lambda c: c.after), suite=True)
 
 
 def compare_rows(
@@ -198,29 +258,53 @@ def compare_rows(
     tolerance: float = DEFAULT_TOLERANCE,
     tolerance_mm: float = 0.0,
     alpha: float = DEFAULT_ALPHA,
+    trained: bool = False,
 ) -> list[Comparison]:
-    """Match cases (base order, then cases only in ``new``) and mark each change."""
+    """Match cases (base order, then cases only in ``new``), then the suite row, and mark
+    each change. ``trained``: the runs' seeds are trainings (see ``Rule``)."""
+    return judged(base, new, tolerance=tolerance, tolerance_mm=tolerance_mm, alpha=alpha, trained=trained)[0]
+
+
+def judged(
+    base: Sequence[dict[str, Any]],
+    new: Sequence[dict[str, Any]],
+    *,
+    tolerance: float = DEFAULT_TOLERANCE,
+    tolerance_mm: float = 0.0,
+    alpha: float = DEFAULT_ALPHA,
+    trained: bool = False,
+) -> tuple[list[Comparison], Rule]:
+    """``compare_rows`` with the rule it judged by."""
     if not (0 < alpha < 1):
         raise UserError(f"--alpha must be in (0, 1), got {alpha}")
     if not (math.isfinite(tolerance_mm) and tolerance_mm >= 0):
         raise UserError(f"--tolerance-mm must be at least 0, got {tolerance_mm}")
     b, n = _groups(base), _groups(new)
-    out = []
-    for key in list(b) + [k for k in n if k not in b]:
-        c = Comparison(key, b.get(key, Side()), n.get(key, Side()))
-        _judge(c, tolerance, tolerance_mm, alpha)
-        out.append(c)
-    return out
+    cases = [Comparison(key, b.get(key, Side()), n.get(key, Side())) for key in list(b) + [k for k in n if k not in b]]
+    both = [c for c in cases if c.before.values and c.after.values]
+    suite = _suite_row(cases)
+    rule = Rule(
+        tolerance,
+        tolerance_mm,
+        alpha,
+        case=stats.pooled([v for c in both for v in (c.before.values, c.after.values)]),
+        seed=stats.pooled([suite.before.values, suite.after.values]) if suite else stats.Spread(math.nan, 0),
+        trained=trained,
+    )
+    out = [*cases, *([suite] if suite else [])]
+    for c in out:
+        _judge(c, rule)
+    return out, rule
 
 
 def compared(comps: list[Comparison]) -> int:
     """How many cases both runs hold: what the gate actually compared."""
-    return sum(bool(c.before.rows and c.after.rows) for c in comps)
+    return sum(bool(c.before.rows and c.after.rows) for c in comps if not c.suite)
 
 
 def regressed(comps: list[Comparison], allow_missing: bool = False) -> bool:
-    """What the gate fails on: a case worse or failed, missing unless allowed, or no case
-    in both runs at all (an empty or disjoint comparison proves nothing)."""
+    """What the gate fails on: a case (or the suite) worse or failed, missing unless
+    allowed, or no case in both runs at all (an empty or disjoint comparison proves nothing)."""
     return not compared(comps) or any(c.worse or (c.missing and not allow_missing) for c in comps)
 
 
@@ -233,9 +317,14 @@ def _identity(run: Path, rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         col: sorted({str(r[col]) for r in rows if r.get(col)}) for col in ("suite", "robot", "controller")
     }
     cases: dict[str, str] = {}
+    out["trained"] = False
     config = (run if run.is_dir() else run.parent) / "config.toml"
     try:
-        listed = tomllib.loads(config.read_text()).get("cases", [])
+        data = tomllib.loads(config.read_text())
+        listed = data.get("cases", [])
+        run_table = data.get("run", {})
+        # A run that used trained artifacts records them: each of its seeds is a training.
+        out["trained"] = isinstance(run_table, dict) and any(k in run_table for k in ("artifact", "given_artifact"))
         for case in listed if isinstance(listed, list) else []:
             if isinstance(case, dict) and "name" in case:
                 what = {"trajectory": case.get("trajectory"), "params": case.get("params", {})}
@@ -274,7 +363,46 @@ def _md(text: str) -> str:
 
 
 def _tolerance_text(tolerance: float, tolerance_mm: float) -> str:
-    return f"{100 * tolerance:g} %" + (f" or {tolerance_mm:g} mm" if tolerance_mm else "")
+    """The floor rule in words: a change counts when it is over both."""
+    rel = f"over {100 * tolerance:g} %"
+    return rel + (f" and over {tolerance_mm:g} mm" if tolerance_mm else "")
+
+
+def _pct(log_sd: float) -> str:
+    """A standard deviation of logs as the relative spread it means."""
+    return f"{100 * (math.exp(log_sd) - 1):.1f} %"
+
+
+def describe_rule(rule: Rule, comps: list[Comparison]) -> list[str]:
+    """What the gate could and could not detect at the seeds it was given (asv states its
+    test and its minimum samples): the test, the seed spread, the smallest ratio flagged."""
+    cases = [c for c in comps if not c.suite and c.before.values and c.after.values]
+    suite = next((c for c in comps if c.suite), None)
+    seeds = sorted({(len(c.before.values), len(c.after.values)) for c in cases})
+    counts = ", ".join(f"{b} against {a}" for b, a in seeds) or "none"
+    out = [f"Seeds a side: {counts}. A change counts when it is {_tolerance_text(rule.tolerance, rule.tolerance_mm)}."]
+    if rule.one_seed:
+        if rule.trained:
+            out.append(
+                "One seed a side of a trained controller: no seed spread to test against, and a reseed alone moves "
+                f"a case by up to half, so no case is judged alone (`?`); the suite's geometric mean over its cases "
+                f"is held against {100 * rule.suite_tolerance:g} %. Run 3 or more seeds a side for per-case verdicts."
+            )
+        else:
+            out.append("One seed a side: no seed spread to test against; the tolerances alone decide.")
+        return out
+    n, m = max(seeds, key=lambda s: s[0] * s[1]) if seeds else (1, 1)
+    unit = math.sqrt(1 / n + 1 / m)
+    per_case = stats.detectable(rule.case.sd * unit, rule.case.df, rule.alpha, 1 + rule.tolerance)
+    text = (
+        f"One-sided t-test on the log ratio at alpha {rule.alpha:g}: seed spread {_pct(rule.case.sd)} per case "
+        f"({rule.case.df} df); with 80 % power a case is flagged from x{per_case:.2f}"
+    )
+    if suite is not None and rule.seed.known:
+        su = math.sqrt(1 / max(len(suite.before.values), 1) + 1 / max(len(suite.after.values), 1))
+        whole = stats.detectable(rule.seed.sd * su, rule.seed.df, rule.alpha, 1 + rule.tolerance)
+        text += f", the whole suite from x{whole:.2f} (seed means {_pct(rule.seed.sd)}, {rule.seed.df} df)"
+    return [*out, text + "."]
 
 
 def compare_markdown(
@@ -292,40 +420,58 @@ def compare_markdown(
     """The Markdown of ``harness compare`` and every comparison (shown or not).
 
     Runs of different benchmarks are refused unless ``allow_different``; ``warn`` is told
-    what may differ on purpose (another controller)."""
+    what may differ on purpose (another controller) and what the seeds cannot show."""
     base_rows, new_rows = load_results(base_dir), load_results(new_dir)
+    b_id, n_id = _identity(base_dir, base_rows), _identity(new_dir, new_rows)
     if not allow_different:
         for line in check_same_benchmark(base_dir, new_dir, base_rows, new_rows):
             if warn is not None:
                 warn(line)
-    comps = compare_rows(base_rows, new_rows, tolerance=tolerance, tolerance_mm=tolerance_mm, alpha=alpha)
+    comps, rule = judged(
+        base_rows,
+        new_rows,
+        tolerance=tolerance,
+        tolerance_mm=tolerance_mm,
+        alpha=alpha,
+        trained=b_id["trained"] or n_id["trained"],
+    )
+    if rule.one_seed and rule.trained and compared(comps) and warn is not None:
+        warn("one seed a side of a trained controller: only the whole suite is judged; run 3 or more seeds a side")
     lines = ["| Change | Before | After | Ratio | Case |", "|:------:|-------:|------:|------:|:-----|"]
     for c in comps:
         if only_changed and c.change == " ":
             continue
         r = "n/a" if c.ratio is None else "inf" if math.isinf(c.ratio) else f"{c.ratio:.2f}"
         lines.append(f"| {c.change} | {c.before.cell()} | {c.after.cell()} | {r} | {_md(c.name)} |")
-    worse = sum(c.worse for c in comps)
-    better = sum(c.change == "-" for c in comps)
-    missing = sum(c.missing for c in comps)
-    new_only = sum(not c.before.rows for c in comps)
-    same = len(comps) - worse - better - missing - new_only
+    cases = [c for c in comps if not c.suite]
+    worse = sum(c.worse for c in cases)
+    better = sum(c.change == "-" for c in cases)
+    untested = sum(c.change == "?" for c in cases)
+    missing = sum(c.missing for c in cases)
+    new_only = sum(not c.before.rows for c in cases)
+    same = len(cases) - worse - better - untested - missing - new_only
+    suite = next((c for c in comps if c.suite), None)
     summary = (
-        f"Euclidean tracking error (Eq. 6.15), mean over seeds [95 % interval]. Before: `{_md(str(base_dir))}`; "
-        f"after: `{_md(str(new_dir))}`. Tolerance {_tolerance_text(tolerance, tolerance_mm)}, alpha {alpha:g}: "
+        f"Euclidean tracking error (Eq. 6.15), geometric mean over seeds [95 % interval, from 2 seeds]. "
+        f"Before: `{_md(str(base_dir))}`; after: `{_md(str(new_dir))}`. "
         f"{worse} worse, {better} better, {same} unchanged"
+        + (f", {untested} not judged alone" if untested else "")
         + (f", {missing} missing from the new run" if missing else "")
         + (f", {new_only} only in the new run" if new_only else "")
+        + (f"; the whole suite {_SUITE_WORDS.get(suite.change, 'unchanged')}" if suite is not None else "")
         + "."
     )
     lost = missing and not allow_missing
     if not compared(comps):
         verdict = "NOTHING COMPARED: no case is in both runs."
-    elif worse:
+    elif worse or (suite is not None and suite.worse):
         verdict = "ERRORS INCREASED."
     else:
         verdict = "CASES MISSING FROM THE NEW RUN." if lost else "No case got worse."
-    return "\n".join([*lines, "", summary, "", verdict]) + "\n", comps
+    return "\n".join([*lines, "", summary, "", *describe_rule(rule, comps), "", verdict]) + "\n", comps
+
+
+_SUITE_WORDS = {"+": "worse", "-": "better", "!": "failed", "x": "missing"}
 
 
 def junit_xml(comps: list[Comparison], suite: str = "harness", allow_missing: bool = False) -> str:
@@ -426,8 +572,18 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _gate_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--tolerance", default="10%", help="relative tolerance of a change: 5%% or 0.05 (default 10%%)")
-    p.add_argument("--tolerance-mm", type=float, default=0.0, help="absolute tolerance in mm (default 0)")
+    p.add_argument(
+        "--tolerance",
+        default="10%",
+        help="relative tolerance: a change counts only when its ratio is over it AND the change is over "
+        "--tolerance-mm; 5%% or 0.05, a bare number must be below 1 (default 10%%)",
+    )
+    p.add_argument(
+        "--tolerance-mm",
+        type=float,
+        default=0.0,
+        help="absolute floor in mm: a change of at most this many mm never counts, whatever its ratio (default 0)",
+    )
     p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA, help="significance with several seeds (0.05)")
     p.add_argument("--allow-missing", action="store_true", help="cases missing from the new run are no regression")
     p.add_argument(

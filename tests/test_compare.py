@@ -41,8 +41,11 @@ def test_compare_gives_the_ratio_and_marks_changes_like_asv(pair):
     assert rows["infinity-v1 (nominal, seed 0)"][0] == "" and rows["infinity-v1 (nominal, seed 0)"][3] == "1.00"
     before = load_results(base)[0]["e_mean_mm"]
     assert rows["circle-v1 (nominal, seed 0)"][1].startswith(f"{before:.3f}")
-    assert [c.worse for c in comps] == [True, False, False]
+    assert [c.worse for c in comps if not c.suite] == [True, False, False]
     assert "1 worse, 1 better, 1 unchanged" in text
+    # the suite row: the geometric mean over the cases, 2 x 1 x 0.5 -> unchanged
+    suite = comps[-1]
+    assert suite.suite and suite.ratio == pytest.approx(1.0) and suite.change == " "
 
 
 def test_the_tolerances_decide_what_is_flagged(pair):
@@ -50,7 +53,7 @@ def test_the_tolerances_decide_what_is_flagged(pair):
     assert all(cells[0] == "" for cells in _table(text).values())
     text, comps = compare.compare_markdown(*pair, tolerance=0.1, only_changed=True)
     assert len(_table(text)) == 2 and "infinity-v1 (nominal, seed 0)" not in _table(text)
-    assert sum(c.change != " " for c in comps) == 2 and len(comps) == 3
+    assert sum(c.change != " " for c in comps) == 2 and len(comps) == 4 and comps[-1].suite
     big = 10 * max(r["e_mean_mm"] for r in load_results(pair[0]))
     _, comps = compare.compare_markdown(*pair, tolerance=0.0, tolerance_mm=big)
     assert all(c.change == " " for c in comps)
@@ -73,7 +76,7 @@ def test_a_failed_case_is_a_regression_and_a_missing_one_too_unless_allowed(base
     text, comps = compare.compare_markdown(base_run, new)
     rows = _table(text)
     assert rows["star-v1 (nominal, seed 0)"][:4] == ["!", rows["star-v1 (nominal, seed 0)"][1], "failed", "n/a"]
-    assert rows["infinity-v1 (nominal, seeds 0,7)"][0] == ""  # another seed is another sample, not a loss
+    assert rows["infinity-v1 (nominal, seed 0 against seed 7)"][0] == ""  # another seed is another sample
     assert sum(c.worse for c in comps) == 1 and sum(c.missing for c in comps) == 0
 
     def drop(row):
@@ -125,14 +128,14 @@ def test_with_several_seeds_only_a_significant_change_beyond_tolerance_is_flagge
     base = _seeded(base_run, tmp_path / "b", {0: 1.00, 1: 1.04, 2: 0.97, 3: 1.02, 4: 0.99})
     rerun = _seeded(base_run, tmp_path / "r", {5: 1.03, 6: 0.98, 7: 1.01, 8: 0.96, 9: 1.05})  # noise
     worse = _seeded(base_run, tmp_path / "w", {5: 1.13, 6: 1.08, 7: 1.11, 8: 1.06, 9: 1.15})  # 10 % worse
-    noisy = _seeded(base_run, tmp_path / "n", {5: 0.6, 6: 1.6, 7: 0.9, 8: 1.5, 9: 0.8})  # mean +8 %, no signal
+    noisy = _seeded(base_run, tmp_path / "n", {5: 0.65, 6: 1.75, 7: 0.95, 8: 1.6, 9: 0.85})  # x1.08, no signal
     _, comps = compare.compare_markdown(base, rerun, tolerance=0.05)
-    assert [c.change for c in comps] == [" "] * 3
+    assert [c.change for c in comps] == [" "] * 4
     text, comps = compare.compare_markdown(base, worse, tolerance=0.05)
-    assert [c.change for c in comps] == ["+"] * 3 and all(c.p_value < 0.05 for c in comps)
-    assert "circle-v1 (nominal, seeds 0-9)" in text
+    assert [c.change for c in comps] == ["+"] * 4 and all(c.p_value < 0.05 for c in comps)
+    assert "circle-v1 (nominal, seeds 0-4 against seeds 5-9)" in text
     _, comps = compare.compare_markdown(base, noisy, tolerance=0.05)
-    assert [c.change for c in comps] == [" "] * 3 and all(c.p_value >= 0.05 for c in comps)
+    assert [c.change for c in comps] == [" "] * 4 and all(c.p_value >= 0.05 for c in comps)
     # the table shows the mean over seeds and its 95 % interval
     row = next(line for line in text.splitlines() if line.startswith("| + |"))
     assert row.count("[") == 2 and " mm" in row
@@ -143,7 +146,7 @@ def test_junit_xml_has_one_test_case_per_suite_case(pair, tmp_path):
     out = sh("compare", *map(str, pair), "--fail-on-regression", "--junit", str(junit))
     assert out.returncode == 1
     root = ET.parse(junit).getroot()
-    assert root.tag == "testsuite" and root.get("tests") == "3" and root.get("failures") == "1"
+    assert root.tag == "testsuite" and root.get("tests") == "4" and root.get("failures") == "1"
     failed = [c.get("name") for c in root if c.find("failure") is not None]
     assert failed == ["circle-v1 (nominal, seed 0)"]
 
