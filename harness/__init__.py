@@ -5,6 +5,7 @@ The public API that plugins import. Nothing here imports torch.
 
 from harness.errors import PluginError, UserError
 from harness.hookspecs import (
+    CONTRACT_VERSION,
     ControllerRecord,
     ModelRecord,
     RobotRecord,
@@ -16,6 +17,7 @@ from harness.interfaces import (
     ROBOT_CAPABILITIES,
     Controller,
     Model,
+    PluginDeprecationWarning,
     Robot,
     SamplesReachable,
     StaticInverse,
@@ -25,7 +27,8 @@ from harness.interfaces import (
 from harness.settings import SettingError, Settings, setting
 from harness.spec import MAX_CASE_SECONDS, MAX_SEED, MM_PER_M, NOMINAL, SCENARIO_FAMILIES, RobotSpec, Scenario
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
+"""The package's version (CHANGELOG.md); ``CONTRACT_VERSION`` is the plugin contract's."""
 
 # Public modules, imported on first use so that ``import harness`` stays light.
 _PUBLIC_MODULES = (
@@ -58,6 +61,7 @@ def __getattr__(name: str):  # PEP 562
 
 
 __all__ = [
+    "CONTRACT_VERSION",
     "MAX_CASE_SECONDS",
     "MAX_SEED",
     "MM_PER_M",
@@ -67,6 +71,7 @@ __all__ = [
     "ControllerRecord",
     "Model",
     "ModelRecord",
+    "PluginDeprecationWarning",
     "PluginError",
     "ROBOT_CAPABILITIES",
     "Robot",

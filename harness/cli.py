@@ -18,12 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from harness import __version__
-from harness.errors import UserError
+from harness.argtypes import nonempty_path
+from harness.errors import Terminated, UserError
 from harness.spec import MAX_SEED
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised like Ctrl-C so that every ``finally`` runs (robots are vented)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -88,11 +85,7 @@ def _count(low: int, high: int) -> Callable[[str], int]:
     return parse
 
 
-def _path(text: str) -> Path:
-    """An argparse type: a non-empty path."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("expected a path, got an empty string")
-    return Path(text)
+_path = nonempty_path
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
@@ -126,7 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
     import importlib
 
     p = _Parser(prog="harness", description="Benchmark soft-robot controllers on simulated and real arms.")
-    p.add_argument("--version", action="version", version=f"harness {__version__}")
+    from harness import CONTRACT_VERSION
+
+    p.add_argument("--version", action="version", version=f"harness {__version__} (plugin contract {CONTRACT_VERSION})")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     _add_run_commands(sub)
     _add_info_commands(sub)
@@ -259,16 +254,17 @@ def _add_learning_commands(sub: Any) -> None:
 
 
 def _cmd_plugins(args: argparse.Namespace) -> int:
-    from harness import plugins
+    from harness import CONTRACT_VERSION, plugins
 
     if args.action == "show":
         return _show_plugins([plugins.describe(r, parameters=True) for r in plugins.find(args.name)], args.json)
     if args.action == "check":
         return _check_plugins(args)
     rows = plugins.listing()
-    if args.json:
+    if args.json:  # every row also names the contract it was loaded under (harness_contract)
         print(json.dumps(rows, indent=2))
         return 0
+    print(f"harness {__version__}, plugin contract {CONTRACT_VERSION}")
     width = max((len(r["name"]) for r in rows), default=4)
     kind = ""
     for r in rows:
@@ -283,10 +279,14 @@ def _show_plugins(rows: list[dict[str, Any]], as_json: bool) -> int:
     if as_json:
         print(json.dumps(rows, indent=2))
         return 0
+    from harness.hookspecs import UNDECLARED_CONTRACT
+
     for r in rows:
         print(f"{r['kind']} {r['name']} {r['version']} [{r['distribution']}]: {r['description']}")
         if r["capabilities"]:
             print(f"  capabilities: {', '.join(r['capabilities'])}")
+        written_for = r["contract"] or f"{UNDECLARED_CONTRACT} (not declared)"
+        print(f"  contract: written for {written_for}; this harness has {r['harness_contract']}")
         if "error" in r:
             print(f"  BROKEN: {r['error']}")
             continue
@@ -357,6 +357,9 @@ def _cmd_cache(args: argparse.Namespace) -> int:
         print(json.dumps(entries, indent=2, default=str))
         return 0
     print(f"cache: {cache.root}")
+    foreign = cache.foreign()
+    if foreign:
+        print(f"  warning: {len(foreign)} item(s) here are no cache entries ({foreign[0]!r}, ...): is this the cache?")
     if not entries:
         print("  (empty)")
     for e in entries:
@@ -537,7 +540,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         args.model, args.data, args.out, _parse_sets(args.sets, "--set"), progress=not args.quiet, force=args.force
     )
     test = ", ".join(f"{k} {v:.3f}" for k, v in model.meta["test"].items() if k != "n")
-    print(f"{args.model} saved to {args.out}; held-out test split: {test}")
+    print(f"{args.model} saved to {args.out}; held-out test split: {test or 'none reported (the model sets no meta)'}")
     return 0
 
 

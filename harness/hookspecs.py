@@ -19,6 +19,15 @@ PROJECT = "harness"
 hookspec = pluggy.HookspecMarker(PROJECT)
 hookimpl = pluggy.HookimplMarker(PROJECT)
 
+CONTRACT_VERSION = "1.5"
+"""The plugin contract this harness implements, ``MAJOR.MINOR``: a minor release only adds
+to it (and keeps every older form working, with a ``PluginDeprecationWarning``); only a
+major release may remove a form that was deprecated (docs/plugins.md, Stability)."""
+
+UNDECLARED_CONTRACT = ">=1.0,<2"
+"""The range a record that declares none is taken to be written for: records had no
+``contract`` field before contract 1.5, and every plugin of that time was written for 1.x."""
+
 
 @dataclass(frozen=True)
 class Record:
@@ -31,6 +40,11 @@ class Record:
     import path, preferably in a module that imports nothing heavy): the harness then
     validates ``--set`` against it and calls ``factory(settings)`` with the validated
     object; without one, the factory is called with the settings as keyword arguments.
+    ``contract`` (keyword only) is the range of contract versions the record was written
+    for, as comparisons joined by commas (``">=1.3,<2"``; ``>=``, ``>``, ``<=``, ``<``,
+    ``==``, ``!=`` and ``~=`` on ``MAJOR`` or ``MAJOR.MINOR``; ``==1.*`` too): a harness
+    whose ``CONTRACT_VERSION`` is outside it refuses the plugin when it loads. Empty means
+    ``UNDECLARED_CONTRACT``.
     """
 
     name: str
@@ -43,6 +57,9 @@ class Record:
     # (entry-point name) provided it.
     distribution: str = field(default="", compare=False)
     plugin: str = field(default="", compare=False)
+    # Keyword only, so the positions of the fields above (which plugins pass positionally:
+    # RobotRecord("arm", Arm, "...", "1", ("static_inverse",))) never move.
+    contract: str = field(default="", kw_only=True)
 
     kind = "record"
 

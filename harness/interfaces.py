@@ -4,11 +4,19 @@ Each is a small base class; its docstring says what a subclass must provide. Arr
 torch tensors (imported lazily: this module itself stays light so that plugin listing
 never imports torch). Shapes are batched: actuations ``(B, k)``, observations
 ``(B, n_points, 3)`` in metres in the robot's base frame, with the tip first.
+
+The older forms of the contract that plugins may still follow (``LEGACY_FORMS``) are
+adapted by ``adapt_legacy`` where a plugin is built, with a ``PluginDeprecationWarning``.
 """
 
 from __future__ import annotations
 
 import abc
+import inspect
+import sys
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -180,7 +188,8 @@ class TrainableController(Controller, abc.ABC):
       ``workdir`` (a folder that survives an interruption, so a pipeline that skips the
       steps whose outputs exist resumes), using robots made by ``robot_factory()`` (close
       each one), and return JSON-ready metadata (``*_test`` tables are printed by
-      ``harness train``). ``seed`` is the run's first seed.
+      ``harness train``). ``seed`` is the seed the artifact is for: each seed of a run
+      trains its own, so ``load`` may be called again on the same controller between cases.
     - ``load(artifact_dir)``: load what ``fit`` wrote (also a folder given with
       ``--artifact``); check its spec with ``harness.artifacts.check_spec`` in ``reset``.
     """
@@ -235,10 +244,24 @@ MODEL_META = {"test": "held-out errors, name -> number (n: how many test samples
 """The ``Model.meta`` keys the harness reads after ``fit``, and what each holds."""
 
 
+class UnreportedMeta(dict):
+    """The ``meta`` the harness gives a fitted model that set none (contract 1.2 and
+    earlier): no held-out errors and an unknown epoch count."""
+
+
 def check_model_meta(model: Any, name: str) -> None:
-    """Refuse (one line) a fitted model whose ``meta`` lacks what the harness reads."""
+    """Refuse (one line) a fitted model whose ``meta`` lacks what the harness reads.
+
+    A model that sets no ``meta`` at all follows contract 1.2 or earlier, which did not ask
+    for it: it gets an :class:`UnreportedMeta` and a ``PluginDeprecationWarning``."""
     from harness.errors import PluginError
 
+    if not hasattr(model, "meta"):
+        warn_legacy(_model_plugin(name), f"model {name!r}", "model-without-meta", model)
+        model.meta = UnreportedMeta(test={}, epochs_run=None)
+        return
+    if isinstance(model.meta, UnreportedMeta):
+        return
     meta = getattr(model, "meta", None)
     if not isinstance(meta, dict):
         raise PluginError(f"model {name!r}: after fit, model.meta must be a dict (keys: {', '.join(MODEL_META)})")
@@ -247,3 +270,230 @@ def check_model_meta(model: Any, name: str) -> None:
         raise PluginError(f"model {name!r}: model.meta['test'] must be a dict of held-out errors (name -> number)")
     if not isinstance(meta.get("epochs_run"), int):
         raise PluginError(f"model {name!r}: model.meta['epochs_run'] must be the number of epochs the fit ran")
+
+
+def _model_plugin(name: str) -> str:
+    """The plugin that registered model ``name`` (for a warning), or ``?``."""
+    from harness import plugins
+    from harness.errors import PluginError
+
+    try:
+        return plugins.get_model(name).plugin or "?"
+    except PluginError:
+        return "?"
+
+
+# --------------------------------------------------------------------------- older forms of the contract
+
+
+class PluginDeprecationWarning(DeprecationWarning):
+    """A plugin follows an older form of the contract, which the harness adapts; only a
+    major contract version may remove the adaptation (docs/plugins.md, Stability)."""
+
+
+if not sys.warnoptions:
+    # The harness is an application as much as a library, and whoever runs it is often the
+    # author of the plugin it warns about; Python hides DeprecationWarning outside __main__.
+    # -W and PYTHONWARNINGS (sys.warnoptions) decide when they are given, as does pytest.
+    warnings.filterwarnings("default", category=PluginDeprecationWarning)
+
+
+@dataclass(frozen=True)
+class LegacyForm:
+    """An older form of the contract that the harness still adapts."""
+
+    until: str
+    """The last contract version that documented the form."""
+    what: str
+    """What the plugin does."""
+    then: str
+    """What the harness does with it."""
+    fix: str
+    """How to write it for the current contract."""
+
+
+LEGACY_FORMS: dict[str, LegacyForm] = {
+    "reset-without-lead-in": LegacyForm(
+        "1.2",
+        "Controller.reset(spec, trajectory, seed) takes no n_lead_in keyword",
+        "it is called without it",
+        "accept '*, n_lead_in=0' (the length of the unscored lead-in)",
+    ),
+    "trainable-by-methods": LegacyForm(
+        "1.2",
+        "a controller with fit() and load() does not subclass harness.TrainableController",
+        "it is trained as one",
+        "subclass harness.TrainableController",
+    ),
+    "fit-with-config": LegacyForm(
+        "1.1",
+        "fit(robot_factory, config, *, seed, workdir) takes the controller's settings as config",
+        "it is passed the settings the controller was built with",
+        "write fit(robot_factory, *, seed, workdir, progress) and keep what the constructor got",
+    ),
+    "model-fit-with-config": LegacyForm(
+        "1.1",
+        "Model.fit(dataset, config, progress) takes the model's settings as config",
+        "it is passed the settings the model was built with",
+        "write fit(dataset, progress=None) and keep what the constructor got",
+    ),
+    "model-without-meta": LegacyForm(
+        "1.2",
+        "the model sets no meta in fit",
+        "harness fit saves it and reports no held-out errors (models sweep has none to tabulate)",
+        "set meta = {'test': {...}, 'epochs_run': n} (harness.interfaces.MODEL_META)",
+    ),
+}
+"""Every older form the harness adapts, by id (listed in CHANGELOG.md with its release)."""
+
+_WARNED: set[tuple[str, str]] = set()
+
+
+def forget_warnings() -> None:
+    """Warn again about forms already warned about (after the registry is rebuilt, in tests)."""
+    _WARNED.clear()
+
+
+def warn_legacy(plugin: str | None, label: str, form: str, obj: Any) -> None:
+    """One ``PluginDeprecationWarning`` per plugin and form, pointing at the plugin's code.
+
+    ``plugin`` is the entry-point name (None for an instance made without a record, as in a
+    plugin's own tests); a plugin is told once per form whichever way it was built, as its
+    classes are known by their top-level package."""
+    cls = obj if isinstance(obj, type) else type(obj)
+    key = (cls.__module__.partition(".")[0], form)
+    if key in _WARNED:
+        return
+    _WARNED.add(key)
+    f = LEGACY_FORMS[form]
+    who = f"plugin {plugin!r} ({label}, class {cls.__qualname__})" if plugin else f"{label} ({cls.__module__})"
+    message = (
+        f"{who}: {f.what}, a form of contract {f.until} and earlier; {f.then}. To follow the contract, "
+        f"{f.fix}: contract 2.0 may drop this adaptation (docs/plugins.md, Stability)"
+    )
+    method = {"reset-without-lead-in": "reset", "model-without-meta": "fit"}.get(form, "fit")
+    code = getattr(getattr(cls, method, None), "__code__", None)
+    if code is None:
+        warnings.warn(message, PluginDeprecationWarning, stacklevel=3)
+        return
+    # Shown at the plugin's own method (its file and line), as its author would fix it there.
+    warnings.warn_explicit(message, PluginDeprecationWarning, code.co_filename, code.co_firstlineno, cls.__module__)
+
+
+def adapt_legacy(
+    obj: Any, kind: str, config: Mapping[str, Any] | None = None, *, plugin: str | None, label: str
+) -> Any:
+    """``obj`` (a plugin of ``kind`` built with the settings ``config``) made to answer the
+    current contract where it follows an older form (``LEGACY_FORMS``), with one warning
+    per plugin and form. Each adapted method becomes an attribute of the instance that
+    calls the plugin's own method in its older form; the type and the identity of ``obj``
+    stay. A plugin written to the current contract is returned untouched, and so is one
+    adapted already."""
+    for form in _adapt(obj, kind, dict(config or {})):
+        warn_legacy(plugin, label, form, obj)
+    return obj
+
+
+def _adapt(obj: Any, kind: str, config: dict[str, Any]) -> list[str]:
+    """The forms of ``obj`` adapted (see ``adapt_legacy``)."""
+    found = []
+    if kind == "controller":
+        params = _parameters(getattr(obj, "reset", None))
+        if params is not None and not _accepts(params, "n_lead_in"):
+            if _patch(obj, "reset", _ResetWithoutLeadIn(obj.reset)):
+                found.append("reset-without-lead-in")
+        found += _adapt_trainable(obj, config)
+    elif kind == "model":
+        params = _parameters(getattr(obj, "fit", None))
+        if params is not None and len(_positional(params, ("progress",))) >= 2:
+            if _patch(obj, "fit", _ModelFitWithConfig(obj.fit, config, _accepts(params, "progress"))):
+                found.append("model-fit-with-config")
+    return found
+
+
+def _adapt_trainable(obj: Any, config: dict[str, Any]) -> list[str]:
+    """A controller trainable by contract 1.0-1.2's definition (a ``fit`` taking ``seed`` and
+    ``workdir`` beside a ``load``), made a ``TrainableController`` with today's ``fit``."""
+    params = _parameters(getattr(obj, "fit", None))
+    if params is None or not callable(getattr(obj, "load", None)):
+        return []
+    if not (_accepts(params, "seed") and _accepts(params, "workdir")):
+        return []  # some other fit: not a training pipeline of any contract
+    found = []
+    if not isinstance(obj, TrainableController):
+        TrainableController.register(type(obj))
+        found.append("trainable-by-methods")
+    with_config = len(_positional(params, ("seed", "workdir", "progress"))) >= 2
+    takes_progress = _accepts(params, "progress")
+    if (with_config or not takes_progress) and _patch(
+        obj, "fit", _FitWithConfig(obj.fit, config if with_config else None, takes_progress)
+    ):
+        found += ["fit-with-config"] if with_config else []
+    return found
+
+
+def _parameters(fn: Any) -> dict[str, inspect.Parameter] | None:
+    if not callable(fn):
+        return None
+    try:
+        return dict(inspect.signature(fn).parameters)
+    except (TypeError, ValueError):  # a builtin or an extension: nothing to adapt
+        return None
+
+
+def _accepts(params: dict[str, inspect.Parameter], name: str) -> bool:
+    """Whether a call may pass ``name=...``."""
+    if any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        return True
+    return name in params and params[name].kind is not inspect.Parameter.POSITIONAL_ONLY
+
+
+def _positional(params: dict[str, inspect.Parameter], but: tuple[str, ...]) -> list[str]:
+    kinds = (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+    return [n for n, p in params.items() if p.kind in kinds and n not in but]
+
+
+def _patch(obj: Any, name: str, shim: Any) -> bool:
+    """Set the instance attribute ``name``; False for an object that has no ``__dict__``."""
+    try:
+        object.__setattr__(obj, name, shim)
+    except (AttributeError, TypeError):
+        return False
+    return True
+
+
+class _Shim:
+    """A method of a plugin's instance, called in its older form."""
+
+    def __init__(self, method: Callable[..., Any]) -> None:
+        self.method = method
+        self.__name__ = getattr(method, "__name__", type(self).__name__)
+        self.__doc__ = getattr(method, "__doc__", None)
+
+    def __repr__(self) -> str:
+        return f"<{self.__name__} of {self.method!r}, adapted to the current contract>"
+
+
+class _ResetWithoutLeadIn(_Shim):
+    def __call__(self, spec: RobotSpec, trajectory: Any, seed: int = 0, *, n_lead_in: int = 0) -> Any:
+        return self.method(spec, trajectory, seed)
+
+
+class _FitWithConfig(_Shim):
+    def __init__(self, method: Callable[..., Any], config: dict[str, Any] | None, takes_progress: bool) -> None:
+        super().__init__(method)
+        self.config, self.takes_progress = config, takes_progress
+
+    def __call__(self, robot_factory: Any, *, seed: int, workdir: Path, progress: bool = True) -> Any:
+        args = (robot_factory,) if self.config is None else (robot_factory, dict(self.config))
+        extra = {"progress": progress} if self.takes_progress else {}
+        return self.method(*args, seed=seed, workdir=workdir, **extra)
+
+
+class _ModelFitWithConfig(_Shim):
+    def __init__(self, method: Callable[..., Any], config: dict[str, Any], takes_progress: bool) -> None:
+        super().__init__(method)
+        self.config, self.takes_progress = config, takes_progress
+
+    def __call__(self, dataset: Any, progress: Any = None) -> Any:
+        return self.method(dataset, dict(self.config), *((progress,) if self.takes_progress else ()))

@@ -24,6 +24,8 @@ import pluggy
 from harness import hookspecs
 from harness.errors import PluginError, UserError
 from harness.hookspecs import (
+    CONTRACT_VERSION,
+    UNDECLARED_CONTRACT,
     ControllerRecord,
     ModelRecord,
     Record,
@@ -110,8 +112,66 @@ def _records_of(impl: Any, source: LoadedPlugin, hook_name: str, record_type: ty
         if not isinstance(rec, record_type):
             want = record_type.__name__
             raise PluginError(f"plugin {source.name!r} returned {type(rec).__name__} from {hook_name}; expected {want}")
+        _check_contract(rec, source)
         out.append(replace(rec, distribution=source.distribution or rec.distribution, plugin=source.name))
     return out
+
+
+# One comparison of a contract range: an operator, then MAJOR, MAJOR.MINOR or MAJOR.*.
+_CLAUSE = re.compile(r"^(>=|<=|==|!=|~=|>|<)\s*(\d+)(?:\.(\d+|\*))?$")
+
+
+def contract_allows(text: str, version: str = CONTRACT_VERSION) -> bool:
+    """Whether contract ``version`` is inside the range ``text`` (``">=1.3,<2"``, see
+    ``Record.contract``); a range that does not parse is a ``ValueError`` saying why."""
+    major, minor = (int(x) for x in version.split("."))
+    clauses = [c.strip() for c in text.split(",")]
+    if not all(clauses):
+        raise ValueError("an empty comparison")
+    ok = True
+    for clause in clauses:
+        m = _CLAUSE.match(clause)
+        if m is None:
+            raise ValueError(f"{clause!r} is not an operator (>=, >, <=, <, ==, !=, ~=) and a MAJOR.MINOR version")
+        op, want_major, want_minor = m.group(1), int(m.group(2)), m.group(3)
+        if want_minor == "*":
+            if op not in ("==", "!="):
+                raise ValueError(f"{clause!r}: only == and != take a wildcard")
+            same = major == want_major
+            ok = ok and (same if op == "==" else not same)
+            continue
+        if op == "~=" and want_minor is None:
+            raise ValueError(f"{clause!r}: ~= needs MAJOR.MINOR")
+        have, want = (major, minor), (want_major, int(want_minor or 0))
+        holds = {
+            ">=": have >= want,
+            ">": have > want,
+            "<=": have <= want,
+            "<": have < want,
+            "==": have == want,
+            "!=": have != want,
+            "~=": have >= want and major == want_major,
+        }[op]
+        ok = ok and holds
+    return ok
+
+
+def _check_contract(rec: Record, source: LoadedPlugin) -> None:
+    """Refuse a record written for a contract range this harness is outside of."""
+    declared = rec.contract
+    where = f"plugin {source.name!r} (distribution {source.distribution or '?'}): {rec.kind} {rec.name!r}"
+    if not isinstance(declared, str):
+        raise PluginError(f"{where}: contract must be a string such as '>=1.3,<2', not {type(declared).__name__}")
+    try:
+        ok = contract_allows(declared or UNDECLARED_CONTRACT)
+    except ValueError as exc:
+        raise PluginError(f"{where}: contract {declared!r} is not a range ({exc}); write e.g. '>=1.3,<2'") from None
+    if not ok:
+        raise PluginError(
+            f"{where} is written for harness contract {declared or UNDECLARED_CONTRACT}, and this harness has "
+            f"contract {CONTRACT_VERSION}; install a release of it written for {CONTRACT_VERSION}, or skip it "
+            f"with HARNESS_DISABLED_PLUGINS={source.name}"
+        )
 
 
 def _collision(kind: str, first: Record, second: Record) -> str:
@@ -205,9 +265,13 @@ def registry() -> Registry:
 
 
 def reset_registry() -> None:
-    """Forget the registry (after changing the environment, in tests)."""
+    """Forget the registry (after changing the environment, in tests), and which plugins
+    were warned about an older form of the contract."""
+    from harness.interfaces import forget_warnings
+
     global _REGISTRY
     _REGISTRY = None
+    forget_warnings()
 
 
 def get_robot(name: str) -> RobotRecord:
@@ -227,7 +291,9 @@ def get_model(name: str) -> ModelRecord:
 
 def describe(record: Record, parameters: bool = False) -> dict[str, Any]:
     """One record as ``{name, kind, version, distribution, description, capabilities,
-    settings}``; the settings rows come from its settings dataclass (no torch). A settings
+    settings, contract, harness_contract}``: ``contract`` is the range it declares (None
+    when it declares none), ``harness_contract`` the ``CONTRACT_VERSION`` it was loaded
+    under; the settings rows come from its settings dataclass (no torch). A settings
     path that does not import is reported in ``error``, so one broken plugin never hides
     the others. With ``parameters``, a trajectory also lists its generator's parameters
     (name, type, default), which imports the generator's module."""
@@ -239,6 +305,8 @@ def describe(record: Record, parameters: bool = False) -> dict[str, Any]:
         "description": record.description,
         "capabilities": list(record.capabilities),
         "settings": None,
+        "contract": record.contract or None,
+        "harness_contract": CONTRACT_VERSION,
     }
     try:
         schema = _load(record, "settings", record.settings)
@@ -298,14 +366,21 @@ def instantiate(record: Record, config: dict[str, Any] | None = None) -> Any:
     setting) and its factory is called with the validated object. Otherwise the factory
     is called with ``config`` as keywords, unknown keys refused from its signature. A
     factory that cannot be imported or raises (anything but a ``UserError``), and a robot
-    that lacks a capability its record declares, are each a one-line ``PluginError``.
+    that lacks a capability its record declares, are each a one-line ``PluginError``. A
+    controller or model written to an older form of the contract is adapted to the current
+    one, with a ``PluginDeprecationWarning`` naming its plugin
+    (``harness.interfaces.adapt_legacy``).
     """
+    from harness.interfaces import adapt_legacy
+
     config = dict(config or {})
     factory = _load(record, "factory", record.factory)
     schema = _load(record, "settings", record.settings)
     if schema is not None:
-        args: tuple = (schema.from_config(config, owner=f"{record.kind} {record.name}"),)
+        settings = schema.from_config(config, owner=f"{record.kind} {record.name}")
+        args: tuple = (settings,)
         kwargs: dict[str, Any] = {}
+        config = settings.to_dict()
     else:
         _check_keywords(record, factory, config)
         args, kwargs = (), config
@@ -320,7 +395,7 @@ def instantiate(record: Record, config: dict[str, Any] | None = None) -> Any:
         ) from None
     if record.kind == "robot":
         check_capabilities(record, obj)
-    return obj
+    return adapt_legacy(obj, record.kind, config, plugin=record.plugin or "?", label=f"{record.kind} {record.name!r}")
 
 
 def check_capabilities(record: Record, robot: Any) -> None:

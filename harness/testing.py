@@ -17,7 +17,8 @@ What is checked:
   same seed); every scenario family it declares; the capabilities its record declares;
   refusal of actuations with a wrong shape or NaN (``ValueError``); ``close()``.
 - a controller: shapes and finite outputs along a circle, the same actions for the same
-  seed, observations fed back as if tracked perfectly.
+  seed, observations fed back as if tracked perfectly. One written to an older form of
+  the contract is adapted as a run adapts it, with a ``PluginDeprecationWarning``.
 - a trajectory: shape ``(N, 3)``, finite, inside the robot's workspace, the same points
   for the same seed.
 """
@@ -30,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from harness._arrays import to_numpy
-from harness.interfaces import Controller, Robot, SamplesReachable, StaticInverse
+from harness.interfaces import Controller, Robot, SamplesReachable, StaticInverse, UnreportedMeta, adapt_legacy
 from harness.spec import NOMINAL, RobotSpec, Scenario
 
 # One scenario of each family, to play when a robot declares the family.
@@ -233,6 +234,8 @@ def controller_findings(controller: Controller, spec: RobotSpec, *, trajectory: 
 
     if not isinstance(controller, Controller):
         return [f"{type(controller).__name__} is not a harness.Controller"]
+    # An instance made in a plugin's own tests, not from its record: adapted the same way.
+    adapt_legacy(controller, "controller", plugin=None, label=f"controller {type(controller).__name__}")
     if trajectory is None:
         trajectory = trajectories.circle(spec, laps=1, points_per_lap=20)
     traj = np.asarray(trajectory, dtype=np.float64)
@@ -301,10 +304,24 @@ def plugin_findings(
     prints): a robot is built and checked; a controller plays on ``robot`` (a trainable one
     needs a cached artifact, or ``train``); a model is fitted on the dataset ``data`` and
     saved and loaded; a trajectory is built for ``robot``."""
-    from harness import plugins
+    from harness import plugins, runner
 
+    records = plugins.find(name)
+    # What the user typed is bad input, not a plugin's finding: an unknown robot, robot
+    # settings it refuses, or --set settings the checked plugin's schema refuses end the
+    # check with one UserError before anything runs.
+    if any(r.kind != "robot" for r in records):
+        runner.make_robot(robot or "i-support", robot_settings or {})[0].close()
+    for record in records:
+        try:
+            schema = record.load_settings() if record.kind in ("robot", "controller", "model") else None
+        except plugins.PluginError:
+            continue  # a settings class that does not import: the plugin's finding, below
+        if schema is not None:
+            mine = {**(robot_settings or {}), **(settings or {})} if record.kind == "robot" else settings or {}
+            schema.from_config(mine, owner=f"{record.kind} {record.name}")
     out: list[tuple[str, str]] = []
-    for record in plugins.find(name):
+    for record in records:
         label = f"{record.kind} {record.name}"
         try:
             found = _record_findings(record, robot, settings or {}, robot_settings or {}, data, train, steps)
@@ -339,8 +356,13 @@ def _suite_findings(name: str, spec: RobotSpec) -> list[str]:
     from harness import suite, trajectories
     from harness.errors import UserError
 
+    from harness.spec import Scenario
+
     s = suite.load(name)
     out = []
+    unsupported = [sc for sc in s.scenarios if not spec.supports(Scenario.parse(sc))]
+    if unsupported:  # `harness run suite` would refuse it on this robot
+        out.append(f"scenario {', '.join(unsupported)} not supported by {spec.name} (it supports {', '.join(spec.scenarios)})")
     for case in s.cases:
         try:
             trajectories.build(case.trajectory, spec, case.params, seed=s.seeds[0], lead_in_s=s.lead_in_s)
@@ -387,5 +409,8 @@ def _model_findings(record: Any, settings: dict, data: str) -> list[str]:
     with tempfile.TemporaryDirectory() as tmp:
         model.save(Path(tmp) / "m")
         again = type(model).load(Path(tmp) / "m")
-        _same = getattr(again, "meta", {}).get("test") == model.meta.get("test")
-        return [] if _same else ["load() does not give back the saved model (its meta['test'] differs)"]
+    if isinstance(model.meta, UnreportedMeta):  # no held-out errors to compare (contract 1.2 and earlier)
+        ok = isinstance(again, type(model))
+        return [] if ok else [f"load() returned {type(again).__name__}, not a {type(model).__name__}"]
+    _same = getattr(again, "meta", {}).get("test") == model.meta.get("test")
+    return [] if _same else ["load() does not give back the saved model (its meta['test'] differs)"]

@@ -343,8 +343,11 @@ def _typed_params(name: str, factory: Callable[..., Any], params: dict[str, Any]
 
     sig = inspect.signature(factory)
     accepted = {n for n, p in sig.parameters.items() if p.kind is p.KEYWORD_ONLY} - {"seed", "sampler"}
+    # Contract 1.0 documented generators as ``factory(spec, *, seed=0, **params)``: such a
+    # generator takes any parameter and checks its own.
+    open_ended = any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values())
     unknown = sorted(set(params) - accepted)
-    if unknown:
+    if unknown and not open_ended:
         raise UserError(
             f"trajectory {name!r} has no parameter {', '.join(map(repr, unknown))}; "
             f"it accepts: {', '.join(sorted(accepted))}"

@@ -585,3 +585,24 @@ def test_a_training_killed_while_babbling_resumes_to_the_uninterrupted_artifact(
     sums = [sorted(c.glob("controller-*/SHA256SUMS")) for c in (killed, tmp_path / "clean")]
     assert len(sums[0]) == len(sums[1]) == 1
     assert sums[0][0].read_text() == sums[1][0].read_text()
+
+
+# --------------------------------------------------------------------------- plugins check: bad input is no finding
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["plugins", "check", "standard", "--robot", "nope"], "unknown robot 'nope'"),
+        (["plugins", "check", "ik", "--robot", "test-arm", "--set", "ik_epochs=abc"], "ik_epochs must be an integer"),
+        (["plugins", "check", "test-arm", "--robot-set", "nope=1"], "nope"),
+    ],
+)
+def test_plugins_check_refuses_bad_input_with_exit_2(capsys, argv, needle):
+    one_line_exit_2(capsys, argv, needle)
+
+
+def test_plugins_check_finds_a_suite_the_robot_cannot_play(capsys):
+    assert main(["plugins", "check", "robustness", "--robot", "test-arm"]) == 1
+    out = capsys.readouterr().out
+    assert "not supported by test-arm" in out and "robustness: ok" not in out

@@ -28,7 +28,8 @@ def test_plugins_json_lists_builtins_without_importing_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert out.returncode == 0, out.stderr
     rows = json.loads(out.stdout)
-    keys = {"name", "kind", "version", "distribution", "description", "capabilities", "settings"}
+    keys = {"name", "kind", "version", "distribution", "description", "capabilities", "settings", "contract"}
+    keys |= {"harness_contract"}
     assert all(set(r) == keys for r in rows)
     names = {(r["kind"], r["name"]) for r in rows}
     assert ("trajectory", "circle-v1") in names and ("suite", "standard") in names
@@ -165,10 +166,10 @@ def test_other_bad_inputs_are_one_line_exit_2(args, needle):
 
 def test_cache_list_and_clear(tmp_path):
     env = cli_env(HARNESS_CACHE_DIR=str(tmp_path / "c"))
-    (tmp_path / "c" / "controller-x-1").mkdir(parents=True)
-    (tmp_path / "c" / "controller-x-1" / "meta.json").write_text('{"name": "x", "seed": 0}')
+    (tmp_path / "c" / "controller-x-0123456789abcdef").mkdir(parents=True)
+    (tmp_path / "c" / "controller-x-0123456789abcdef" / "meta.json").write_text('{"name": "x", "seed": 0}')
     out = sh("cache", "list", env=env)
-    assert out.returncode == 0 and "controller-x-1" in out.stdout
+    assert out.returncode == 0 and "controller-x-0123456789abcdef" in out.stdout
     out = sh("cache", "clear", env=env)
     assert "removed 1" in out.stdout
     assert "(empty)" in sh("cache", "list", env=env).stdout

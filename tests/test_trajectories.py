@@ -105,3 +105,18 @@ def test_csv_trajectory(tmp_path):
     nan.write_text("0,0,-0.21\n0,nan,0\n")
     with pytest.raises(UserError, match="finite"):
         T.from_csv(SPEC, path=nan)
+
+
+def test_a_generator_with_open_keywords_takes_every_parameter():
+    """Contract 1.0 documented generators as ``factory(spec, *, seed=0, **params)``."""
+    from harness.trajectories import _typed_params
+
+    def old_style(spec, *, seed=0, **params):
+        return params
+
+    def named(spec, *, seed=0, laps: int = 1):
+        return laps
+
+    assert _typed_params("old", old_style, {"laps": 2, "radius_m": 0.03}) == {"laps": 2, "radius_m": 0.03}
+    with pytest.raises(UserError, match="has no parameter 'radius_m'"):
+        _typed_params("named", named, {"laps": 2, "radius_m": 0.03})
