@@ -269,7 +269,7 @@ def test_without_the_hardware_extra_a_hardware_robot_says_what_to_install(rig, t
     )
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and "pip install 'harness[hardware]'" in lines[0], out.stderr
+    assert len(lines) == 1 and "pip install -c constraints.txt -e '.[hardware]'" in lines[0], out.stderr
     assert b"S " not in bytes(rig.box.received)  # refused before the box was touched
     # Everything else works as before without the package.
     twin = subprocess.run(

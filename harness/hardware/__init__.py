@@ -27,6 +27,7 @@ _EXPORTS = {
     "BoxStalled": "driver",
     "HardwareError": "driver",
     "UnsafeCommand": "driver",
+    "require_port": "driver",
     "FrameTransform": "frames",
     "fit_frame": "frames",
     "load_frame": ("frames", "load"),
@@ -80,5 +81,6 @@ __all__ = [
     "load_frame",
     "import_motioncapture",
     "open_tracker",
+    "require_port",
     "save_frame",
 ]

@@ -61,6 +61,12 @@ class BoxInfo:
     firmware: str
 
 
+def require_port(port: str) -> None:
+    """Refuse an empty serial port with the one line that says how to name it."""
+    if not port:
+        raise UserError("no serial port given for the pressure box: set --robot-set port=/dev/ttyACM0 (or PORT)")
+
+
 class BoxDriver:
     """One pressure box on a serial port.
 
@@ -86,8 +92,7 @@ class BoxDriver:
         boot_s: float = 3.0,
         retries: int = 1,
     ) -> None:
-        if not port:
-            raise UserError("no serial port given for the pressure box: set --robot-set port=/dev/ttyACM0 (or PORT)")
+        require_port(port)
         import serial
 
         self.port_name = port

@@ -24,6 +24,7 @@ from harness.hardware import (
     import_motioncapture,
     load_frame,
     open_tracker,
+    require_port,
 )
 from harness_plugins.hardware.settings import AMISupportHWSettings, ArmSettings, ISupportHWSettings, TrackerKind
 
@@ -71,6 +72,7 @@ class HardwareArm(HardwareRobot):
         # Everything a user can get wrong is refused before the port opens.
         frame = load_frame(s.frame) if s.frame else None
         options = s.mocap_options()
+        require_port(s.port)  # the first thing to name, with or without the motion-capture extra
         if s.tracker is TrackerKind.MOTIONCAPTURE:
             import_motioncapture()  # one line naming what to install
         box = BoxDriver(s.port, baud=s.baud, limit=math.floor(top + 1e-6), ack_timeout_s=s.ack_timeout_ms / 1000.0)
