@@ -24,7 +24,7 @@ from harness.interfaces import (
     SteadyState,
     TrainableController,
 )
-from harness.settings import SettingError, Settings, setting
+from harness.settings import SettingError, Settings, derived_seed, setting
 from harness.spec import MAX_CASE_SECONDS, MAX_SEED, MM_PER_M, NOMINAL, SCENARIO_FAMILIES, RobotSpec, Scenario
 
 __version__ = "0.2.0"
@@ -88,6 +88,7 @@ __all__ = [
     "TrajectoryRecord",
     "UserError",
     "__version__",
+    "derived_seed",
     "hookimpl",
     "setting",
 ]

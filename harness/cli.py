@@ -36,8 +36,8 @@ def _parse_sets(items: list[str] | None, flag: str) -> dict[str, Any]:
             raise UserError(f"{flag} expects key=value, got {item!r}")
         try:
             value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw  # a bare word is a string
+        except (tomllib.TOMLDecodeError, ValueError):  # ValueError: an integer of over 4300 digits
+            value = raw  # a bare word is a string (the setting's own check refuses it)
         out[key.strip()] = value
     return out
 

@@ -49,6 +49,7 @@ from harness.errors import UserError
 from harness.interfaces import Robot
 from harness.progress import Progress
 from harness.recording import McapWriter, read_messages
+from harness.settings import derived_seed
 from harness.spec import NOMINAL, RobotSpec
 from harness.training import versions
 
@@ -339,7 +340,7 @@ def _babble(
 
     dt = 1.0 / robot.spec.control_rate_hz
     prev = _start_actuation(plan, robot.spec, state)
-    obs = to_numpy(robot.reset(seed=seed + state.steps_done, scenario=NOMINAL, batch_size=plan.chains))
+    obs = to_numpy(robot.reset(seed=derived_seed(seed + state.steps_done), scenario=NOMINAL, batch_size=plan.chains))
     for s in range(state.steps_done, plan.steps_total):
         act = babbler.next(prev, np.full(plan.chains, s))
         a_t = torch.as_tensor(act, dtype=torch.float64)

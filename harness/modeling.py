@@ -7,7 +7,7 @@ import os
 import shutil
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 from harness import _atomic, datasets, plugins
 from harness._atomic import write_text
@@ -15,9 +15,24 @@ from harness.errors import UserError
 from harness.interfaces import check_model_meta
 
 
+@runtime_checkable
+class ChecksDataset(Protocol):
+    """A model that can tell, before fitting, that a dataset cannot serve its settings (a
+    horizon longer than the dataset's chains, more test chains than it has)."""
+
+    def check_dataset(self, dataset: Any) -> None:
+        """Raise a one-line ``UserError`` naming the setting and its limit, or return."""
+
+
 def make_model(name: str, config: dict[str, Any] | None = None) -> Any:
     """Instantiate a registered model kind with its settings."""
     return plugins.instantiate(plugins.get_model(name), config or {})
+
+
+def check_dataset(model: Any, dataset: Any) -> None:
+    """Refuse ``dataset`` for ``model`` before any fitting, where the model can tell."""
+    if isinstance(model, ChecksDataset):
+        model.check_dataset(dataset)
 
 
 def fit(
@@ -35,6 +50,7 @@ def fit(
     _atomic.check_writable(out, folder=True, force=force)
     model = make_model(name, config)
     ds = datasets.load(data)
+    check_dataset(model, ds)
     out = Path(out)
     tmp = out.with_name(f".{out.name}.fitting")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -61,19 +77,23 @@ def sweep(
     echo: Callable[[str], None] = print,
 ) -> list[dict[str, Any]]:
     """Fit every model at every horizon on one dataset; return one row per fit with the
-    held-out test errors (mm for forward models, % of range for inverse ones)."""
+    held-out test errors (mm for forward models, % of range for inverse ones).
+
+    Every cell's settings and its fit to the dataset are checked before the first fit, so a
+    horizon the dataset's chains cannot hold is refused before any work."""
     ds = datasets.load(data)
+    cells = [(name, h, make_model(name, {**(config or {}), "horizon": h})) for name in models for h in horizons]
+    for _, _, model in cells:
+        check_dataset(model, ds)
     rows = []
-    for name in models:
-        for h in horizons:
-            model = make_model(name, {**(config or {}), "horizon": h})
-            model.fit(ds, progress=progress)
-            check_model_meta(model, name)
-            test = model.meta["test"]
-            row = {"model": name, "horizon": h, "n_test": test.get("n"), "epochs": model.meta["epochs_run"]}
-            row.update({k: v for k, v in test.items() if k != "n"})
-            rows.append(row)
-            echo(f"{name} T={h}: " + ", ".join(f"{k} {v:.3f}" for k, v in test.items() if k != "n"))
+    for name, h, model in cells:
+        model.fit(ds, progress=progress)
+        check_model_meta(model, name)
+        test = model.meta["test"]
+        row = {"model": name, "horizon": h, "n_test": test.get("n"), "epochs": model.meta["epochs_run"]}
+        row.update({k: v for k, v in test.items() if k != "n"})
+        rows.append(row)
+        echo(f"{name} T={h}: " + ", ".join(f"{k} {v:.3f}" for k, v in test.items() if k != "n"))
     return rows
 
 

@@ -16,10 +16,14 @@ help, optional bounds)::
 Constructing the dataclass validates every field against its annotation (``bool``,
 ``int``, ``float``, ``str``, a ``StrEnum``, or ``X | None`` of those) and its bounds:
 an ``int`` is accepted for a ``float``, a string names a ``StrEnum`` member, NaN and inf
-are refused, and anything else is a :class:`SettingError` (a ``UserError``: one line,
-exit 2) naming the setting and what it accepts. :meth:`Settings.from_config` also
+(and integers beyond any float) are refused, so is a string with a control character
+(a newline, a NUL), and anything else is a :class:`SettingError` (a ``UserError``: one
+line, exit 2) naming the setting and what it accepts. :meth:`Settings.from_config` also
 refuses unknown keys. ``harness plugins show NAME``, ``harness plugins --json`` and
 ``docs/settings.md`` all read :meth:`Settings.describe`.
+
+:func:`derived_seed` keeps the seeds a plugin derives from a run's seed (``seed + i``) in
+range for every valid run seed.
 
 The module imports nothing heavy, so a record can name its settings class and listing
 plugins (with their settings) stays free of torch.
@@ -29,17 +33,25 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import hashlib
 import math
+import operator
+import re
 import types
 import typing
 from collections.abc import Mapping
 from typing import Any, ClassVar, TypeVar
 
 from harness.errors import UserError
+from harness.spec import MAX_SEED
 
 S = TypeVar("S", bound="Settings")
 
-_BOUNDS = (("ge", ">=", float.__ge__), ("gt", ">", float.__gt__), ("le", "<=", float.__le__), ("lt", "<", float.__lt__))
+# Compared as given (an int against a float bound is exact in Python): converting an
+# integer of 400 digits to float would overflow rather than say it is too large.
+_BOUNDS = (("ge", ">=", operator.ge), ("gt", ">", operator.gt), ("le", "<=", operator.le), ("lt", "<", operator.lt))
+_SHOWN = 60  # characters of a refused value a message repeats
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 
 
 class SettingError(UserError):
@@ -109,15 +121,24 @@ def coerce(name: str, value: Any, tp: Any, bounds: dict[str, float] | None = Non
     return _coerce(name, value, tp, bounds or {}, what)
 
 
+def _shown(value: Any) -> str:
+    """``repr(value)``, cut short: a refused value must not make the one-line message long."""
+    try:
+        text = repr(value)
+    except ValueError:  # Python refuses to write an integer of more than 4300 digits
+        return f"an integer of {value.bit_length()} bits"
+    return text if len(text) <= _SHOWN else text[: _SHOWN - 3] + "..."
+
+
 def _coerce(name: str, value: Any, tp: Any, bounds: dict[str, float], what: str = "setting") -> Any:
     """``value`` as type ``tp`` inside ``bounds``, or a ``SettingError``."""
     base, optional = _unwrap_optional(tp)
-    if optional and (value is None or value == ""):  # empty: ``--set key=`` on the command line
+    if optional and (value is None or (isinstance(value, str) and value == "")):  # ``--set key=``
         return None
 
     def bad(extra: str = "") -> SettingError:
         want = _type_text(tp) + (f" {extra}" if extra else "")
-        return SettingError(f"{what} {name} must be {want}, got {value!r}")
+        return SettingError(f"{what} {name} must be {want}, got {_shown(value)}")
 
     if isinstance(base, type) and issubclass(base, enum.Enum):
         if isinstance(value, base):
@@ -135,21 +156,46 @@ def _coerce(name: str, value: Any, tp: Any, bounds: dict[str, float], what: str 
     if base is str:
         if not isinstance(value, str):
             raise bad()
+        if _CONTROL.search(value):  # a newline would split the one-line error that names it; NUL breaks paths
+            raise bad("without control characters")
         return value
     if base is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise bad(_bounds_text(bounds))
         out: Any = value
     elif base is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad(_bounds_text(bounds))
-        out = float(value)
+        try:
+            out = float(value)
+        except OverflowError:  # an integer beyond any float
+            raise bad(_bounds_text(bounds)) from None
+        if not math.isfinite(out):
+            raise bad(_bounds_text(bounds))
     else:  # pragma: no cover - a plugin declared a type this module does not know
         raise TypeError(f"setting {name}: unsupported type {tp!r}")
     for key, _, ok in _BOUNDS:
-        if key in bounds and not ok(float(out), float(bounds[key])):
+        if key in bounds and not ok(out, bounds[key]):
             raise bad(_bounds_text(bounds))
     return out
+
+
+def derived_seed(value: int, low: int = 0) -> int:
+    """A seed in ``low..MAX_SEED`` for ``value``, a seed a plugin computed from a run's seed
+    (``seed + offset``, ``base + seed * stride + i``).
+
+    The rule: ``value`` itself whenever it is in range, so every seed in everyday use (and
+    every number trained from one) stays what it was; otherwise a hash of ``value`` into the
+    range, the same on every machine. A derivation from a seed near ``MAX_SEED`` thus never
+    hands a generator a seed it refuses, and distinct out-of-range values stay apart (up to
+    the odd collision of a hash, which only repeats a random draw).
+    """
+    if not 0 <= low <= MAX_SEED:
+        raise ValueError(f"low must be in 0..{MAX_SEED}, got {low}")
+    if low <= value <= MAX_SEED:
+        return value
+    digest = hashlib.sha256(b"harness-seed:" + value.to_bytes(value.bit_length() // 8 + 1, "big", signed=True)).digest()
+    return low + int.from_bytes(digest[:8], "big") % (MAX_SEED + 1 - low)
 
 
 @dataclasses.dataclass(frozen=True)

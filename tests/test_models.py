@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import pickle
 
@@ -113,3 +114,37 @@ def test_fit_cli_and_sweep_tables(dyn, tmp_path):
     assert "Tip mean [mm]" in table and "fm-lstm" in table
     modeling.write_csv(rows, tmp_path / "t.csv")
     assert (tmp_path / "t.csv").read_text().startswith("model,horizon,tip_mean_mm")
+
+
+def test_the_longest_chain_is_the_longest_run_of_one_label():
+    from harness_plugins.models.nets import longest_chain
+
+    assert longest_chain(np.array([0, 0, 0, 1, 1, 2, 2, 2, 2])) == 4
+    assert longest_chain(np.array([3])) == 1 and longest_chain(np.array([], dtype=int)) == 0
+
+
+@pytest.mark.parametrize("cls", [FMANN, FMLSTM, IDANN, IDLSTM])
+def test_a_horizon_the_chains_cannot_hold_is_refused_before_fitting(cls, fresh):
+    short = dataclasses.replace(fresh, chain=np.arange(len(fresh)) // 20)  # 50 chains of 20 samples
+    model = cls(horizon=19, epochs=1)  # a window is x_{t-T} .. x_{t+1}: 21 samples
+    with pytest.raises(UserError, match="horizon 19 needs chains of at least 21 samples and the longest chain"):
+        model.fit(short, progress=False)
+    assert model.net is None  # nothing was fitted
+    cls(horizon=18).check_dataset(short)  # the longest horizon they hold
+
+
+@pytest.mark.parametrize("cls", [FMANN, FMLSTM])
+def test_a_fitted_model_refuses_to_evaluate_chains_shorter_than_its_window(cls, fresh):
+    fitted = cls(horizon=1, epochs=1).fit(fresh, progress=False)
+    pairs = dataclasses.replace(fresh, chain=np.arange(len(fresh)) // 2)
+    with pytest.raises(UserError, match="at least 3 samples and the longest chain of the dataset has 2"):
+        fitted.evaluate(pairs)
+
+
+@pytest.mark.parametrize("cls", [FMANN, FMLSTM, IDLSTM])
+def test_batches_whose_activations_would_not_fit_in_memory_are_refused_when_built(cls):
+    steps = 5 if cls.recurrent else 1  # horizon 3: an LSTM unrolls over T + 2 samples
+    limit = 2**26 // (4096 * steps)
+    assert cls(hidden=4096, horizon=3, batch_size=limit).settings.batch_size == limit
+    with pytest.raises(UserError, match="lower hidden or batch_size"):
+        cls(hidden=4096, horizon=3, batch_size=limit + 1)

@@ -139,3 +139,32 @@ def test_each_seed_of_a_run_trains_its_own_artifact(tmp_path):
     # --artifact: one network for every seed, nothing trained
     _, given = run(request((3, 4), Path(written["artifacts"][0])), tmp_path / "given", progress=False)
     assert len(Cache().entries()) == 2 and [r.metrics["e_mean_mm"] for r in given] == [alone[3]] * 2
+
+
+def test_the_largest_seed_keeps_every_derived_seed_in_range(tmp_path, monkeypatch):
+    from harness import MAX_SEED
+    from harness_plugins.controllers import openloop
+    from harness_testplugin import LagArm
+
+    seeds = {"spline": [], "reset": []}
+    spline = openloop.trajs.random_spline
+
+    def recording_spline(spec, *, seed, **kw):
+        seeds["spline"].append(seed)
+        return spline(spec, seed=seed, **kw)
+
+    class RecordingArm(LagArm):
+        def _reset(self, seed, scenario, batch_size):
+            seeds["reset"].append(seed)
+            return super()._reset(seed, scenario, batch_size)
+
+    monkeypatch.setattr(openloop.trajs, "random_spline", recording_spline)
+    tiny = {"static_samples": 100, "ik_epochs": 2, "trajectories": 20, "id_epochs": 2, "test_trajectories": 1}
+    meta = openloop.IDController(**tiny).fit(RecordingArm, seed=MAX_SEED, workdir=tmp_path, progress=False)
+    assert "id_test" in meta
+    assert len(seeds["spline"]) == 20 and len(set(seeds["spline"])) == 20
+    # every seed a generator got is one it accepts, and no suite's (the ID splines start at 10^6)
+    assert all(openloop.TRAIN_SEED_BASE <= s <= MAX_SEED for s in seeds["spline"]), seeds["spline"]
+    assert seeds["reset"] and all(0 <= s <= MAX_SEED for s in seeds["reset"]), seeds["reset"]
+    # the seeds in everyday use keep today's formula, so their artifacts keep their numbers
+    assert [openloop.train_spline_seed(2, i) for i in (0, 7)] == [1_020_000, 1_020_007]

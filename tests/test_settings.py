@@ -7,7 +7,8 @@ from enum import StrEnum
 
 import pytest
 
-from harness.settings import SettingError, Settings, markdown_table, setting
+from harness import MAX_SEED
+from harness.settings import SettingError, Settings, derived_seed, markdown_table, setting
 
 
 class Mode(StrEnum):
@@ -55,6 +56,14 @@ def test_defaults_and_coercion():
         ({"label": 3}, "label must be a string"),
         ({"cap": 0}, "cap must be a number (or empty) > 0"),
         ({"nois_mm": 1}, "has no setting 'nois_mm'; its settings: noise_mm, substeps"),
+        # integers beyond any float: refused, not an OverflowError from converting them
+        ({"noise_mm": 10**400}, "noise_mm must be a number >= 0, got 1000000000"),
+        ({"substeps": 10**400}, "substeps must be an integer >= 1 and <= 1000, got 1000000000"),
+        ({"cap": -(10**400)}, "cap must be a number (or empty) > 0"),
+        ({"substeps": 10**5000}, "got an integer of 16610 bits"),  # beyond what Python writes out
+        ({"label": "a\nb"}, "label must be a string without control characters, got 'a\\nb'"),
+        ({"label": "x\x00"}, "label must be a string without control characters"),
+        ({"substeps": "y" * 500}, "got 'yyyyyyy"),
     ],
 )
 def test_bad_values_are_one_line_errors_naming_the_owner(config, fragment):
@@ -62,6 +71,7 @@ def test_bad_values_are_one_line_errors_naming_the_owner(config, fragment):
         Demo.from_config(config, owner="robot demo")
     msg = str(info.value)
     assert msg.startswith("robot demo ") and fragment in msg and "\n" not in msg
+    assert len(msg) < 200  # a long value is cut short in the message
 
 
 def test_build_applies_overrides_to_given_settings():
@@ -85,3 +95,27 @@ def test_describe_lists_type_default_help_and_allowed_values():
     assert rows["substeps"]["range"] == ">= 1 and <= 1000" and rows["cap"]["type"] == "float?"
     table = markdown_table(Demo)
     assert "| `substeps` | int | `5` | >= 1 and <= 1000 | substeps per period |" in table
+
+
+def test_bounds_compare_exactly_at_their_edges():
+    assert Demo.from_config({"substeps": 1000}).substeps == 1000
+    with pytest.raises(SettingError, match="<= 1000"):
+        Demo.from_config({"substeps": 1001})
+    assert Demo.from_config({"cap": 5e-324}).cap == 5e-324  # the smallest float above 0
+    with pytest.raises(SettingError, match="> 0"):
+        Demo.from_config({"cap": 0.0})
+
+
+def test_derived_seeds_keep_their_value_in_range_and_are_hashed_into_it_beyond():
+    # in range: the value itself, so artifacts trained from everyday seeds keep their numbers
+    assert [derived_seed(v) for v in (0, 5, 1_020_007, MAX_SEED)] == [0, 5, 1_020_007, MAX_SEED]
+    assert derived_seed(1_020_007, low=1_000_000) == 1_020_007
+    beyond = [MAX_SEED + 1, 2 * MAX_SEED, 1_000_000 + MAX_SEED * 10_000 + 3, 10**40]
+    mapped = [derived_seed(v) for v in beyond]
+    assert all(0 <= m <= MAX_SEED for m in mapped) and len(set(mapped)) == len(beyond)
+    assert mapped == [derived_seed(v) for v in beyond]  # the same on every call (and machine)
+    assert all(1_000_000 <= derived_seed(v, low=1_000_000) <= MAX_SEED for v in beyond)
+    # below the range's low end (a formula that went under it) is mapped into it too
+    assert 1_000_000 <= derived_seed(3, low=1_000_000) <= MAX_SEED
+    with pytest.raises(ValueError):
+        derived_seed(1, low=MAX_SEED + 1)

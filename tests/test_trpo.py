@@ -324,3 +324,21 @@ def test_the_preview_the_policy_sees_is_the_same_in_training_and_on_the_arm(sim_
     torch.testing.assert_close(ctl._preview(1)[0], torch.arange(30.0).reshape(10, 3)[5:7])
     ctl._t = 9  # past the end the last point repeats, as the training episodes pad
     torch.testing.assert_close(ctl._preview(1)[0], torch.arange(30.0).reshape(10, 3)[[9, 9]])
+
+
+def test_a_training_continued_from_its_checkpoint_records_where(tmp_path):
+    """A policy trained on from a checkpoint is not the uninterrupted one: its meta says so."""
+    from harness_plugins.controllers.trpo import TRPOController
+
+    from harness import plugins
+
+    small = {"samples": 2000, "fm_epochs": 20, "n_envs": 16, "bank": 32, "n_min": 30, "n_max": 60}
+    factory = lambda: plugins.instantiate(plugins.get_robot("test-arm"))  # noqa: E731
+    work = tmp_path / "work"
+    work.mkdir()
+    whole = TRPOController(**small, steps=4096).fit(factory, seed=0, workdir=work, progress=False)
+    assert "train_resumed_from_step" not in whole
+    # The same work folder with a longer training: it goes on from the checkpoint at 4096 steps.
+    (work / "policy.pt").unlink()
+    longer = TRPOController(**small, steps=6144).fit(factory, seed=0, workdir=work, progress=False)
+    assert longer["train_resumed_from_step"] == 4096

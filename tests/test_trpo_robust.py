@@ -172,6 +172,14 @@ def test_variant_3_without_a_static_inverse_needs_delta_m(tmp_path):
         ctl._calibrate(lambda: NoInverse(), 0)
 
 
+def test_variant_3_refuses_a_calibration_scenario_the_arm_does_not_support_before_babbling(tmp_path):
+    # the test arm has no stiffness scenario: its reset raised a ValueError, a traceback
+    ctl = TRPORobustController(variant=3, calibration_scenario="stiffness-80")
+    with pytest.raises(UserError, match="calibration_scenario stiffness-80, which test-arm does not support"):
+        ctl.fit(LagArm, seed=0, workdir=tmp_path, progress=False)
+    assert not list(tmp_path.iterdir())  # nothing babbled
+
+
 def test_calibrate_delta_m_from_the_command_line(capsys):
     from harness.cli import main
 

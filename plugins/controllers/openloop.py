@@ -35,11 +35,21 @@ from harness import trajectories as trajs
 from harness.artifacts import check_spec
 from harness.recording import McapWriter
 from harness.results import write_curve
+from harness.settings import derived_seed
 from harness_plugins.controllers.settings import IDControllerSettings, IKControllerSettings
 
 # Trajectory seeds of the ID training set start here; suites use small seeds, so the
 # benchmark's random trajectories are never ones the ID network was trained on.
 TRAIN_SEED_BASE = 1_000_000
+TRAIN_SEED_STRIDE = 10_000  # each run seed's splines: TRAIN_SEED_BASE + seed * stride + i
+
+
+def train_spline_seed(seed: int, i: int) -> int:
+    """The seed of spline ``i`` of the ID training set of run seed ``seed``: the formula while it
+    stays in range (seeds up to about 429 000, so every artifact trained so far keeps its
+    splines), else the formula's value hashed into ``TRAIN_SEED_BASE..MAX_SEED`` (still no
+    suite's seed)."""
+    return derived_seed(TRAIN_SEED_BASE + seed * TRAIN_SEED_STRIDE + i, low=TRAIN_SEED_BASE)
 
 
 def _epoch_rows(curve: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -61,7 +71,7 @@ def play_trajectories(robot: harness.Robot, plans: list[np.ndarray], out: Path, 
         by_len.setdefault(len(p), []).append(i)
     samples: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
     for n, idx in sorted(by_len.items()):
-        obs = robot.reset(seed=seed + n, batch_size=len(idx)).numpy().astype(np.float64)
+        obs = robot.reset(seed=derived_seed(seed + n), batch_size=len(idx)).numpy().astype(np.float64)
         acts = np.stack([plans[i] for i in idx], axis=1)  # (n, B, k)
         tips = np.empty((n, len(idx), 3))
         mids = np.empty((n, len(idx), 3)) if "mid" in spec.tracked_points else None
@@ -161,7 +171,7 @@ class OpenLoop(harness.TrainableController):
             n = s.trajectories  # type: ignore[attr-defined]
             targets = [
                 trajs.random_spline(
-                    spec, seed=TRAIN_SEED_BASE + seed * 10_000 + i, n_points=60 if i < n // 2 else 90, sampler=sampler
+                    spec, seed=train_spline_seed(seed, i), n_points=60 if i < n // 2 else 90, sampler=sampler
                 )
                 for i in range(n)
             ]

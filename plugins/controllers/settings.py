@@ -10,7 +10,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 
-from harness import MAX_SEED, Settings, setting
+from harness import MAX_SEED, Scenario, SettingError, Settings, UserError, setting
+from harness_plugins.models.settings import FMSettings
+
+# Trajectory points held in memory at once (the episode bank, the simulators' targets):
+# 10 million points are 120 MB of float32; beyond, a setting asks for an absurd allocation.
+MAX_POINTS = 10_000_000
+# Dynamic babbling (Alg. 2) runs this many chains side by side on a simulated robot when
+# the pipeline does not say (``harness.datasets.collect``; one on hardware, which is longer).
+DYNAMIC_CHAINS = 10
+# The pipeline's forward models split their data in blocks of this many samples: a window
+# of horizon + 2 samples must fit in one.
+FM_BLOCK: int = FMSettings.block
+# Policy activations of one update (steps_per_batch x hidden: the surrogate and its gradient
+# run on the whole batch), 512 MiB of float32 per layer.
+MAX_POLICY_ACTIVATIONS = 2**27
 
 
 @dataclass(frozen=True)
@@ -25,8 +39,17 @@ class IKControllerSettings(Settings):
     static_samples: int = setting(4000, "static babbling samples (Alg. 1, §5.2)", ge=100, le=1_000_000)
     ik_epochs: int = setting(500, "most epochs of the IK network", ge=1, le=100_000)
     chains: int | None = setting(
-        None, "babbling chains side by side; empty: 20 on a simulated robot, 1 on hardware", ge=1, le=1000
+        None,
+        "babbling chains side by side (at most static_samples); empty: 20 on a simulated robot, 1 on hardware",
+        ge=1,
+        le=1000,
     )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.chains is not None and self.chains > self.static_samples:
+            # each chain babbles at least one sample: more chains than samples would babble more than asked
+            raise SettingError(f"setting chains ({self.chains}) must be at most static_samples ({self.static_samples})")
 
 
 @dataclass(frozen=True)
@@ -36,7 +59,18 @@ class IDControllerSettings(IKControllerSettings):
     trajectories: int = setting(240, "random splines played through the IK network (§5.4)", ge=20, le=100_000)
     horizon: int = setting(2, "T of the ID LSTM (Table 5.1's best is 2)", ge=0, le=50)
     id_epochs: int = setting(300, "most epochs of the ID network", ge=1, le=100_000)
-    test_trajectories: int = setting(15, "splines held out for the ID test split (§5.4)", ge=1, le=10_000)
+    test_trajectories: int = setting(
+        15, "splines held out for the ID test split (§5.4; at most trajectories - 2)", ge=1, le=10_000
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        # the ID split keeps at least one spline for training and one for validation
+        if self.test_trajectories > self.trajectories - 2:
+            raise SettingError(
+                f"setting test_trajectories ({self.test_trajectories}) must be at most trajectories - 2 "
+                f"({self.trajectories - 2}): one spline is left for training and one for validation"
+            )
 
 
 class Observation(StrEnum):
@@ -63,16 +97,23 @@ class TaskSettings(Settings):
 
     observation: Observation = setting(Observation.MODEL3, "controller inputs, Table 6.4 (robots may set a default)")
     reward: Reward = setting(Reward.EQ6_8, "reward function, Eqs. 6.8-6.11")
-    q: float = setting(1.0, "Eq. 6.11 weight on the squared tracking error (mm^2)", ge=0)
-    r: float = setting(0.0, "Eq. 6.11 weight on the squared actuation change ((% of range)^2)", ge=0)
-    n_min: int = setting(60, "fewest points of a training episode's spline", ge=5, le=100_000)
-    n_max: int = setting(120, "most points of a training episode's spline", ge=5, le=100_000)
-    bank: int = setting(1024, "random splines drawn for the training episodes", ge=1, le=1_000_000)
+    q: float = setting(1.0, "Eq. 6.11 weight on the squared tracking error (mm^2)", ge=0, le=1e6)
+    r: float = setting(0.0, "Eq. 6.11 weight on the squared actuation change ((% of range)^2)", ge=0, le=1e6)
+    n_min: int = setting(60, "fewest points of a training episode's spline", ge=5, le=10_000)
+    n_max: int = setting(120, "most points of a training episode's spline", ge=5, le=10_000)
+    bank: int = setting(
+        1024, "random splines drawn for the training episodes (bank x n_max at most 10 million)", ge=1, le=1_000_000
+    )
     preview: int = setting(
         4, "targets beyond the next one the policy also sees (0: Table 6.4's models as written)", ge=0, le=20
     )
     error_scale: float | None = setting(
-        0.02, "length (m) the tracking error e(t) is divided by in the observation; empty: the tip's data std", gt=0
+        0.02,
+        "length (m) the tracking error e(t) is divided by in the observation; empty: the tip's data std",
+        # below 0.1 mm the observation is the tracker's noise, magnified past what tanh units tell
+        # apart (and at 1e-300 inf in float32); 10 m is beyond any arm's reach
+        ge=1e-4,
+        le=10,
     )
     integral_steps: int = setting(
         10, "the policy also sees the error averaged over about this many steps (0: not)", ge=0, le=10_000
@@ -90,9 +131,12 @@ class TaskSettings(Settings):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.n_max < self.n_min:
-            from harness import SettingError
-
             raise SettingError(f"setting n_max ({self.n_max}) must be at least n_min ({self.n_min})")
+        if self.bank * self.n_max > MAX_POINTS:
+            raise SettingError(
+                f"settings bank x n_max ({self.bank} x {self.n_max}) must be at most {MAX_POINTS}: the bank holds "
+                "every spline's points in memory"
+            )
 
 
 @dataclass(frozen=True)
@@ -102,23 +146,38 @@ class TRPOSettings(TaskSettings):
 
     samples: int = setting(10_000, "dynamic babbling samples (Alg. 2, §6.1)", ge=100, le=10_000_000)
     delta: float = setting(0.1, "babbling step as a fraction of the range (Alg. 2)", gt=0, le=1)
-    horizon: int = setting(3, "T of the forward models (Tables 6.2, 6.3)", ge=0, le=50)
+    horizon: int = setting(
+        3,
+        "T of the forward models (Tables 6.2, 6.3); T + 2 at most n_min and a tenth of samples",
+        ge=0,
+        le=FM_BLOCK - 2,
+    )
     fm_epochs: int = setting(300, "most epochs of each forward model", ge=1, le=100_000)
     fm_batch: int = setting(
         256, "minibatch of the forward models' Adam (256: a third of 64's time, docs/learning.md)", ge=1, le=1_000_000
     )
     fm_lr: float = setting(3e-3, "learning rate of the forward models' Adam", gt=0, le=1)
-    steps: int = setting(750_000, "environment steps of TRPO (robots set their own)", ge=1, le=1_000_000_000)
-    steps_per_batch: int = setting(1024, "timesteps per policy update (Table 6.6)", ge=2, le=10_000_000)
+    steps: int = setting(
+        750_000, "environment steps of TRPO, at least steps_per_batch (robots set their own)", ge=1, le=1_000_000_000
+    )
+    steps_per_batch: int = setting(1024, "timesteps per policy update (Table 6.6)", ge=2, le=1_000_000)
     n_envs: int = setting(
-        32, "simulators stepped side by side (more is faster; fewer gives longer rollouts)", ge=1, le=65_536
+        32,
+        "simulators stepped side by side (more is faster, fewer gives longer rollouts); times n_max at most 10 million",
+        ge=1,
+        le=65_536,
     )
     gamma: float = setting(0.85, "discount (Table 6.6 has 0.99; docs/learning.md says why not)", gt=0, le=1)
     lam: float = setting(0.9, "GAE lambda (Table 6.6 has 0.98)", ge=0, le=1)
     max_kl: float = setting(0.005, "trust-region radius on the mean KL (Table 6.6)", gt=0, le=10)
     cg_iters: int = setting(10, "conjugate-gradient iterations for the natural gradient", ge=1, le=1000)
     cg_damping: float = setting(1e-2, "damping added to the Fisher-vector product", ge=0, le=100)
-    fvp_subsample: int = setting(5, "Fisher-vector products use every n-th sample (stable-baselines: 5)", ge=1)
+    fvp_subsample: int = setting(
+        5,
+        "Fisher-vector products use every n-th sample (stable-baselines: 5), at most steps_per_batch",
+        ge=1,
+        le=1_000_000,
+    )
     line_search_steps: int = setting(10, "steps the line search tries before keeping the old policy", ge=1, le=100)
     rescale_to_boundary: bool = setting(
         True, "first backtrack to the KL boundary measured at the full step instead of halving"
@@ -128,7 +187,7 @@ class TRPOSettings(TaskSettings):
     vf_lr: float = setting(1e-3, "critic learning rate (Adam)", gt=0, le=1)
     vf_epochs: int = setting(5, "critic epochs over each batch", ge=0, le=1000)
     vf_batch: int = setting(256, "critic minibatch size", ge=1, le=10_000_000)
-    reward_scale: float = setting(0.1, "rewards are multiplied by this for the critic and advantages", gt=0)
+    reward_scale: float = setting(0.1, "rewards are multiplied by this for the critic and advantages", gt=0, le=1000)
     obs_norm: bool = setting(False, "running normalisation of the observations (torchrl's VecNorm)")
     reward_norm: bool = setting(False, "running normalisation of the rewards (torchrl's VecNorm)")
     norm_decay: float = setting(0.9999, "decay of the running normalisation's statistics", gt=0, lt=1)
@@ -139,11 +198,46 @@ class TRPOSettings(TaskSettings):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.steps_per_batch % self.n_envs:
-            from harness import SettingError
-
             raise SettingError(
                 f"setting steps_per_batch ({self.steps_per_batch}) must be a multiple of n_envs ({self.n_envs})"
             )
+        checks = (
+            # one update is steps_per_batch steps, however few were asked for
+            (
+                self.steps >= self.steps_per_batch,
+                f"steps ({self.steps}) must be at least steps_per_batch ({self.steps_per_batch}): one policy update",
+            ),
+            (
+                self.fvp_subsample <= self.steps_per_batch,
+                f"fvp_subsample ({self.fvp_subsample}) must be at most steps_per_batch ({self.steps_per_batch})",
+            ),
+            # an episode starts at its spline's point T (Alg. 3) and needs one more to step to
+            (
+                self.n_min >= self.horizon + 2,
+                f"n_min ({self.n_min}) must be at least horizon + 2 "
+                f"({self.horizon + 2}): an episode starts T points into its spline",
+            ),
+            # the forward models' windows of T + 2 samples must fit in a babbling chain
+            (
+                self.samples >= DYNAMIC_CHAINS * (self.horizon + 2),
+                f"samples ({self.samples}) must be at least "
+                f"{DYNAMIC_CHAINS} x (horizon + 2) ({DYNAMIC_CHAINS * (self.horizon + 2)}): dynamic babbling runs "
+                f"{DYNAMIC_CHAINS} chains, each must hold a window of the forward models",
+            ),
+            (
+                self.steps_per_batch * self.hidden <= MAX_POLICY_ACTIVATIONS,
+                f"steps_per_batch x hidden ({self.steps_per_batch} x {self.hidden}) must be at most "
+                f"{MAX_POLICY_ACTIVATIONS}: an update runs the policy on the whole batch",
+            ),
+            (
+                self.n_envs * self.n_max <= MAX_POINTS,
+                f"n_envs x n_max ({self.n_envs} x {self.n_max}) must be at "
+                f"most {MAX_POINTS}: every simulator holds its episode's spline",
+            ),
+        )
+        for ok, text in checks:
+            if not ok:
+                raise SettingError(f"setting {text}")
 
 
 class DeltaFilter(StrEnum):
@@ -181,7 +275,12 @@ class TRPORobustSettings(TRPOSettings):
     filter: DeltaFilter = setting(
         DeltaFilter.EMA, "how the measured delta_m is smoothed before the policy sees it (§6.4: none)"
     )
-    filter_steps: int = setting(10, "the filter's length in steps (ema: time constant; window: steps)", ge=1, le=1000)
+    filter_steps: int = setting(
+        10,
+        "the filter's length in steps (ema: time constant; window: steps); n_envs x this at most 10 million",
+        ge=1,
+        le=1000,
+    )
     min_coordinate: float = setting(
         0.1, "a coordinate closer to rest than this (in data stds) keeps the last ratio (no 0/0)", gt=0, le=10
     )
@@ -193,6 +292,13 @@ class TRPORobustSettings(TRPOSettings):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.delta_high < self.delta_low:
-            from harness import SettingError
-
             raise SettingError(f"setting delta_high ({self.delta_high}) must be at least delta_low ({self.delta_low})")
+        if self.n_envs * self.filter_steps > MAX_POINTS:
+            raise SettingError(
+                f"settings n_envs x filter_steps ({self.n_envs} x {self.filter_steps}) must be at most {MAX_POINTS}: "
+                "the filter keeps that many steps"
+            )
+        try:
+            Scenario.parse(self.calibration_scenario)
+        except (UserError, ValueError) as exc:
+            raise SettingError(f"setting calibration_scenario: {exc}") from None

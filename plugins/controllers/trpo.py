@@ -42,6 +42,7 @@ from harness import datasets
 from harness.artifacts import check_spec, load_tensors, save_tensors
 from harness.progress import Progress
 from harness.results import write_curve
+from harness.settings import derived_seed
 from harness_plugins.controllers.settings import TRPOSettings
 from harness_plugins.controllers.trpo_env import Task, TrackingCore, make_torchrl_env, trajectory_bank
 
@@ -312,7 +313,7 @@ def train(
     # fused: one kernel per Adam step, which takes a quarter off each critic fit here
     vopt = torch.optim.Adam(vnet.parameters(), lr=cfg.vf_lr, fused=True)
     done_steps, curve = _restore(checkpoint, pnet, vnet, vopt, norm)
-    env.set_seed(cfg.seed + done_steps)
+    env.set_seed(derived_seed(cfg.seed + done_steps))
     remaining = cfg.steps - done_steps
     if remaining > 0:
         gae = GAE(gamma=cfg.gamma, lmbda=cfg.lam, value_network=critic, average_gae=False)
@@ -324,7 +325,7 @@ def train(
             total_frames=n_batches * cfg.steps_per_batch,
             auto_register_policy_transforms=False,  # the policy is stateless: it needs no InitTracker
         )
-        gen = torch.Generator().manual_seed(cfg.seed + done_steps)
+        gen = torch.Generator().manual_seed(derived_seed(cfg.seed + done_steps))
         bar = Progress(cfg.steps, "train trpo", enabled=progress)
         bar.update(done_steps)
         t0 = time.perf_counter() - (curve[-1]["wall_s"] if curve else 0.0)  # wall time counts across resumes
@@ -429,9 +430,23 @@ class TRPOController(harness.TrainableController):
 
     def __init__(self, settings: TRPOSettings | None = None, **overrides: Any) -> None:
         self.settings = self.Settings.build(settings, overrides)
+        try:  # the forward models' settings are checked here, not after the babbling
+            self._forward_models(seed=0)
+        except harness.UserError as exc:
+            raise harness.SettingError(f"the forward models (horizon, fm_epochs, fm_batch, fm_lr): {exc}") from None
         self.pnet: GaussianPolicyNet | None = None
         self.task: Task | None = None
         self.meta: dict[str, Any] = {}
+
+    def _forward_models(self, seed: int) -> list[tuple[Any, str]]:
+        """The pipeline's fm-ann and fm-lstm, not fitted yet, with their artifact names."""
+        from harness_plugins.models.nets import FMANN, FMLSTM
+
+        s = self.settings
+        return [
+            (cls(horizon=s.horizon, epochs=s.fm_epochs, batch_size=s.fm_batch, lr=s.fm_lr, seed=seed), name)
+            for cls, name in ((FMANN, "fm-ann"), (FMLSTM, "fm-lstm"))
+        ]
 
     # ------------------------------------------------------------------ pipeline
     def fit(
@@ -443,7 +458,6 @@ class TRPOController(harness.TrainableController):
         progress: bool = True,
     ) -> dict[str, Any]:
         """Dynamic babbling -> fm-ann + fm-lstm -> TRPO in the LSTM simulator (resumable)."""
-        from harness_plugins.models.nets import FMANN, FMLSTM
         from harness_plugins.robots.lstm_sim import LSTMSimulator
 
         s = self.settings
@@ -462,19 +476,23 @@ class TRPOController(harness.TrainableController):
             )
             (workdir / "dynamic.done").touch()
         ds = None
-        for cls, name in ((FMANN, "fm-ann"), (FMLSTM, "fm-lstm")):
+        for fm, name in self._forward_models(seed):
             if not (workdir / name / "meta.json").exists():
                 ds = ds or datasets.load(data)
-                fm = cls(horizon=s.horizon, epochs=s.fm_epochs, batch_size=s.fm_batch, lr=s.fm_lr, seed=seed)
                 fm.fit(ds, progress=progress).save(workdir / name)
         sim = LSTMSimulator(model=str(workdir / "fm-lstm"), simple=str(workdir / "fm-ann"))
         spec = sim.spec
-        cfg = s.replace(seed=seed + s.seed)
+        # the run's seed plus the setting's, kept in range for the largest of both (derived_seed)
+        cfg = s.replace(seed=derived_seed(seed + s.seed))
         core = self._core(sim, data, cfg, spec)
+        checkpoint = workdir / "checkpoint.pt"
+        # A training continued from a checkpoint starts fresh episodes and random streams
+        # there, so its policy is not the uninterrupted one: the artifact records where.
+        resumed = int(torch.load(checkpoint, weights_only=True)["steps"]) if checkpoint.is_file() else 0
         pnet, curve = train(
             make_torchrl_env(core),
             cfg,
-            checkpoint=workdir / "checkpoint.pt",
+            checkpoint=checkpoint,
             curve_path=workdir / "learning_curve.csv",
             progress=progress,
         )
@@ -490,6 +508,8 @@ class TRPOController(harness.TrainableController):
             "final_episode_error_mm": curve[-1]["mean_episode_error_mm"] if curve else None,
             "train_wall_s": curve[-1]["wall_s"] if curve else None,
         }
+        if 0 < resumed < cfg.steps:
+            self.meta["train_resumed_from_step"] = resumed
         (workdir / "policy.json").write_text(json.dumps(self.meta, indent=2))
         return {k: v for k, v in self.meta.items() if k.endswith("_test") or k.startswith(("final", "train"))}
 

@@ -187,6 +187,12 @@ class TRPORobustController(TRPOController):
                     f"trpo-robust variant 3 measures delta_m with the arm's static inverse, which {robot.spec.name} "
                     "lacks: give it with --set delta_m=VALUE (see 'harness calibrate delta-m')"
                 )
+            scenario = harness.Scenario.parse(self.settings.calibration_scenario)
+            if not robot.spec.supports(scenario):
+                raise harness.UserError(
+                    f"trpo-robust variant 3 measures delta_m under calibration_scenario {scenario.name}, which "
+                    f"{robot.spec.name} does not support (it supports: {', '.join(robot.spec.scenarios)})"
+                )
             targets = trajectories.build("circle-v1", robot.spec, {"laps": 1}, lead_in_s=3.0)
             plan = np.asarray(robot.static_inverse(targets.points), dtype=np.float64)
             found = calibration.delta_m(

@@ -15,7 +15,8 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any, TypeVar
 
-from harness import Settings, UserError, setting
+from harness import SettingError, Settings, UserError, setting
+from harness.settings import coerce
 
 S = TypeVar("S", bound="ArmSettings")
 
@@ -95,6 +96,10 @@ class ArmSettings(Settings):
         given = dict(config or {})
         path = given.get("config")
         if path:
+            try:
+                path = coerce("config", path, str)  # a lab file's path: a string, no control characters
+            except SettingError as exc:
+                raise SettingError(f"{owner} {exc}" if owner else str(exc)) from None
             given = {**read_lab_file(path, cls, owner), **given}
         return super().from_config(given, owner)
 

@@ -47,6 +47,11 @@ from harness_plugins.models.settings import FMSettings, IDSettings, IKSettings, 
 
 WEIGHTS = "weights.pt"
 MAX_WIDTH = 100_000  # inputs or outputs a meta.json may declare: beyond, it is not one of ours
+# Hidden activations held at once (samples x hidden units x steps of an LSTM's window), in
+# one Adam batch (256 MiB of float32, gradients on top) and in a pass over a whole split
+# (4 GiB): beyond, a setting asks for an allocation that fails or swaps the machine.
+MAX_BATCH_ACTIVATIONS = 2**26
+MAX_PASS_ACTIVATIONS = 2**30
 
 # ---------------------------------------------------------------------------- scalers
 
@@ -179,6 +184,7 @@ class NetModel(Model):
 
     def __init__(self, settings: NetSettings | None = None, **overrides: Any) -> None:
         self.settings = self.Settings.build(settings, overrides)
+        self._check_activations(self.settings.batch_size, "a batch", MAX_BATCH_ACTIVATIONS, "batch_size")
         self.net: nn.Module | None = None
         self.x_scaler = Scaler(self.settings.scaler)
         self.y_scaler = Scaler(self.settings.scaler)
@@ -189,6 +195,38 @@ class NetModel(Model):
     def horizon(self) -> int:
         """T, the past steps the model sees (0 for a model without a horizon)."""
         return int(getattr(self.settings, "horizon", 0))
+
+    @property
+    def window(self) -> int:
+        """Consecutive samples of one chain that one training example spans (1: a single sample)."""
+        return 1
+
+    def check_chains(self, longest: int, where: str = "the dataset") -> None:
+        """Refuse, in one line, a horizon whose window does not fit in a chain of ``longest``
+        samples (the longest chain ``where`` has, or will have)."""
+        if self.window > longest:
+            limit = f"horizon <= {longest - 2}" if longest >= 2 else "a dataset with longer chains"
+            raise UserError(
+                f"{self.kind}: horizon {self.horizon} needs chains of at least {self.window} samples and the longest "
+                f"chain of {where} has {longest}: use {limit}, or babble longer chains (more samples, fewer chains)"
+            )
+
+    def check_dataset(self, dataset: Any) -> None:
+        """Refuse, in one line and before any fitting, settings this dataset cannot serve."""
+        if len(dataset) == 0:
+            raise UserError(f"{self.kind}: the dataset holds no samples")
+        self.check_chains(longest_chain(dataset.chain))
+
+    def _check_activations(self, n: int, what: str, limit: int, fix: str = "the number of samples") -> None:
+        """Refuse ``n`` samples at once through the network when their activations exceed ``limit``."""
+        steps = self.window if self.recurrent else 1
+        cost = n * self.settings.hidden * steps
+        if cost > limit:
+            per = f" x {steps} steps" if steps > 1 else ""
+            raise UserError(
+                f"{self.kind}: {what} of {n} samples x hidden {self.settings.hidden}{per} would hold {cost:.3g} "
+                f"activations at once, more than {limit:.3g}: lower hidden or {fix}"
+            )
 
     # -- data -> (inputs, targets) tensors; subclasses define it
     def windows(self, ds: Any, mask: np.ndarray) -> tuple[Tensor, Tensor]:
@@ -205,13 +243,18 @@ class NetModel(Model):
         """Fit on the training split with early stopping on the validation split; the
         test split's errors go into ``self.meta['test']``."""
         cfg = self.settings
+        self.check_dataset(dataset)
         torch.manual_seed(cfg.seed)
         self.spec = dataset.spec
         labels = self._labels(dataset)
         sets = [self.windows(dataset, labels == i) for i in range(3)]
-        (x_tr, y_tr), (x_va, y_va), _ = sets
-        if len(x_tr) < 10 or len(x_va) < 1:
-            raise UserError(f"dataset too small for {self.kind} with horizon {self.horizon}: {len(x_tr)} windows")
+        (x_tr, y_tr), (x_va, y_va), (x_te, _) = sets
+        self._check_activations(max(len(x_va), len(x_te)), "a pass over a split", MAX_PASS_ACTIVATIONS)
+        if len(x_tr) < 10 or len(x_va) < 1 or len(x_te) < 1:
+            raise UserError(
+                f"dataset too small for {self.kind} with horizon {self.horizon}: {len(x_tr)} training, {len(x_va)} "
+                f"validation and {len(x_te)} test windows (need 10, 1 and 1; babble more samples)"
+            )
         self.x_scaler.fit(x_tr)
         self.y_scaler.fit(y_tr)
         xs_tr, ys_tr = self.x_scaler.transform(x_tr), self.y_scaler.transform(y_tr)
@@ -267,7 +310,7 @@ class NetModel(Model):
             "n_train": len(x_tr),
             "n_val": len(x_va),
             "n_test": len(sets[2][0]),
-            "test": self.evaluate_windows(*sets[2]) if len(sets[2][0]) else {},
+            "test": self.evaluate_windows(*sets[2]),
         }
         return self
 
@@ -285,6 +328,8 @@ class NetModel(Model):
         """Errors on every window of ``dataset`` (e.g. freshly collected data)."""
         if self.spec is not None:
             check_spec({"robot_spec": self.spec.to_dict()}, dataset.spec.to_dict(), f"model {self.kind}")
+        self.check_dataset(dataset)
+        self._check_activations(len(dataset), "an evaluation", MAX_PASS_ACTIVATIONS)
         return self.evaluate_windows(*self.windows(dataset, np.ones(len(dataset), dtype=bool)))
 
     # -- persistence
@@ -364,6 +409,15 @@ def _t(a: np.ndarray) -> Tensor:
     return torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)
 
 
+def longest_chain(chain: np.ndarray) -> int:
+    """Samples in the longest run of one chain label (a window never spans two runs)."""
+    chain = np.asarray(chain)
+    if len(chain) == 0:
+        return 0
+    edges = np.flatnonzero(np.diff(chain) != 0) + 1
+    return int(np.max(np.diff(np.concatenate([[0], edges, [len(chain)]]))))
+
+
 def _window_index(chain: np.ndarray, mask: np.ndarray, back: int, ahead: int) -> np.ndarray:
     """Indices t whose window [t - back, t + ahead] stays inside one chain and inside ``mask``."""
     n = len(chain)
@@ -379,6 +433,11 @@ def _window_index(chain: np.ndarray, mask: np.ndarray, back: int, ahead: int) ->
 
 class ForwardModel(NetModel):
     """x_{t+1} from the last T + 1 positions and actuations (Eq. 6.1/6.3, 6.6/6.7)."""
+
+    @property
+    def window(self) -> int:
+        """x_{t-T} .. x_{t+1}: T + 2 samples."""
+        return self.horizon + 2
 
     def windows(self, ds: Any, mask: np.ndarray) -> tuple[Tensor, Tensor, Tensor]:
         T = self.horizon
@@ -417,7 +476,7 @@ class FMANN(ForwardModel):
     Settings = FMSettings
 
     def features(self, hist_x: Tensor, hist_u: Tensor) -> Tensor:
-        return torch.cat([hist_x[:, 0], hist_u[:, 0], hist_x[:, 1:].reshape(len(hist_x), -1)], dim=1)
+        return torch.cat([hist_x[:, 0], hist_u[:, 0], hist_x[:, 1:].flatten(1)], dim=1)
 
 
 class FMLSTM(ForwardModel):
@@ -478,6 +537,22 @@ class InverseDynamics(_ActuationError, NetModel):
 
     Settings = IDSettings
 
+    @property
+    def window(self) -> int:
+        """x_{t-T} .. x_{t+1}: T + 2 samples."""
+        return self.horizon + 2
+
+    def check_dataset(self, dataset: Any) -> None:
+        """The horizon against the chains, and ``test_chains`` against how many there are."""
+        super().check_dataset(dataset)
+        n_chains = int(np.max(dataset.chain)) + 1  # as the split counts them
+        n_test = self.settings.test_chains  # type: ignore[attr-defined]
+        if n_chains < n_test + 2:
+            raise UserError(
+                f"{self.kind}: test_chains {n_test} holds out more trajectories than the dataset's {n_chains} allow "
+                f"(use test_chains <= {max(n_chains - 2, 0)}: one is left for training and one for validation)"
+            )
+
     def _labels(self, ds: Any) -> np.ndarray:
         n_chains = int(ds.chain.max()) + 1
         per_chain = chain_split(n_chains, self.settings.test_chains, 0.1, self.settings.seed)  # type: ignore[attr-defined]
@@ -501,7 +576,7 @@ class IDANN(InverseDynamics):
     kind = "id-ann"
 
     def features(self, seq: Tensor) -> Tensor:
-        return seq.reshape(len(seq), -1)
+        return seq.flatten(1)
 
 
 class IDLSTM(InverseDynamics):

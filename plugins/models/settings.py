@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 
-from harness import MAX_SEED, Settings, setting
+from harness import MAX_SEED, SettingError, Settings, setting
 
 
 class Scaling(StrEnum):
@@ -51,4 +51,16 @@ class FMSettings(NetSettings):
     """``fm-ann`` and ``fm-lstm`` (thesis §6.2)."""
 
     horizon: int = setting(3, "T: past steps the model sees beyond t (Tables 6.2, 6.3)", ge=0, le=50)
-    block: int = setting(50, "samples per contiguous block of the train/val/test split", ge=1, le=100_000)
+    block: int = setting(
+        50, "samples per contiguous block of the train/val/test split (at least horizon + 2)", ge=1, le=100_000
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        # a window (x_{t-T} .. x_{t+1}) lies inside one split: longer than a block, it would
+        # need two neighbouring blocks of the same split, and the small splits rarely have them
+        if self.block < self.horizon + 2:
+            raise SettingError(
+                f"setting block ({self.block}) must be at least horizon + 2 ({self.horizon + 2}): a window of "
+                "T + 2 samples lies inside one block of the split"
+            )

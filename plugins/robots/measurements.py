@@ -18,6 +18,7 @@ import torch
 import harness
 from harness import calibration
 from harness import trajectories as trajs
+from harness.settings import derived_seed
 from harness_plugins.robots.pcc import arc_angle_and_length
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -71,7 +72,7 @@ def settle_time(
 def open_loop_error_mm(robot: PCCTwin, n_trajectories: int = 8, seed: int = 0, n_points: int = 90) -> float:
     """Mean Euclidean error (mm) of the static inverse played at 10 Hz on random splines."""
     splines = [
-        trajs.random_spline(robot.spec, seed=seed + i, n_points=n_points, sampler=robot.sample_reachable)
+        trajs.random_spline(robot.spec, seed=derived_seed(seed + i), n_points=n_points, sampler=robot.sample_reachable)
         for i in range(n_trajectories)
     ]
     T = np.stack(splines)  # (n, N, 3)
@@ -181,7 +182,7 @@ def repeatability_mm(robot: PCCTwin, repeats: int = 16, seed: int = 0) -> float:
     g = np.random.default_rng(seed)
     plan = g.uniform(0.0, robot.u_high, size=(40, robot.spec.n_actuators))
     plan = np.vstack([plan, np.repeat(plan[-1:], 20, axis=0)])
-    ends = np.stack([_play_quiet(robot, plan, seed + 1 + r)[-1, 0] for r in range(repeats)])
+    ends = np.stack([_play_quiet(robot, plan, derived_seed(seed + 1 + r))[-1, 0] for r in range(repeats)])
     return float(np.sqrt(((ends - ends.mean(0)) ** 2).sum(-1).mean()) * 1000.0)
 
 
