@@ -369,7 +369,8 @@ class Cache:
             return 0
         foreign = self.foreign()
         if foreign:
-            shown = ", ".join(repr(n) for n in foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3 else "")
+            more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
+            shown = ", ".join(repr(n) for n in foreign[:3]) + more
             raise UserError(
                 f"{self.root} does not look like a harness cache: it holds {shown}, which no cache entry is; "
                 "nothing was removed (point HARNESS_CACHE_DIR at the cache itself)"

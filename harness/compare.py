@@ -251,18 +251,10 @@ def _suite_row(cases: list[Comparison]) -> Comparison | None:
     return Comparison(("", "", ""), side(lambda c: c.before), side(lambda c: c.after), suite=True)
 
 
-def compare_rows(
-    base: Sequence[dict[str, Any]],
-    new: Sequence[dict[str, Any]],
-    *,
-    tolerance: float = DEFAULT_TOLERANCE,
-    tolerance_mm: float = 0.0,
-    alpha: float = DEFAULT_ALPHA,
-    trained: bool = False,
-) -> list[Comparison]:
+def compare_rows(base: Sequence[dict[str, Any]], new: Sequence[dict[str, Any]], **options: Any) -> list[Comparison]:
     """Match cases (base order, then cases only in ``new``), then the suite row, and mark
-    each change. ``trained``: the runs' seeds are trainings (see ``Rule``)."""
-    return judged(base, new, tolerance=tolerance, tolerance_mm=tolerance_mm, alpha=alpha, trained=trained)[0]
+    each change (the options of ``judged``)."""
+    return judged(base, new, **options)[0]
 
 
 def judged(
@@ -274,7 +266,8 @@ def judged(
     alpha: float = DEFAULT_ALPHA,
     trained: bool = False,
 ) -> tuple[list[Comparison], Rule]:
-    """``compare_rows`` with the rule it judged by."""
+    """``compare_rows`` with the rule it judged by. ``trained``: the runs' seeds are
+    trainings (see ``Rule``)."""
     if not (0 < alpha < 1):
         raise UserError(f"--alpha must be in (0, 1), got {alpha}")
     if not (math.isfinite(tolerance_mm) and tolerance_mm >= 0):

@@ -355,14 +355,14 @@ def _suite_findings(name: str, spec: RobotSpec) -> list[str]:
     """Every case of suite ``name`` built for ``spec`` (a case that does not build is a finding)."""
     from harness import suite, trajectories
     from harness.errors import UserError
-
     from harness.spec import Scenario
 
     s = suite.load(name)
     out = []
     unsupported = [sc for sc in s.scenarios if not spec.supports(Scenario.parse(sc))]
     if unsupported:  # `harness run suite` would refuse it on this robot
-        out.append(f"scenario {', '.join(unsupported)} not supported by {spec.name} (it supports {', '.join(spec.scenarios)})")
+        supported = ", ".join(spec.scenarios)
+        out.append(f"scenario {', '.join(unsupported)} not supported by {spec.name} (it supports {supported})")
     for case in s.cases:
         try:
             trajectories.build(case.trajectory, spec, case.params, seed=s.seeds[0], lead_in_s=s.lead_in_s)

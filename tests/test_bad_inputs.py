@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from conftest import cli_env, sigint_default
+from test_report import _edit_csv
 
 from harness.cli import main
 
@@ -430,13 +431,14 @@ def test_a_meta_json_that_is_no_object(capsys, tmp_path, text):
 
     art = _trained_ik(tmp_path)
     (art / "meta.json").write_text(text)
-    one_line_exit_2(capsys, ["run", "suite", *IK_ARM, "--artifact", art, "--out", tmp_path / "r", "--quiet"], "meta.json")
+    argv = ["run", "suite", *IK_ARM, "--artifact", art, "--out", tmp_path / "r", "--quiet"]
+    one_line_exit_2(capsys, argv, "meta.json")
     assert main(["cache", "list"]) == 0
     assert "DAMAGED" in capsys.readouterr().out
     assert Cache().entries()[0]["damaged"]
 
 
-# --------------------------------------------------------------------------- the gate: nothing compared, other benchmarks
+# --------------------------------------------------------------------------- the gate: nothing compared
 
 
 def _copy_run(src: Path, dst: Path) -> Path:
@@ -479,17 +481,8 @@ def test_the_pytest_gate_fails_against_an_empty_baseline(tmp_path, base_run):
     ],
 )
 def test_compare_refuses_runs_of_another_benchmark(capsys, tmp_path, base_run, column, value, needle):
-    import csv
-
     other = _copy_run(base_run, tmp_path / "other")
-    with open(other / "results.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    for r in rows:
-        r[column] = value
-    with open(other / "results.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    _edit_csv(other, lambda row: row.update({column: value}))
     one_line_exit_2(capsys, ["compare", base_run, other], needle)
     assert main(["compare", str(base_run), str(other), "--allow-different"]) == 0
 
@@ -522,16 +515,8 @@ def test_compare_warns_on_another_controllers_baseline(capsys, tmp_path, base_ru
     ],
 )
 def test_results_csv_fields_are_checked_at_the_boundary(capsys, tmp_path, base_run, column, value, needle):
-    import csv
-
     other = _copy_run(base_run, tmp_path / "other")
-    with open(other / "results.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    rows[0][column] = value
-    with open(other / "results.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    _edit_csv(other, lambda row: row.update({column: value}) if row["trajectory"] == "circle-v1" else None)
     line = one_line_exit_2(capsys, ["compare", base_run, other], needle)
     assert "results.csv line 2" in line
 
@@ -546,7 +531,8 @@ def test_check_parses_its_options_before_running(capsys, tmp_path, base_run):
 
 
 def test_duplicate_seeds_or_scenarios_are_refused_before_any_work(capsys, tmp_path):
-    one_line_exit_2(capsys, ["run", "suite", *ARM, "--seed", "1", "--seed", "1", "--out", tmp_path / "r"], "names 1 twice")
+    argv = ["run", "suite", *ARM, "--seed", "1", "--seed", "1", "--out", tmp_path / "r"]
+    one_line_exit_2(capsys, argv, "names 1 twice")
     argv = ["run", "suite", *ARM, "--scenario", "nominal", "--scenario", "nominal", "--out", tmp_path / "r"]
     one_line_exit_2(capsys, argv, "names 'nominal' twice")
     p = tmp_path / "twice.toml"

@@ -328,9 +328,8 @@ def test_the_preview_the_policy_sees_is_the_same_in_training_and_on_the_arm(sim_
 
 def test_a_training_continued_from_its_checkpoint_records_where(tmp_path):
     """A policy trained on from a checkpoint is not the uninterrupted one: its meta says so."""
-    from harness_plugins.controllers.trpo import TRPOController
-
     from harness import plugins
+    from harness_plugins.controllers.trpo import TRPOController
 
     small = {"samples": 2000, "fm_epochs": 20, "n_envs": 16, "bank": 32, "n_min": 30, "n_max": 60}
     factory = lambda: plugins.instantiate(plugins.get_robot("test-arm"))  # noqa: E731

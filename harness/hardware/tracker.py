@@ -32,7 +32,9 @@ import numpy as np
 from harness.errors import UserError
 from harness.hardware import natnet
 
-MOTIONCAPTURE_HINT = "pip install -c constraints.txt -e '.[hardware]' in the harness checkout (or: pip install motioncapture)"
+MOTIONCAPTURE_HINT = (
+    "pip install -c constraints.txt -e '.[hardware]' in the harness checkout, or pip install motioncapture"
+)
 MOCAP_TYPES = ("vicon", "optitrack", "qualisys", "vrpn", "mock")
 
 
