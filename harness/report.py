@@ -19,6 +19,7 @@ import datetime as _dt
 import html
 import json
 import math
+import os
 import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -351,6 +352,7 @@ def write_report(
         run.label = label
     if out is None:
         out = runs[0].path / "report.html" if len(runs) == 1 else Path("report.html")
+    check_out(out)  # before the figures are drawn: they are most of the work
     total = sum(len(r.rows) for r in runs)
     with (
         tempfile.TemporaryDirectory(prefix="harness-report-") as tmp,
@@ -373,15 +375,31 @@ def write_report(
     return out
 
 
+def check_out(out: Path) -> None:
+    """Refuse, before any work, a report file that cannot be written: a folder in its place,
+    a parent that is a file, or a folder no file can be made in (read-only, or a file
+    system such as /proc: tried with a file made and removed at once, as the mode bits do
+    not tell, for root or on a read-only mount)."""
+    from harness import _atomic
+
+    _atomic.check_writable(out)
+    folder = next((q for q in (out.parent, *out.parent.parents) if q.exists()), Path("."))
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".harness-report-", suffix=".tmp")
+    except OSError as exc:
+        raise UserError(f"cannot write {out}: {folder}: {exc.strerror or exc}") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
 # --------------------------------------------------------------------------- CLI
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from harness import _atomic
     from harness.compare import parse_tolerance
 
     if args.out is not None:
-        _atomic.check_writable(args.out)
+        check_out(args.out)
     tolerance = parse_tolerance(args.tolerance)
     path = write_report(args.run_dirs, args.out, tolerance=tolerance, progress=not args.quiet)
     print(f"report: {path}")

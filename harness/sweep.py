@@ -29,7 +29,8 @@ work), runs it first, and starts a cell once its training is in the cache.
 
 The sweep directory::
 
-    sweep.toml       the grid, normalised (``harness sweep DIR`` continues it)
+    sweep.toml       the grid, normalised (``harness sweep DIR`` continues it); its first
+                     line is the sha256 of the rest, so a copy cut short is refused
     journal.jsonl    one line per finished or failed training and cell (fsynced)
     results.csv      every case of every finished cell: cell, variant, set.<key>,
                      robot_set.<key>, then the columns of a run's results.csv
@@ -78,6 +79,9 @@ MAX_CELLS = 10_000  # a grid that large is a typo, not a plan
 MAX_SEEDS = 1_000
 MAX_WORKERS = 256
 MAX_LOST = 3  # times a unit may lose its worker process before it is recorded as failed
+RAY_PROBE_TIMEOUT_S = 10.0  # a TCP connection to a Ray cluster's port
+RAY_CONNECT_TIMEOUT_S = 60.0  # joining the cluster once its port answers
+RAY_CLIENT_PORT = 10001  # what Ray's client assumes for ray://HOST
 SWEEP_FILE = "sweep.toml"
 JOURNAL = "journal.jsonl"
 CELLS = "cells"
@@ -348,13 +352,33 @@ def _variant_count(controllers: Any, robots: Any, settings: dict[str, Any], robo
     )
 
 
+# The first line of the sweep.toml a sweep directory keeps: a copy cut short (which may
+# still parse, as a suite without its lead-in, say) or edited is refused, not continued.
+DIGEST_PREFIX = "# harness sweep; sha256 of the lines below: "
+
+
+def sweep_toml_text(spec: SweepSpec) -> str:
+    """What a sweep directory's ``sweep.toml`` holds: the digest line, then the grid."""
+    body = tomli_w.dumps(spec.to_dict())
+    return f"{DIGEST_PREFIX}{hashlib.sha256(body.encode()).hexdigest()}\n{body}"
+
+
 def load_file(path: str | Path) -> SweepSpec:
-    """Read and validate a sweep file; its name defaults to the file name."""
+    """Read and validate a sweep file; its name defaults to the file name. A file that
+    starts with the digest line of ``sweep_toml_text`` must match it."""
     p = Path(path)
     if not p.is_file():
         raise UserError(f"sweep file {p} does not exist")
+    raw = p.read_bytes()
+    first, _, rest = raw.partition(b"\n")
+    if first.startswith(DIGEST_PREFIX.encode()):
+        if first[len(DIGEST_PREFIX) :].strip().decode("ascii", "replace") != hashlib.sha256(rest).hexdigest():
+            raise UserError(
+                f"{p}: the file does not match the sha256 on its first line: it was cut short or edited "
+                "after the sweep wrote it; restore it, or delete that line to take the file as it is"
+            )
     try:
-        data = tomllib.loads(p.read_text())
+        data = tomllib.loads(raw.decode("utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{p}: malformed TOML: {exc}") from None
     except UnicodeDecodeError:
@@ -685,6 +709,12 @@ class LocalExecutor:
     def describe(self) -> str:
         return f"{self.workers} local worker process{'es' if self.workers != 1 else ''}"
 
+    def start(self, env: dict[str, str]) -> None:
+        """Nothing to join: the workers start with ``run``."""
+
+    def stop(self) -> None:
+        """Nothing to leave: ``run`` stops its workers."""
+
     def run(self, units: Sequence[Unit], echo: Callable[[str], None]) -> Iterator[tuple[Unit, dict[str, Any]]]:
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -763,7 +793,11 @@ class RayExecutor:
     """Tasks on a Ray cluster: ``--address ADDR`` (``auto`` for the one ``ray start``
     runs here), else a local cluster of ``workers`` CPUs started for the sweep. A cell is
     passed its training's result, so Ray starts it when the training has finished. The
-    sweep and cache directories must be on storage every node sees."""
+    sweep and cache directories must be on storage every node sees.
+
+    ``start`` joins (or starts) the cluster; the driver calls it before the sweep
+    directory is made, so an address that does not answer is refused with nothing written.
+    Joining is bounded (``RAY_CONNECT_TIMEOUT_S``), and Ctrl-C and SIGTERM stop it."""
 
     name = "ray"
 
@@ -772,26 +806,73 @@ class RayExecutor:
 
         if importlib.util.find_spec("ray") is None:  # refused before any planning or output
             raise UserError("--executor ray needs Ray: pip install -c constraints.txt 'harness[ray]'")
+        if address is not None:
+            address = address.strip()
+            if not address:
+                raise UserError("--address must name a Ray cluster (auto, HOST:PORT or ray://HOST:PORT)")
+            if address.startswith("ray://") and importlib.util.find_spec("grpc") is None:
+                raise UserError(
+                    f"--address {address}: a ray:// address needs Ray's client, which is not installed: "
+                    f"pip install -c constraints.txt 'ray[client]=={_ray_version()}'"
+                )
+            _endpoint(address)  # a malformed port is refused here, before any planning
         self.workers = workers
         self.address = address
+        self._started = False
 
     def describe(self) -> str:
         where = f"the Ray cluster at {self.address}" if self.address else f"a local Ray cluster of {self.workers} CPUs"
         return where
 
+    def start(self, env: dict[str, str]) -> None:
+        """Join the cluster at ``address`` (or start a local one); nothing when Ray is up already.
+
+        ``env``: the environment every task gets (``_worker_env``)."""
+        if self.address:
+            endpoint = _endpoint(self.address)
+            if endpoint is not None:
+                _probe(self.address, *endpoint)  # seconds, where Ray would retry for minutes
+        import ray
+
+        if ray.is_initialized():
+            return
+        env = {**env}
+        env.setdefault("OMP_NUM_THREADS", "1")
+        # Ray's info lines would bury the driver's own (its native warnings are its own)
+        kwargs: dict[str, Any] = {
+            "runtime_env": {"env_vars": env},
+            "include_dashboard": False,
+            "logging_level": "WARNING",
+        }
+        with _handlers_kept():
+            if self.address:
+                _join(ray, self.address, kwargs)
+            else:
+                # In this thread: Ray ties the processes of the cluster it starts to the
+                # thread that starts them (parent-death signal), so not in a helper thread.
+                # "local": a new cluster, even where `ray start` runs one on this machine.
+                try:
+                    ray.init(address="local", num_cpus=self.workers, **kwargs)
+                except SystemExit as exc:  # Ray's own SIGTERM handler, while it starts the cluster
+                    if exc.code == signal.SIGTERM:
+                        raise Terminated() from None
+                    raise
+                except Exception as exc:
+                    raise UserError(f"cannot start a local Ray cluster: {_first_line(exc)}") from None
+        self._started = True
+
+    def stop(self) -> None:
+        """Leave the cluster (a local one stops) if ``start`` joined it."""
+        if self._started:
+            import ray
+
+            self._started = False
+            ray.shutdown()
+
     def run(self, units: Sequence[Unit], echo: Callable[[str], None]) -> Iterator[tuple[Unit, dict[str, Any]]]:
         import ray
 
-        started = False
-        if not ray.is_initialized():
-            env = dict(units[0].env) if units else {}
-            env.setdefault("OMP_NUM_THREADS", "1")
-            kwargs: dict[str, Any] = {"runtime_env": {"env_vars": env}, "include_dashboard": False}
-            if self.address:
-                ray.init(address=self.address, **kwargs)
-            else:
-                ray.init(num_cpus=self.workers, **kwargs)
-            started = True
+        self.start(dict(units[0].env) if units else {})
         # Ray retries a task whose worker died (not one that raised): MAX_LOST tries in all.
         task = ray.remote(num_cpus=1, max_retries=MAX_LOST - 1)(run_unit)
         refs: dict[str, Any] = {}
@@ -814,39 +895,214 @@ class RayExecutor:
             for ref in pending:
                 with contextlib.suppress(Exception):
                     ray.cancel(ref, force=True)
-            if started:
-                ray.shutdown()
+            self.stop()
+
+
+def _ray_version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("ray")
+    except metadata.PackageNotFoundError:  # pragma: no cover - find_spec found it
+        return "2.9"
+
+
+def _endpoint(address: str) -> tuple[str, int] | None:
+    """The host and port an address names (``HOST:PORT``, ``[IPv6]:PORT``, ``ray://HOST[:PORT]``);
+    None for a word Ray resolves itself (``auto``, ``local``)."""
+    client = address.startswith("ray://")
+    rest = address[len("ray://") :] if client else address
+    m = re.fullmatch(r"(?:\[(?P<v6>[^\]]*)\]|(?P<host>[^:\[\]]*))(?::(?P<port>.*))?", rest)
+    if m is None:
+        return None  # a form Ray parses itself
+    host, port = (m["v6"] if m["v6"] is not None else m["host"]), m["port"]
+    if port is None:
+        return (host, RAY_CLIENT_PORT) if client and host else None
+    if not (port.isascii() and port.isdigit()) or not 0 < int(port) < 65536:
+        raise UserError(f"--address {address}: the port must be an integer in 1..65535, got {port!r}")
+    if not host:
+        raise UserError(f"--address {address}: give the host before the port (HOST:PORT)")
+    return host, int(port)
+
+
+def _probe(address: str, host: str, port: int) -> None:
+    """Refuse an address where nothing accepts a connection (Ray would retry for many minutes)."""
+    import socket
+
+    try:
+        with socket.create_connection((host, port), timeout=RAY_PROBE_TIMEOUT_S):
+            pass
+    except OSError as exc:
+        why = "no answer" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
+        raise UserError(
+            f"--address {address}: nothing answers at {host}:{port} ({why}); "
+            "start the cluster there (ray start --head) or give the address it printed"
+        ) from None
+
+
+def _join(ray: Any, address: str, kwargs: dict[str, Any]) -> None:
+    """``ray.init(address=...)`` in a helper thread, waited for at most
+    ``RAY_CONNECT_TIMEOUT_S``: a cluster port that accepts but does not answer holds
+    ``ray.init`` in native code for minutes, where no signal handler runs; here the wait
+    is a lock, which Ctrl-C and SIGTERM interrupt."""
+    import logging
+    import threading
+
+    outcome: dict[str, BaseException] = {}
+
+    def connect() -> None:
+        try:
+            ray.init(address=address, **kwargs)
+        except BaseException as exc:  # handed to the driver's thread
+            outcome["error"] = exc
+
+    worker_log = logging.getLogger("ray._private.worker")
+    quiet = _NoSigtermWarning()
+    worker_log.addFilter(quiet)
+    try:
+        thread = threading.Thread(target=connect, name="harness-ray-connect", daemon=True)
+        thread.start()
+        thread.join(RAY_CONNECT_TIMEOUT_S)
+    finally:
+        worker_log.removeFilter(quiet)
+    if thread.is_alive():
+        raise UserError(
+            f"--address {address}: the Ray cluster did not answer within {RAY_CONNECT_TIMEOUT_S:g} s; "
+            "is it a Ray cluster of this Ray version, and is it up?"
+        )
+    if "error" in outcome:
+        exc = outcome["error"]
+        if isinstance(exc, KeyboardInterrupt):  # pragma: no cover - signals go to the main thread
+            raise exc
+        raise UserError(f"--address {address}: cannot join the Ray cluster: {_first_line(exc)}")
+
+
+def _first_line(exc: BaseException) -> str:
+    """``Type: the first line of the message``: Ray's errors run to many lines."""
+    return f"{type(exc).__name__}: {(str(exc).strip().splitlines() or [''])[0][:300]}"
+
+
+class _NoSigtermWarning:
+    """Drops Ray's warning that it set no SIGTERM handler from a helper thread: the driver has one."""
+
+    def filter(self, record: Any) -> bool:
+        return "SIGTERM handler is not set" not in record.getMessage()
+
+
+@contextlib.contextmanager
+def _handlers_kept() -> Iterator[None]:
+    """Put back the driver's SIGTERM and SIGINT handlers after Ray starts: ``ray.init``
+    installs its own (a Python one that exits, and a native one that prints a crash dump)."""
+    saved = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        if _main_thread():
+            for s, handler in saved.items():
+                if handler is not None:
+                    signal.signal(s, handler)
+
+
+def _main_thread() -> bool:
+    """Whether this is the main thread (the only one that may set signal handlers)."""
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 # --------------------------------------------------------------------------- the driver
 
 
 class Journal:
-    """``journal.jsonl``: one fsynced line per finished or failed unit (the driver writes it)."""
+    """``journal.jsonl``: one fsynced line per finished or failed unit (the driver writes it).
+
+    Read back, every record is checked (a line that is not a record, or a field of the
+    wrong type, is a ``UserError`` naming the line and the field); only a last line
+    without its newline, what a driver killed while appending leaves, is passed over."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self._mended = False
 
     def read(self) -> dict[str, dict[str, Any]]:
-        """The last record of every unit (a torn last line, from a killed driver, is ignored)."""
+        """The last record of every unit."""
         out: dict[str, dict[str, Any]] = {}
-        if not self.path.is_file():
+        if not self.path.exists():
             return out
-        for line in self.path.read_text(errors="replace").splitlines():
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if isinstance(rec, dict) and isinstance(rec.get("unit"), str):
+        if not self.path.is_file():
+            raise UserError(f"{self.path} is not a file; move it away and the same command continues")
+        *lines, tail = self.path.read_bytes().split(b"\n")
+        for n, raw in enumerate(lines, 1):
+            if raw.strip():
+                rec = _journal_record(raw, f"{self.path} line {n}")
+                out[rec["unit"]] = rec
+        if tail.strip():
+            with contextlib.suppress(UserError):  # torn by a kill: that unit simply runs again
+                rec = _journal_record(tail, "")
                 out[rec["unit"]] = rec
         return out
 
     def append(self, record: dict[str, Any]) -> None:
         """Add one record, on disk before this returns."""
+        if not self._mended:
+            self._mend()
         with open(self.path, "a") as f:
             f.write(json.dumps(record, default=str) + "\n")
             f.flush()
             os.fsync(f.fileno())
+
+    def _mend(self) -> None:
+        """End the file with a newline before the first append: a torn last line is cut off
+        (a whole record that only lacks its newline gets one), so that it does not run into
+        the next record."""
+        self._mended = True
+        if not self.path.is_file():
+            return
+        with open(self.path, "r+b") as f:
+            data = f.read()
+            if not data or data.endswith(b"\n"):
+                return
+            tail = data[data.rfind(b"\n") + 1 :]
+            try:
+                _journal_record(tail, "")
+            except UserError:
+                f.truncate(len(data) - len(tail))
+            else:
+                f.write(b"\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+
+_JOURNAL_CHOICES = {"kind": ("train", "cell"), "status": ("done", "failed")}
+
+
+def _journal_record(raw: bytes, where: str) -> dict[str, Any]:
+    """One line of ``journal.jsonl``, its fields checked (those the driver reads)."""
+    again = "; fix or delete that line and the same command continues (failed units then run again)"
+    try:
+        rec = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        raise UserError(f"{where}: not a JSON record{again}") from None
+    if not isinstance(rec, dict):
+        raise UserError(f"{where}: a record must be a JSON object, got {type(rec).__name__}{again}")
+    unit = rec.get("unit")
+    if not isinstance(unit, str) or not unit:
+        raise UserError(f"{where}: field 'unit' must be a non-empty string, got {_short(unit)}{again}")
+    for key, choices in _JOURNAL_CHOICES.items():
+        if rec.get(key) not in choices:
+            want = " or ".join(f'"{c}"' for c in choices)
+            raise UserError(f"{where}: field '{key}' must be {want}, got {_short(rec.get(key))}{again}")
+    if not isinstance(rec.get("ran", True), bool):
+        raise UserError(f"{where}: field 'ran' must be true or false, got {_short(rec['ran'])}{again}")
+    if not isinstance(rec.get("error", ""), (str, type(None))):
+        raise UserError(f"{where}: field 'error' must be a string, got {_short(rec['error'])}{again}")
+    return rec
+
+
+def _short(value: Any) -> str:
+    """A value as a message quotes it: its JSON, cut to 40 characters."""
+    text = json.dumps(value, default=str)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def _setting_columns(spec: SweepSpec) -> list[str]:
@@ -856,17 +1112,84 @@ def _setting_columns(spec: SweepSpec) -> list[str]:
 
 
 def _cell_rows(plan: Plan, cell: Cell) -> tuple[list[str], list[dict[str, str]], list[dict[str, Any]]]:
-    """A finished cell's rows: its CSV header, the CSV rows as text, its results.json rows."""
+    """A finished cell's rows: its CSV header, the CSV rows as text, its results.json rows.
+
+    Both files are checked first (types, ranges, and that they hold the cell's cases: one
+    per case of the suite, with the cell's scenario and seed); a damaged cell is a
+    ``UserError`` that names the file and the field."""
+    from harness.results import load_results
+
     run_dir = plan.dir / CELLS / cell.id
+    try:
+        checked = load_results(run_dir)
+        _check_cell_cases(run_dir / "results.csv", checked, cell, [c.name for c in plan.spec.suite.cases])
+        js = _cell_json(run_dir / "results.json", checked)
+    except UserError as exc:
+        raise UserError(f"{exc}; delete {run_dir} and the same command runs that cell again") from None
     with open(run_dir / "results.csv", newline="") as f:
         reader = csv.DictReader(f)
         rows = list(reader)
         header = list(reader.fieldnames or [])
+    return header, rows, js
+
+
+def _check_cell_cases(path: Path, rows: list[dict[str, Any]], cell: Cell, names: list[str]) -> None:
+    """A cell's run holds each case of the suite once, under the cell's scenario and seed."""
+    for n, row in enumerate(rows, 2):  # line 1 is the header
+        for key, want in (("scenario", cell.scenario), ("seed", cell.seed)):
+            if row[key] != want:
+                raise UserError(f"{path} line {n}: field '{key}' must be {want!r} (the cell's), got {row[key]!r}")
+    got = [row["trajectory"] for row in rows]
+    if sorted(got) != sorted(names):
+        raise UserError(
+            f"{path}: field 'trajectory' must name each case of the suite once ({', '.join(names)}), "
+            f"got {', '.join(got) or 'no rows'}"
+        )
+
+
+def _cell_json(path: Path, csv_rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A cell's ``results.json``: a list of case objects, the fields the sweep reads checked,
+    the same cases as its ``results.csv``."""
+    from harness.spec import MAX_SEED
+
     try:
-        js = json.loads((run_dir / "results.json").read_text())
-    except (OSError, ValueError):
-        js = []
-    return header, rows, js if isinstance(js, list) else []
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        raise UserError(f"{path} is missing (every finished run has one)") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # RecursionError: nested too deep
+        raise UserError(f"{path}: not a JSON file ({type(exc).__name__}: {str(exc)[:80]})") from None
+    if not isinstance(data, list):
+        raise UserError(f"{path}: must be a JSON array of case objects, got {type(data).__name__}")
+    for n, row in enumerate(data, 1):
+        where = f"{path} case {n}"
+        if not isinstance(row, dict):
+            raise UserError(f"{where}: must be a JSON object, got {type(row).__name__}")
+        for key in ("trajectory", "scenario", "status"):
+            if not isinstance(row.get(key), str):
+                raise UserError(f"{where}: field '{key}' must be a string, got {_short(row.get(key))}")
+        seed = row.get("seed")
+        if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed <= MAX_SEED:
+            raise UserError(f"{where}: field 'seed' must be an integer in 0..{MAX_SEED}, got {_short(seed)}")
+        e = row.get("e_mean_mm")
+        if e is not None and not _millimetres(e):
+            raise UserError(f"{where}: field 'e_mean_mm' must be a number >= 0 (mm) or null, got {_short(e)}")
+        for key in ("error", "log"):
+            if not isinstance(row.get(key), (str, type(None))):
+                raise UserError(f"{where}: field '{key}' must be a string, got {_short(row.get(key))}")
+    keys = sorted((r["trajectory"], r["scenario"], r["seed"]) for r in data)
+    if keys != sorted((r["trajectory"], r["scenario"], r["seed"]) for r in csv_rows):
+        raise UserError(f"{path}: its cases (trajectory, scenario, seed) are not those of the results.csv beside it")
+    return data
+
+
+def _millimetres(value: Any) -> bool:
+    """Whether ``value`` is an error in mm: a finite number >= 0 (an integer too large for a float is not)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return 0 <= float(value) < math.inf
+    except OverflowError:
+        return False
 
 
 class Gatherer:
@@ -1043,7 +1366,7 @@ def run(
         if not mine:
             raise UserError(f"another harness sweep is running in {d}; wait for it or stop it first")
         if not (d / SWEEP_FILE).is_file():
-            _atomic.write_text(d / SWEEP_FILE, tomli_w.dumps(plan.spec.to_dict()))
+            _atomic.write_text(d / SWEEP_FILE, sweep_toml_text(plan.spec))
         elif not load_file(d / SWEEP_FILE).same_grid(plan.spec):
             raise UserError(f"{d} holds another sweep (see its {SWEEP_FILE}); choose another directory")
         return _run_locked(plan, executor, retry_failed, echo)
@@ -1055,7 +1378,8 @@ def _run_locked(
     import scipy.stats  # noqa: F401  # now: a Ctrl-C in the middle of this import would break the summary
 
     d = plan.dir
-    (d / CELLS).mkdir(parents=True, exist_ok=True)
+    for sub in (CELLS, LOGS):  # here, where a file in their place is refused before any work
+        (d / sub).mkdir(parents=True, exist_ok=True)
     journal = Journal(d / JOURNAL)
     state = journal.read()
     gather = Gatherer(plan)
@@ -1328,8 +1652,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _term)  # a scheduler's SIGTERM stops the sweep as Ctrl-C does
     try:
+        # before the sweep directory is made: a cluster that does not answer leaves nothing behind
+        executor.start(dict(_worker_env()))
         outcome = run(plan, executor, retry_failed=args.retry_failed, echo=echo)
     finally:
+        executor.stop()
         signal.signal(signal.SIGTERM, previous)
     table = summary_table(out / "summary.md")
     if table and not outcome.interrupted:
@@ -1338,8 +1665,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     for cid, why in outcome.failed.items():
         print(f"FAILED {cid}: {why}", file=sys.stderr)
     if outcome.interrupted:
+        word = "terminated" if outcome.code == 143 else "interrupted"
         print(
-            f"harness: {'terminated' if outcome.code == 143 else 'interrupted'}; the {outcome.finished} finished cells are in {out}; the same command continues",
+            f"harness: {word}; the {outcome.finished} finished cells are in {out}; the same command continues",
             file=sys.stderr,
         )
     return outcome.code

@@ -67,7 +67,7 @@ def _scaled(base: Path, dest: Path, factors: dict[str, float]) -> Path:
         (lambda run: shutil.rmtree(run), "does not exist"),
         (lambda run: (run / "results.csv").unlink(), "no results.csv"),
         (lambda run: (run / "results.csv").write_text("suite,trajectory\nstandard,circle-v1\n"), "missing column"),
-        (lambda run: _edit_csv(run, lambda r: r.update(e_mean_mm="abc")), "not a number"),
+        (lambda run: _edit_csv(run, lambda r: r.update(e_mean_mm="abc")), "e_mean_mm must be a number"),
         (lambda run: _edit_csv(run, lambda r: r.update(trajectory="circle-v1")), "appears twice"),
         (lambda run: (run / "results.csv").write_bytes(b"\xff\xfe\x00bad"), "results.csv"),
     ],
@@ -156,6 +156,40 @@ def test_report_cli_writes_the_page_quietly_in_a_pipe(plotted_run, tmp_path):
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "out" / "r.html").is_file() and "r.html" in out.stdout
     assert "\x1b" not in out.stderr and "\r" not in out.stderr
+
+
+@pytest.mark.parametrize(
+    "where",
+    [
+        "default out, a folder named report.html in the run",  # the default RUN/report.html
+        "default out of several runs, a folder named report.html here",  # the default ./report.html
+        "--out in /proc",  # no file can be made there, by root either (the mode bits do not tell)
+        "--out under a file",
+    ],
+)
+def test_an_output_that_cannot_be_written_is_refused_before_any_figure_is_drawn(
+    base_run, tmp_path, monkeypatch, capsys, where
+):
+    from test_bad_inputs import one_line_exit_2
+
+    run = Path(shutil.copytree(base_run, tmp_path / "run"))
+    monkeypatch.chdir(tmp_path)
+    drawn: list[Path] = []
+    monkeypatch.setattr(report, "_figures", lambda r, *a: drawn.append(r.path))  # the bulk of the work
+    if where.startswith("default out of several"):
+        Path("report.html").mkdir()
+        argv, needle = ["report", run, base_run], "report.html is a folder"
+    elif where.startswith("default out"):
+        (run / "report.html").mkdir()
+        argv, needle = ["report", run], "report.html is a folder"
+    elif where.startswith("--out in /proc"):
+        argv, needle = ["report", run, "--out", "/proc/harness-report.html"], "cannot write /proc/harness-report.html"
+    else:
+        (tmp_path / "file").write_text("x")
+        argv, needle = ["report", run, "--out", tmp_path / "file" / "r.html"], "cannot write"
+    one_line_exit_2(capsys, [*argv, "--quiet"], needle)
+    assert drawn == []
+    assert not list(tmp_path.rglob(".harness-report-*"))  # the write probe leaves nothing
 
 
 # --------------------------------------------------------------------------- Foxglove

@@ -400,9 +400,10 @@ def test_report_and_compare_accept_a_sweep_directory(finished, tmp_path):
     from harness import compare
 
     text, comps = compare.compare_markdown(base, new)
-    worse = [c for c in comps if c.worse]
+    cases = [c for c in comps if not c.suite]  # and the suite row, the seeds' shared effect
+    worse = [c for c in cases if c.worse]
     seeds = len({r["seed"] for r in rows})
-    assert len(comps) == 16 // seeds and len(worse) == 1  # a case's seeds are its samples
+    assert len(cases) == 16 // seeds and len(worse) == 1  # a case's seeds are its samples
     assert worse[0].name.startswith("ik[static_samples=400,ik_epochs=60]--test-arm: circle-v1")
     out = sh("compare", str(base), str(new), "--fail-on-regression")
     assert out.returncode == 1 and "test-inverse--test-arm: circle-v1 (nominal, seed" in out.stdout
@@ -478,18 +479,22 @@ needs_proc = pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="fi
 
 
 @needs_proc
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT, signal.SIGTERM])
-def test_a_driver_stopped_mid_sweep_continues_without_running_a_finished_cell_again(tmp_path, sig):
+@pytest.mark.parametrize(
+    "sig, code, word",
+    [(signal.SIGKILL, -signal.SIGKILL, ""), (signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")],
+)
+def test_a_driver_stopped_mid_sweep_continues_without_running_a_finished_cell_again(tmp_path, sig, code, word):
     train = sig == signal.SIGKILL  # one with trained artifacts to find again in the cache
     p, d, args, n_cells = _start(tmp_path, train)
     _wait_for(lambda: len(_cells_done(d)) >= 1 or p.poll() is not None)
     workers = _workers(p.pid)
     p.send_signal(sig)
     out, err = p.communicate(timeout=60)
-    if sig == signal.SIGKILL:
-        assert p.returncode == -signal.SIGKILL
-    else:
-        assert p.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
+    assert p.returncode == code, err
+    if word:  # Ctrl-C 130, SIGTERM 143, as every command: one line saying so, no traceback
+        assert err.strip().splitlines() == [
+            f"harness: {word}; the {len(_cells_done(d))} finished cells are in {d}; the same command continues"
+        ], err
     assert workers
     _wait_for(lambda: all(_gone(w) for w in workers), timeout=10)  # the driver's workers went with it
     finished_before = {c: os.stat(d / "cells" / c / "env.json").st_ino for c in _cells_done(d)}
