@@ -9,11 +9,12 @@ it is over the relative tolerance *and* over ``--tolerance-mm`` (a floor: change
 few micrometres on a tiny error are no regression). Each case is flagged as in asv's
 ``asv compare``:
 
-- ``+`` worse: over the tolerances and, when the runs hold two or more seeds of some
-  case, significantly so: a one-sided t-test of the log ratio against the seed spread
-  pooled over all cases and both runs (seeds that give identical errors make the
-  difference exact). Not a rank test, as asv uses: with the 3-5 seeds a CI job affords,
-  Mann-Whitney U cannot reach 5 %;
+- ``+`` worse: over the tolerances and, when the runs hold two or more seeds of the
+  case, significantly so: a one-sided t-test of the log ratio against the case's seed
+  spread pooled over both runs, at ``alpha`` divided by the number of rows tested
+  (Bonferroni: a reseed fails the gate at most ``alpha`` of the time; seeds that give
+  identical errors make the difference exact). Not a rank test, as asv uses: with the
+  3-5 seeds a CI job affords, Mann-Whitney U cannot reach 5 %;
 - ``-`` better, the same the other way;
 - ``?`` over the tolerance, but not judged: one seed a side of a trained controller, whose
   reseed alone moves a case by up to half (the suite row below judges instead);
@@ -51,8 +52,10 @@ from harness.results import load_results
 
 DEFAULT_TOLERANCE = 0.10  # like asv compare's factor 1.1
 DEFAULT_ALPHA = 0.05
-# The suite row's tolerance with one seed a side of a trained controller: reseeds of `id`
-# on the standard suite moved it by up to TODO (docs/reports.md, benchmarks/gate_power.py).
+# The suite row's tolerance with one seed a side of a trained controller. Reseeds of `id`
+# on i-support's standard suite move single cases by up to 1.5x but the suite's geometric
+# mean far less: at 25 % no reseed pair of seeds 0-6 was flagged and 1.5x was flagged in
+# 97.5 % of them (docs/reports.md, benchmarks/gate_power.py).
 ONE_SEED_TOLERANCE = 0.25
 GroupKey = tuple[str, str, str]  # trajectory, scenario, variant
 SUITE_ROW = "all cases"
@@ -190,6 +193,9 @@ class Rule:
     case: stats.Spread
     seed: stats.Spread
     trained: bool
+    tests: int = 1
+    """How many rows are tested (cases both runs hold, and the suite row): each is tested
+    at ``alpha / tests`` (Bonferroni), so a reseed fails the whole gate at most ``alpha``."""
 
     @property
     def one_seed(self) -> bool:
@@ -201,6 +207,12 @@ class Rule:
         """The suite row's tolerance: with one seed a side of a trained controller, at least
         ``ONE_SEED_TOLERANCE``."""
         return max(self.tolerance, ONE_SEED_TOLERANCE) if self.one_seed and self.trained else self.tolerance
+
+
+def own_spread(c: Comparison) -> stats.Spread:
+    """A case's seed spread, pooled over its two runs (cases differ: a fast turn spreads
+    more over trainings than a slow one)."""
+    return stats.pooled([c.before.values, c.after.values])
 
 
 def _judge(c: Comparison, rule: Rule) -> None:
@@ -220,12 +232,12 @@ def _judge(c: Comparison, rule: Rule) -> None:
     over = ratio > 1 + tolerance or ratio < 1 / (1 + tolerance)
     if not over or abs(a.mean - b.mean) <= rule.tolerance_mm:
         return
-    spread = rule.seed if c.suite else rule.case
+    spread = rule.seed if c.suite else own_spread(c)
     side = "greater" if ratio > 1 else "less"
     if spread.known:
         se = spread.sd * math.sqrt(1 / len(a.values) + 1 / len(b.values))
         c.p_value = stats.p_worse(math.log(ratio), se, spread.df, side)
-        if c.p_value >= rule.alpha:
+        if c.p_value >= rule.alpha / rule.tests:
             return
     elif rule.trained and not c.suite:
         c.change = "?"  # one seed a side of a trained controller: the suite row judges
@@ -283,6 +295,7 @@ def judged(
         case=stats.pooled([v for c in both for v in (c.before.values, c.after.values)]),
         seed=stats.pooled([suite.before.values, suite.after.values]) if suite else stats.Spread(math.nan, 0),
         trained=trained,
+        tests=max(len(both) + (suite is not None), 1),
     )
     out = [*cases, *([suite] if suite else [])]
     for c in out:
@@ -384,17 +397,19 @@ def describe_rule(rule: Rule, comps: list[Comparison]) -> list[str]:
         else:
             out.append("One seed a side: no seed spread to test against; the tolerances alone decide.")
         return out
-    n, m = max(seeds, key=lambda s: s[0] * s[1]) if seeds else (1, 1)
-    unit = math.sqrt(1 / n + 1 / m)
-    per_case = stats.detectable(rule.case.sd * unit, rule.case.df, rule.alpha, 1 + rule.tolerance)
-    text = (
-        f"One-sided t-test on the log ratio at alpha {rule.alpha:g}: seed spread {_pct(rule.case.sd)} per case "
-        f"({rule.case.df} df); with 80 % power a case is flagged from x{per_case:.2f}"
-    )
-    if suite is not None and rule.seed.known:
-        su = math.sqrt(1 / max(len(suite.before.values), 1) + 1 / max(len(suite.after.values), 1))
-        whole = stats.detectable(rule.seed.sd * su, rule.seed.df, rule.alpha, 1 + rule.tolerance)
-        text += f", the whole suite from x{whole:.2f} (seed means {_pct(rule.seed.sd)}, {rule.seed.df} df)"
+    level = rule.alpha / rule.tests
+    text = f"One-sided t-tests on the log ratio, each at alpha {rule.alpha:g} / {rule.tests} rows = {level:.3g}"
+
+    def floor(c: Comparison, spread: stats.Spread) -> float:
+        se = spread.sd * math.sqrt(1 / len(c.after.values) + 1 / len(c.before.values))
+        return stats.detectable(se, spread.df, level, 1 + rule.tolerance)
+
+    judged_alone = [(floor(c, own_spread(c)), c.key[0]) for c in cases if own_spread(c).known]
+    if judged_alone:
+        (lo, lo_name), (hi, hi_name) = min(judged_alone), max(judged_alone)
+        text += f"; with 80 % power a case is flagged from x{lo:.2f} ({lo_name}) to x{hi:.2f} ({hi_name})"
+    if suite is not None and rule.seed.known and suite.before.values and suite.after.values:
+        text += f", the whole suite from x{floor(suite, rule.seed):.2f} (its seed means spread {_pct(rule.seed.sd)})"
     return [*out, text + "."]
 
 
