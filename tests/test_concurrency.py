@@ -33,7 +33,7 @@ def test_three_processes_needing_one_artifact_train_it_once(tmp_path):
     logs = "".join(o[0] + o[1] for o in outs)
     assert logs.count("training ik for test-arm") == 1
     assert logs.count("is building") >= 1  # somebody waited for the one that trained
-    assert len([p for p in cache.iterdir() if not p.name.startswith(".")]) == 1
+    assert len([p for p in cache.iterdir() if p.is_dir() and not p.name.startswith(".")]) == 1
     rows = [load_results(tmp_path / f"r{i}") for i in range(3)]
     assert rows[0] == rows[1] == rows[2]  # the same artifact, so the same numbers
 

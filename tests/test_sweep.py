@@ -388,11 +388,13 @@ def test_report_and_compare_accept_a_sweep_directory(finished, tmp_path):
     plan, _, _, _ = finished
     base = Path(shutil.copytree(plan.dir, tmp_path / "base"))
     new = Path(shutil.copytree(plan.dir, tmp_path / "new"))
-    # one variant's case got worse in the new sweep, the same case of the other variant did not
+    # one variant's case got worse in the new sweep, the same case of the other variant did not;
+    # 4x: with 2 seeds a side and 9 rows tested (alpha / 9 each) a single case of ik, whose
+    # trainings spread it by about 12 %, is flagged from about 3.5x (the gate prints its floor)
     rows = read_rows(new / "results.csv")
     for r in rows:
         if r["controller"] == "ik" and r["trajectory"] == "circle-v1" and r["scenario"] == "nominal":
-            r["e_mean_mm"] = str(float(r["e_mean_mm"]) * 2)  # every seed of the case
+            r["e_mean_mm"] = str(float(r["e_mean_mm"]) * 4)  # every seed of the case
     with open(new / "results.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
