@@ -54,8 +54,8 @@ DEFAULT_TOLERANCE = 0.10  # like asv compare's factor 1.1
 DEFAULT_ALPHA = 0.05
 # The suite row's tolerance with one seed a side of a trained controller. Reseeds of `id`
 # on i-support's standard suite move single cases by up to 1.5x but the suite's geometric
-# mean far less: at 25 % no reseed pair of seeds 0-6 was flagged and 1.5x was flagged in
-# 97.5 % of them (docs/reports.md, benchmarks/gate_power.py).
+# mean far less: at 25 %, 1 % of reseed pairs of seeds 0-9 were flagged and 1.5x was
+# flagged in 94.5 % of them (docs/reports.md, benchmarks/gate_power.py).
 ONE_SEED_TOLERANCE = 0.25
 GroupKey = tuple[str, str, str]  # trajectory, scenario, variant
 SUITE_ROW = "all cases"
