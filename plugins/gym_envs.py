@@ -12,7 +12,13 @@ Ids: ``harness/ISupportTracking-v0`` and ``harness/AMISupportTracking-v0`` run o
 physical twins (episodes from rest along random splines through reachable points);
 ``harness/LSTMSimTracking-v0`` runs in an LSTM simulator (Alg. 3 starts; needs the
 fitted ``model`` and the babbling ``data`` it came from). Keyword arguments: see
-``harness_plugins.controllers.trpo_gym.TrackingGymEnv``.
+``harness_plugins.controllers.trpo_gym.TrackingGymEnv``; each accepts ``render_mode``
+(``None``, ``"rgb_array"``, ``"human"``) and declares ``metadata`` (``render_modes``,
+``render_fps`` = the robot's control rate), as gymnasium's wrappers and vector envs expect.
+
+A worker process (sb3's ``SubprocVecEnv``, gymnasium's ``AsyncVectorEnv``) has its own
+registry: where nothing imports this module there (a notebook, a test), use the
+``module:id`` form above, which imports it.
 """
 
 from __future__ import annotations
