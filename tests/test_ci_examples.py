@@ -26,4 +26,4 @@ def test_the_ci_gate_script(tmp_path):
     assert ET.parse(tmp_path / "gate.xml").getroot().get("failures") == "0"
     bad = _gate(tmp_path, "test-huge")
     assert bad.returncode == 1, bad.stdout + bad.stderr
-    assert ET.parse(tmp_path / "gate.xml").getroot().get("failures") == "3"
+    assert ET.parse(tmp_path / "gate.xml").getroot().get("failures") == "4"  # the three cases and the suite row
