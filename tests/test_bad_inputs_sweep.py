@@ -202,6 +202,20 @@ def _finished_cells(d: Path) -> dict[str, int]:
 def test_sigterm_to_a_ray_driver_is_one_line_exit_143_and_leaves_no_half_cell(tmp_path):
     """It exited 1 with Ray's crash dump: Ray's handlers had replaced the driver's."""
     pytest.importorskip("ray", reason="ray is not installed (pip install -c constraints.txt -e '.[ray]')")
+    # Ray's core worker can abort on its own while the driver shuts down ("You have likely
+    # discovered a bug in Ray", a check in its task manager): that run proves nothing about
+    # the harness, so it is tried once more; any other failure fails at once.
+    for attempt in (1, 2):
+        try:
+            _sigterm_a_ray_sweep(tmp_path / f"try{attempt}")
+            return
+        except AssertionError as exc:
+            if attempt == 2 or "discovered a bug in Ray" not in str(exc):
+                raise
+
+
+def _sigterm_a_ray_sweep(tmp_path: Path) -> None:
+    tmp_path.mkdir()
     spec, d = grid(tmp_path, seeds='"0-7"'), tmp_path / "s"
     env = cli_env(HARNESS_CACHE_DIR=str(tmp_path / "cache"))
     args = [sys.executable, "-m", "harness.cli", "sweep", str(spec), "--out", str(d)]
