@@ -39,11 +39,11 @@ import numpy as np
 import torch
 from torch import nn
 
-import harness_plugins.gym_envs  # noqa: F401  (registers the environments)
 from harness import SettingError, datasets, plugins
 from harness_plugins.controllers.settings import TaskSettings, TRPOSettings
 from harness_plugins.controllers.trpo import TRPOController, train
 from harness_plugins.controllers.trpo_env import make_torchrl_env
+from harness_plugins.gym_envs import V0_TASK  # (importing it registers the environments)
 from harness_plugins.models.nets import FMANN, FMLSTM
 
 ENV_IDS = {
@@ -66,6 +66,9 @@ def build_simulator(work: Path) -> dict[str, str]:
     return {"model": str(work / "fm-lstm"), "simple": str(work / "fm-ann"), "data": str(data)}
 
 
+# sb3's values (trpo's own defaults differ: docs/learning.md), so that both learners get the
+# same hyperparameters
+OURS = {"init_log_std": -1.0, "gamma": 0.99, "lam": 0.98}
 # the jitters are training's randomisation of the arm (TaskSettings: "training only"); a
 # policy is judged on the arm itself, as the harness's suites do
 NOMINAL = {"gain_jitter": 0.0, "offset_jitter": 0.0}
@@ -160,7 +163,7 @@ def run_ours_gym(env_id: str, kwargs: dict, steps: int, seed: int, rescale: bool
     from torchrl.envs import GymWrapper
 
     env = GymWrapper(vector_env(env_id, kwargs, seed))
-    cfg = TRPOSettings(steps=steps, n_envs=8, init_log_std=-1.0, seed=seed, rescale_to_boundary=rescale)
+    cfg = TRPOSettings(steps=steps, n_envs=8, seed=seed, rescale_to_boundary=rescale, **OURS)
     t0 = time.perf_counter()
     pnet, _ = train(env, cfg, progress=False)
     rate = steps / (time.perf_counter() - t0)
@@ -171,9 +174,9 @@ def run_ours_native(kwargs: dict, task: dict, steps: int, seed: int, n_envs: int
     from harness_plugins.robots.lstm_sim import LSTMSimulator
 
     ctl = TRPOController(init_log_std=-1.0)
-    cfg = TRPOSettings.from_config(
-        {"steps": steps, "n_envs": n_envs, "init_log_std": -1.0, "seed": seed, "rescale_to_boundary": rescale, **task}
-    )
+    # the task of the registered env (its v0 settings, then --set), in one batched env
+    run = {"steps": steps, "n_envs": n_envs, "seed": seed, "rescale_to_boundary": rescale}
+    cfg = TRPOSettings.from_config({**run, **OURS, **V0_TASK, **task})
     core = ctl._core(
         LSTMSimulator(model=kwargs["model"], simple=kwargs["simple"]),
         Path(kwargs["data"]),

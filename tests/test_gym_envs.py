@@ -22,6 +22,7 @@ def _need_sb3() -> None:
     pytest.importorskip("stable_baselines3", reason=SB3)
     pytest.importorskip("sb3_contrib", reason=SB3)
 
+
 ENV_IDS = ("harness/ISupportTracking-v0", "harness/AMISupportTracking-v0", "harness/LSTMSimTracking-v0")
 # short episodes and small banks: the twins take a while per step, and these tests only
 # need a few episodes of each env
@@ -90,6 +91,20 @@ def test_each_env_accepts_render_mode_and_draws_the_episode(env_id, sim_dir):
     quiet.reset(seed=0)
     with pytest.warns(UserWarning, match="made without render_mode: nothing to draw"):
         assert quiet.render() is None
+
+
+@pytest.mark.parametrize(("env_id", "size"), [(ENV_IDS[0], 9), (ENV_IDS[1], 18), (ENV_IDS[2], 9)])
+def test_the_v0_ids_keep_the_task_they_were_registered_with(env_id, size, sim_dir):
+    """Alg. 3's observation as Table 6.4 writes it (Model 3: target, tip, error; the AM's
+    Model 4 adds the mid-section and the last actuation), no jitter: not trpo's later defaults."""
+    env = gymnasium.make(env_id, **env_kwargs(env_id, sim_dir))
+    settings = env.unwrapped.task.settings
+    assert env.observation_space.shape == (size,)
+    assert (settings.preview, settings.integral_steps, settings.error_scale) == (0, 0, None)
+    assert (settings.gain_jitter, settings.offset_jitter) == (0.0, 0.0)
+    # a keyword still changes the task
+    richer = gymnasium.make(env_id, **env_kwargs(env_id, sim_dir), preview=2)
+    assert richer.observation_space.shape == (size + 6,)
 
 
 def test_the_picture_shows_the_target_path_and_the_tip():

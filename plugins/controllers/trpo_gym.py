@@ -34,7 +34,8 @@ class TrackingGymEnv(gymnasium.Env):
             (x-y) and from the side (x-z); ``"human"``: the same picture in a matplotlib
             window, drawn at every ``reset`` and ``step`` and paced at ``render_fps``.
         **task: the task's settings (``TaskSettings``: observation, reward, q, r, n_min,
-            n_max, bank; default 256 trajectories), over the robot's trpo defaults.
+            n_max, bank; default 256 trajectories), over the robot's trpo defaults (the
+            registered ids add their own: ``harness_plugins.gym_envs.V0_TASK``).
 
     ``metadata["render_fps"]`` is the robot's control rate (10 Hz for both arms; the
     class attribute says 10 because gymnasium reads it before an env is built).
