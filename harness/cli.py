@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import signal
 import sys
 import tomllib
@@ -19,7 +20,7 @@ from typing import Any
 
 from harness import __version__
 from harness.argtypes import nonempty_path
-from harness.errors import Terminated, UserError
+from harness.errors import HardwareError, Terminated, UserError
 from harness.spec import MAX_SEED
 
 
@@ -111,7 +112,14 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 
 
 # Modules that add their own subcommands: each has ``register(subparsers) -> {name: handler}``.
-COMMAND_MODULES = ("harness.report", "harness.compare", "harness.sweep", "harness.calibration", "harness.hardware.cli")
+COMMAND_MODULES = (
+    "harness.report",
+    "harness.compare",
+    "harness.sweep",
+    "harness.calibration",
+    "harness.hardware.cli",
+    "harness.doctor",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -502,11 +510,32 @@ def _cmd_train(args: argparse.Namespace) -> int:
     print(f"{args.controller} for {args.robot} (seed {args.seed}): {path}")
     for k, v in meta.items():
         if k.endswith("_test") and isinstance(v, dict):
-            print(f"  {k}: " + ", ".join(f"{m} {x:.3f}" for m, x in v.items() if m != "n"))
+            model = k[: -len("_test")].replace("_", "-")
+            print(f"  {model}, held-out error: {_held_out(v)}")
     curve, png = path / "learning_curve.csv", path / plots.LEARNING_CURVE_PNG
     if curve.is_file():
         print(f"  learning curve: {curve}" + (f" ({png})" if png.is_file() else ""))
     return 0
+
+
+_UNITS = {"mm": "mm", "pct": "% of the range"}
+
+
+def _held_out(test: dict[str, Any]) -> str:
+    """A model's held-out errors (``meta.json``'s ``test``) in words: ``tip 0.39 ± 0.21 mm``
+    for each ``<what>_mean_<unit>`` with its ``<what>_std_<unit>``; other numbers as they are."""
+    parts, used = [], {"n"}
+    for key, value in test.items():
+        m = re.fullmatch(r"(\w+?)_mean_(mm|pct)", key)
+        if m is None or not isinstance(value, int | float):
+            continue
+        std = test.get(f"{m[1]}_std_{m[2]}")
+        spread = f" ± {std:.2f}" if isinstance(std, int | float) else ""
+        parts.append(f"{m[1].replace('act', 'actuation')} {value:.2f}{spread} {_UNITS[m[2]]}")
+        used |= {key, f"{m[1]}_std_{m[2]}"}
+    parts += [f"{k} {v:.3g}" for k, v in test.items() if k not in used and isinstance(v, int | float)]
+    n = test.get("n")
+    return ", ".join(parts) + (f" (over {n} held-out samples)" if isinstance(n, int) else "")
 
 
 def _cmd_collect(args: argparse.Namespace) -> int:
@@ -600,7 +629,7 @@ _HANDLERS: dict[str, Callable[[argparse.Namespace], int]] = {
     "models": _cmd_models,
 }
 # Commands that never build a robot or a network: they stay free of torch.
-_LIGHT = ("plugins", "suites", "cache", "report", "compare")  # check runs a suite: not light
+_LIGHT = ("plugins", "suites", "cache", "report", "compare", "doctor")  # check runs a suite: not light
 _INTERRUPTED = {
     "run": "every finished case is in the run directory",
     "rerun": "every finished case is in the run directory",
@@ -638,6 +667,9 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"harness: error: {exc}", file=sys.stderr)
         return 2
+    except HardwareError as exc:  # the arm failed outside a case (collect, train, calibrate); it is vented
+        print(f"harness: error: the arm: {exc}", file=sys.stderr)
+        return 1
     except BrokenPipeError:  # the reader went away (`harness plugins | head`): stop quietly
         import os
 

@@ -36,6 +36,7 @@ import hashlib
 import json
 import math
 import os
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -293,6 +294,7 @@ class _DatasetWriter:
         self.spec, self.chain_ids, self.t_ns_step = spec, chain_ids, t_ns_step
         self.mid = spec.tracked_points.index("mid") if "mid" in spec.tracked_points else None
         self.writer = McapWriter(path, atomic=False, metadata={"dataset": {"json": json.dumps(meta)}})
+        self._syncing: threading.Thread | None = None
         for topic in ["/actuation", "/tip", "/time"] + (["/mid"] if self.mid is not None else []):
             self.writer.add_channel(topic, f"harness.dataset{topic.replace('/', '.')}", {"type": "object"})
 
@@ -304,6 +306,33 @@ class _DatasetWriter:
         if self.mid is not None:
             self.writer.write("/mid", t_ns, {"step": s, "value": obs[:, self.mid].tolist()})
         self.writer.write("/time", t_ns, {"step": s, "value": [t_chain] * len(self.chain_ids)})
+
+    def flush(self) -> None:
+        """Hand what was written to the system now, and make it durable in the background.
+
+        An fsync waits for the disk, seconds while other processes write (measured: 0.1-0.5 s
+        on a shared machine, and a babbling step on the arm 1.1 s late, so that the box's 500 ms
+        watchdog vented it mid-collection). The babbling loop does not wait for it: once
+        handed over, the samples survive a killed process; the fsync only adds a power loss.
+        """
+        self.writer.flush(sync=False)
+        # One sync at a time: a flush while one runs starts none (the next flush or the close syncs).
+        if self._syncing is None or not self._syncing.is_alive():
+            self._syncing = threading.Thread(target=_fsync, args=(self.writer.fileno(),), daemon=True)
+            self._syncing.start()
+
+    def close(self) -> None:
+        """Finish the file (after the fsync in flight, which holds its descriptor)."""
+        if self._syncing is not None:
+            self._syncing.join()
+        self.writer.close()
+
+
+def _fsync(fd: int) -> None:
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # a full disk or a gone device: the close that follows reports it
 
 
 def _babbler(plan: _Plan, spec: RobotSpec, delta: float, reposition_every: int, rng: np.random.Generator) -> Any:
@@ -355,7 +384,7 @@ def _babble(
             obs = to_numpy(robot.step(a_t))
         prev = act
         if (s + 1) % flush_every == 0:
-            writer.writer.flush()
+            writer.flush()
         bar.update(plan.chains)
 
 
@@ -424,8 +453,10 @@ def collect(
         _babble(robot, plan, babbler, writer, state, seed, flush_every, bar)
         bar.close()
     finally:
-        writer.writer.close()  # also on Ctrl-C: everything written so far stays readable
-        robot.close()
+        try:
+            robot.close()  # first: an interrupted arm is vented before the file is finished
+        finally:
+            writer.close()  # also on Ctrl-C: everything written so far stays readable
         if tmp != out:
             os.replace(tmp, out)  # the copy holds the old samples and the new ones
     return out

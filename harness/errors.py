@@ -9,6 +9,12 @@ class PluginError(UserError):
     """A plugin could not be found, loaded or is registered twice."""
 
 
+class HardwareError(RuntimeError):
+    """A fault of a real arm's hardware (a stalled box, a tripped watchdog or pose gate, a
+    lost tracker), raised after the arm was vented: a case fails on it; a command that
+    drives the arm outside a case (collect, train, calibrate) stops with one line, exit 1."""
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised like Ctrl-C so that every ``finally`` runs (robots are vented); the
     CLI exits 143 on it, 130 on Ctrl-C."""

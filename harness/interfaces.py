@@ -399,7 +399,9 @@ def _adapt(obj: Any, kind: str, config: dict[str, Any]) -> list[str]:
     found = []
     if kind == "controller":
         params = _parameters(getattr(obj, "reset", None))
-        if params is not None and not _accepts(params, "n_lead_in"):
+        # Only the old form itself is adapted; a reset that cannot take (spec, trajectory,
+        # seed) either is no known form, and the run refuses it before its first case.
+        if params is not None and not _accepts(params, "n_lead_in") and _binds(obj.reset, 3):
             if _patch(obj, "reset", _ResetWithoutLeadIn(obj.reset)):
                 found.append("reset-without-lead-in")
         found += _adapt_trainable(obj, config)
@@ -439,6 +441,15 @@ def _parameters(fn: Any) -> dict[str, inspect.Parameter] | None:
         return dict(inspect.signature(fn).parameters)
     except (TypeError, ValueError):  # a builtin or an extension: nothing to adapt
         return None
+
+
+def _binds(fn: Any, n_positional: int) -> bool:
+    """Whether ``fn`` can be called with ``n_positional`` positional arguments."""
+    try:
+        inspect.signature(fn).bind(*([None] * n_positional))
+    except TypeError:
+        return False
+    return True
 
 
 def _accepts(params: dict[str, inspect.Parameter], name: str) -> bool:

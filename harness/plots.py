@@ -9,7 +9,8 @@ actuation bounds). ``harness run`` calls :func:`write_run_plots` when a run fini
 - ``<stem>-3d.png``: target and tip in 3D (thesis Fig. 6.19a/b);
 - ``<stem>-plane.png``: the same in the drawing plane (Fig. 6.19c/d);
 - ``<stem>-errors.png``: ``|Δx|, |Δy|, |Δz|`` and the Euclidean error over time (Fig. 6.20);
-- ``<stem>-actuations.png``: each actuation over time, bounds dashed (Figs. 6.16, 6.23);
+- ``<stem>-actuations.png``: each actuation over time, bounds dashed (Figs. 6.16, 6.23), in
+  kPa when the spec gives the pascals per device unit;
 
 per run ``suite-errors.png`` (mean ± std Euclidean error per case) and, where the
 controller's training wrote one, ``learning-curve.png`` (Fig. 6.12) from a
@@ -22,6 +23,7 @@ import csv
 import json
 import math
 import sys
+import textwrap
 import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -277,17 +279,34 @@ def plot_case_errors(log: CaseLog, out_png: Path) -> Path:
     return _save(fig, out_png)
 
 
+def actuation_scale(spec: dict[str, Any]) -> tuple[float, str]:
+    """How an actuation figure shows a robot's commands: the factor from device units and the
+    axis label. In kPa where the spec knows the pascals per device unit (``extra.pa_per_unit``:
+    what a pressure means to a reader, and what the thesis's figures show), else in the
+    device units the spec names (``extra.units``)."""
+    extra = spec.get("extra") if isinstance(spec.get("extra"), dict) else {}
+    pa = extra.get("pa_per_unit")
+    if isinstance(pa, int | float) and not isinstance(pa, bool) and math.isfinite(pa) and pa > 0:
+        return float(pa) / 1000.0, "commanded pressure [kPa]"
+    units = extra.get("units")
+    return 1.0, f"actuation [{units if isinstance(units, str) and units else 'device units'}]"
+
+
 def plot_case_actuations(log: CaseLog, out_png: Path) -> Path:
-    """Each actuation over time with its bounds dashed, the lead-in shaded (Figs. 6.16, 6.23)."""
+    """Each actuation over time with its bounds dashed, the lead-in shaded (Figs. 6.16, 6.23);
+    in kPa when the robot's spec gives the pressure per device unit (:func:`actuation_scale`)."""
     plt = _pyplot()
     t = np.concatenate([log.lead_t, log.t])
-    a = np.concatenate([log.lead_actuation, log.actuation])
+    scale, ylabel = actuation_scale(log.spec)
+    a = np.concatenate([log.lead_actuation, log.actuation]) * scale
     k = a.shape[1]
     fig, ax = plt.subplots(figsize=(8, 3.8))
     cmap = plt.get_cmap("tab10")
     for j in range(k):
         ax.plot(t, a[:, j], color=cmap(j % 10), lw=1.0, label=f"τ{j + 1}")
     lo, hi = log.spec.get("actuation_low"), log.spec.get("actuation_high")
+    if lo is not None and hi is not None:
+        lo, hi = [float(b) * scale for b in lo], [float(b) * scale for b in hi]
     if lo is not None and hi is not None and len(lo) == k == len(hi):
         # One dashed line per distinct bound: most robots share bounds across actuators.
         for j, (b_lo, b_hi) in enumerate(zip(lo, hi, strict=True)):
@@ -306,7 +325,7 @@ def plot_case_actuations(log: CaseLog, out_png: Path) -> Path:
     if len(log.lead_t):
         ax.axvspan(0.0, float(log.lead_t[-1]), color="0.9", zorder=0, label="lead-in (unscored)")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("actuation [device units]")
+    ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper right", fontsize=8, ncol=min(k + 2, 6))
     ax.set_title(log.title, fontsize=9)
@@ -410,13 +429,60 @@ def plot_error_bars(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_pn
 LEARNING_CURVE_SKIP = ("wall_s", "accepted", "kl", "action_std")
 
 
-def plot_learning_curve(csv_path: Path, out_png: Path) -> Path:
+def _setting_defaults(kind: str, name: str) -> dict[str, Any]:
+    """The defaults of a controller's or model's settings; empty when the plugin is not
+    installed here (a title then lists every recorded setting)."""
+    from harness import plugins
+
+    try:
+        record = plugins.get_controller(name) if kind == "controller" else plugins.get_model(name)
+        schema = record.load_settings()
+        return schema().to_dict() if schema is not None else {}
+    except Exception:  # a title is never worth an error
+        return {}
+
+
+def learning_curve_title(meta: dict[str, Any]) -> str | None:
+    """``trpo on i-support, seed 0 (steps=4096)``: what trained a learning curve, from its
+    artifact's metadata (a trained controller's, or a fitted model's ``meta.json``), with the
+    settings that differ from the defaults (the robot's training defaults included); None
+    when the metadata names no controller or model."""
+    kind = "controller" if meta.get("kind") == "controller" else "model"
+    name = meta.get("name") if kind == "controller" else meta.get("model", meta.get("kind"))
+    if not isinstance(name, str) or not name:
+        return None
+    spec = meta.get("robot_spec") if isinstance(meta.get("robot_spec"), dict) else {}
+    config = meta.get("config") if isinstance(meta.get("config"), dict) else {}
+    seed = meta.get("seed", config.get("seed"))
+    defaults = _setting_defaults(kind, name)
+    if kind == "controller":
+        robot_defaults = (spec.get("training_defaults") or {}).get(name)
+        defaults.update(robot_defaults if isinstance(robot_defaults, dict) else {})
+    missing = object()
+    # sorted: the title read back from a meta.json (written with sorted keys) is the one drawn at training
+    changed = [f"{k}={v}" for k, v in sorted(config.items()) if k != "seed" and defaults.get(k, missing) != v]
+    title = f"{name} on {spec.get('name', '?')}" + (f", seed {seed}" if seed is not None else "")
+    return title + (f" ({', '.join(changed)})" if changed else "")
+
+
+def _artifact_title(folder: Path) -> str | None:
+    """:func:`learning_curve_title` of the artifact ``folder`` (its ``meta.json``), if any."""
+    try:
+        meta = json.loads((folder / "meta.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return learning_curve_title(meta) if isinstance(meta, dict) else None
+
+
+def plot_learning_curve(csv_path: Path, out_png: Path, title: str | None = None) -> Path:
     """Learning curves from a ``learning_curve.csv`` (thesis Fig. 6.12).
 
     The file has a ``step`` column (training steps or samples seen, increasing) and any
     number of numeric columns: those ending in ``_mm`` share an error panel (mm), those
     with ``loss`` in their name a loss panel (log scale when positive), the rest (e.g.
     ``episode_reward``) a third panel. Empty cells are gaps. A bad file is a ``UserError``.
+    ``title`` says what was trained (:func:`learning_curve_title`); by default it is read
+    from the ``meta.json`` beside the file, else the folder's name.
     """
     csv_path = Path(csv_path)
     try:
@@ -453,7 +519,9 @@ def plot_learning_curve(csv_path: Path, out_png: Path) -> Path:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8, loc="upper right")
     axes[-1, 0].set_xlabel("step")
-    fig.suptitle(f"learning curve ({csv_path.parent.name})", fontsize=10)
+    if title is None:
+        title = _artifact_title(csv_path.parent) or csv_path.parent.name
+    fig.suptitle("\n".join(textwrap.wrap(f"learning curve: {title}", 100)), fontsize=10)
     fig.tight_layout()
     return _save(fig, out_png)
 

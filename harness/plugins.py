@@ -8,6 +8,13 @@ Plugins (first-party ones included) are found through the entry-point group
 - ``HARNESS_DISABLED_PLUGINS=a,b``: skip the entry points named ``a`` and ``b``;
 - ``HARNESS_PLUGINS=pkg.mod,other.mod``: also register these importable modules (handy
   for a plugin under development that is not installed).
+
+An installed entry point whose module does not import (a syntax error, a missing
+dependency: a broken or half-upgraded distribution) is skipped with one warning line
+naming it and the fix, so that it does not stop commands that never needed it; a name it
+would have provided is unknown, and the unknown-name error says which plugin failed. A
+plugin that imports but breaks the contract (a misspelt hook, a wrong record, another
+contract version, a name registered twice) is refused, one line, exit 2.
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ from __future__ import annotations
 import importlib
 import os
 import re
+import sys
 from dataclasses import dataclass, replace
 from importlib import metadata
 from typing import Any
@@ -59,12 +67,45 @@ class LoadedPlugin:
     version: str
 
 
-class Registry:
-    """Everything the loaded plugins provide, by kind and name."""
+@dataclass(frozen=True)
+class BrokenPlugin:
+    """An installed entry point whose module could not be imported, so it was skipped."""
 
-    def __init__(self, pm: pluggy.PluginManager, sources: dict[int, LoadedPlugin]):
+    name: str
+    distribution: str
+    version: str
+    target: str
+    """The entry point's value, ``package.module`` or ``package.module:attr``."""
+    error: str
+    """The exception, as ``Type: message`` on one line."""
+
+    def message(self) -> str:
+        """One line: which plugin, why, and the two ways out."""
+        module = self.target.partition(":")[0].strip()
+        where = f"distribution {self.distribution or '?'}" + (f" {self.version}" if self.version else "")
+        return (
+            f"plugin {self.name!r} ({where}) failed to load ({self.error}); fix or reinstall it "
+            f"(python -c 'import {module}' shows where it fails, 'harness doctor' the reinstall command), "
+            f"or skip it with HARNESS_DISABLED_PLUGINS={self.name}"
+        )
+
+
+def one_line(exc: BaseException) -> str:
+    """``Type: message`` of an exception, its lines joined, for a one-line error."""
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+class Registry:
+    """Everything the loaded plugins provide, by kind and name; ``broken`` lists the
+    installed entry points that were skipped because their module did not import."""
+
+    def __init__(
+        self, pm: pluggy.PluginManager, sources: dict[int, LoadedPlugin], broken: list[BrokenPlugin] | None = None
+    ):
         self.pm = pm
         self.loaded = list(sources.values())
+        self.broken = list(broken or [])
         self._records: dict[str, dict[str, Record]] = {}
         for kind, (hook_name, record_type) in KINDS.items():
             by_name: dict[str, Record] = {}
@@ -81,13 +122,24 @@ class Registry:
         return self._records[kind]
 
     def get(self, kind: str, name: str) -> Record:
-        """One record; an unknown name is a ``PluginError`` listing the known ones."""
+        """One record; an unknown name is a ``PluginError`` listing the known ones (and the
+        plugins that failed to load, which may have been the one providing it)."""
         recs = self._records[kind]
         if name not in recs:
             known = ", ".join(recs) or "none installed"
             plural = "trajectories" if kind == "trajectory" else f"{kind}s"
-            raise PluginError(f"unknown {kind} {name!r}; known {plural}: {known} (see 'harness plugins')")
+            raise PluginError(
+                f"unknown {kind} {name!r}; known {plural}: {known} (see 'harness plugins'){self.broken_note()}"
+            )
         return recs[name]
+
+    def broken_note(self) -> str:
+        """``""``, or the sentence an unknown-name error ends with when some plugin failed to
+        load: the name may be one of its own."""
+        if not self.broken:
+            return ""
+        which = " or ".join(f"plugin {b.name!r} (distribution {b.distribution or '?'}: {b.error})" for b in self.broken)
+        return f"; it may come from {which}, which failed to load: fix or reinstall it (see 'harness doctor')"
 
     def all_records(self) -> list[Record]:
         """Every record of every kind, kind by kind."""
@@ -194,7 +246,7 @@ def _check_hooks(pm: pluggy.PluginManager, plugin: Any, name: str) -> None:
     except pluggy.PluginValidationError as exc:
         known = ", ".join(sorted(n for n in dir(hookspecs) if n.startswith("harness_")))
         where = getattr(plugin, "__name__", plugin)
-        raise PluginError(f"plugin {name!r} ({where}): {exc}; known hooks: {known}") from None
+        raise PluginError(f"plugin {name!r} ({where}): {' '.join(str(exc).split())}; known hooks: {known}") from None
     for attr in dir(plugin):
         fn = getattr(plugin, attr, None)
         if attr.startswith("harness_") and callable(fn) and not hasattr(fn, f"{hookspecs.PROJECT}_impl"):
@@ -208,11 +260,35 @@ def _env_list(var: str) -> list[str]:
     return [x.strip() for x in os.environ.get(var, "").split(",") if x.strip()]
 
 
+def _register(pm: pluggy.PluginManager, plugin: Any, name: str) -> bool:
+    """Register one plugin module, its hooks checked; a hook whose arguments the spec does
+    not have is refused in one line (pluggy's own message spans several). A module that is
+    registered already (named by two entry points, or installed and in ``HARNESS_PLUGINS``)
+    is the same code: it counts once, and False says so."""
+    if pm.is_registered(plugin):
+        return False
+    try:
+        pm.register(plugin, name=name)
+    except pluggy.PluginValidationError as exc:
+        where = getattr(plugin, "__name__", plugin)
+        raise PluginError(
+            f"plugin {name!r} ({where}): {' '.join(str(exc).split())}; fix the hook's arguments "
+            f"(see harness.hookspecs), or skip it with HARNESS_DISABLED_PLUGINS={name}"
+        ) from None
+    _check_hooks(pm, plugin, name)
+    return True
+
+
 def build_registry() -> Registry:
-    """Discover plugins from entry points and the environment, and index their records."""
+    """Discover plugins from entry points and the environment, and index their records.
+
+    An installed entry point that does not import is skipped and listed in
+    ``Registry.broken`` (``registry()`` warns about it); anything else wrong with a plugin
+    is a ``PluginError``."""
     pm = pluggy.PluginManager(hookspecs.PROJECT)
     pm.add_hookspecs(hookspecs)
     sources: dict[int, LoadedPlugin] = {}
+    broken: list[BrokenPlugin] = []
     disabled = set(_env_list("HARNESS_DISABLED_PLUGINS"))
     only_self = os.environ.get("HARNESS_DISABLE_PLUGIN_AUTOLOAD", "") not in ("", "0")
 
@@ -231,36 +307,46 @@ def build_registry() -> Registry:
             )
         try:
             plugin = ep.load()
-        except Exception as exc:  # a broken third-party plugin must not hide the others' names
-            raise PluginError(
-                f"plugin {ep.name!r} from distribution {dist} failed to load ({type(exc).__name__}: {exc}); "
-                f"fix it, or skip it with HARNESS_DISABLED_PLUGINS={ep.name}"
-            ) from None
-        pm.register(plugin, name=ep.name)
-        _check_hooks(pm, plugin, ep.name)
-        sources[id(plugin)] = LoadedPlugin(ep.name, dist, version)
+        except (Exception, SystemExit) as exc:
+            # An installed module that does not import is an accident of that installation;
+            # it must not stop the commands that never needed it (they warn, and a name it
+            # would have provided is unknown with the reason). SystemExit too: a module that
+            # exits on import would otherwise end the command with no word at all.
+            if not any(b.name == ep.name and b.distribution == dist for b in broken):
+                broken.append(BrokenPlugin(ep.name, dist, version, ep.value, one_line(exc)))
+            continue
+        if _register(pm, plugin, ep.name):
+            sources[id(plugin)] = LoadedPlugin(ep.name, dist, version)
 
     for modname in _env_list("HARNESS_PLUGINS"):
         if modname in disabled or pm.has_plugin(modname):
             continue
         try:
             plugin = importlib.import_module(modname)
-        except ImportError as exc:
-            raise PluginError(f"HARNESS_PLUGINS names {modname!r}, which cannot be imported: {exc}") from exc
-        pm.register(plugin, name=modname)
-        _check_hooks(pm, plugin, modname)
-        sources[id(plugin)] = LoadedPlugin(modname, f"module {modname}", "")
-    return Registry(pm, sources)
+        except (Exception, SystemExit) as exc:  # asked for by name: refused, not skipped
+            raise PluginError(
+                f"HARNESS_PLUGINS names {modname!r}, which cannot be imported ({one_line(exc)}); "
+                f"fix it, or take it out of HARNESS_PLUGINS"
+            ) from None
+        if _register(pm, plugin, modname):
+            sources[id(plugin)] = LoadedPlugin(modname, f"module {modname}", "")
+    return Registry(pm, sources, broken)
 
 
 _REGISTRY: Registry | None = None
+_WARNED: set[tuple[str, str]] = set()
 
 
 def registry() -> Registry:
-    """The process-wide registry, built on first use."""
+    """The process-wide registry, built on first use; each plugin that failed to load is
+    named once on stderr, with the fix."""
     global _REGISTRY
     if _REGISTRY is None:
         _REGISTRY = build_registry()
+        for b in _REGISTRY.broken:
+            if (b.name, b.distribution) not in _WARNED:
+                _WARNED.add((b.name, b.distribution))
+                print(f"harness: warning: {b.message()}", file=sys.stderr)
     return _REGISTRY
 
 
@@ -271,6 +357,7 @@ def reset_registry() -> None:
 
     global _REGISTRY
     _REGISTRY = None
+    _WARNED.clear()
     forget_warnings()
 
 
@@ -342,7 +429,7 @@ def find(name: str) -> list[Record]:
     hits = [reg.records(kind)[name] for kind in KINDS if name in reg.records(kind)]
     if not hits:
         known = ", ".join(sorted({r.name for r in reg.all_records()}))
-        raise PluginError(f"no plugin called {name!r}; installed: {known}")
+        raise PluginError(f"no plugin called {name!r}; installed: {known}{reg.broken_note()}")
     return hits
 
 
@@ -350,11 +437,19 @@ def _load(record: Record, what: str, target: Any) -> Any:
     """``record``'s factory or settings class, a one-line ``PluginError`` if it cannot be imported."""
     try:
         return record.load() if what == "factory" else record.load_settings()
-    except (ImportError, AttributeError) as exc:
+    except (Exception, SystemExit) as exc:  # a syntax error in its module too, not only a wrong path
         form = "" if ":" in str(target) else ", written 'package.module:Attribute'"
+        module = str(target).partition(":")[0]
+        missing = getattr(exc, "name", None) if isinstance(exc, ModuleNotFoundError) else None
+        if missing and not f"{module}.".startswith(f"{missing}."):
+            fix = f"its module needs {missing}, which is not installed: install it, or reinstall its plugin"
+        elif isinstance(exc, (ImportError, AttributeError)):
+            fix = f"check the import path in its record{form}"
+        else:  # the path is right, its module fails when imported
+            fix = f"fix its module (python -c 'import {module}' shows where it fails), or reinstall its plugin"
         raise PluginError(
             f"{record.kind} {record.name!r} (plugin {record.plugin or '?'}): cannot load its {what} {target!r} "
-            f"({type(exc).__name__}: {exc}); check the import path in its record{form}"
+            f"({one_line(exc)}); {fix}"
         ) from None
 
 

@@ -82,12 +82,15 @@ class HarnessRun:
     def check_baseline(self, baseline: str | Path | None = None) -> list[Any]:
         """Compare with the baseline run (``--harness-baseline``, or ``baseline``); fail on a
         regression (a case worse beyond the tolerance, failed, or missing). Returns the
-        comparisons; does nothing without a baseline."""
+        comparisons. Without a baseline the test is skipped here, saying so (a gate that
+        compared nothing must not read as passed): call it last."""
+        import pytest
+
         from harness import compare
 
         root = Path(baseline) if baseline is not None else self.baseline_root
         if root is None:
-            return []
+            pytest.skip("no baseline to compare with (run pytest with --harness-baseline DIR)")
         base = root if baseline is not None else root / self.suite / f"{self.controller}--{self.robot}"
         text, comps = compare.compare_markdown(
             base, self.run_dir, tolerance=compare.parse_tolerance(self.tolerance), tolerance_mm=self.tolerance_mm

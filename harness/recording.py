@@ -182,11 +182,20 @@ class McapWriter:
             data=json.dumps(message, allow_nan=False).encode(),
         )
 
-    def flush(self) -> None:
-        """Write the chunk in progress to disk (costs compression; call at checkpoints)."""
+    def flush(self, sync: bool = True) -> None:
+        """Write the chunk in progress to the file (costs compression; call at checkpoints).
+
+        ``sync=False`` hands it to the operating system without waiting for the disk (a
+        killed process loses nothing then, a power loss may): for loops that must keep
+        time, which then fsync ``fileno()`` elsewhere."""
         self._writer.flush()
         self._stream.flush()
-        os.fsync(self._stream.fileno())
+        if sync:
+            os.fsync(self._stream.fileno())
+
+    def fileno(self) -> int:
+        """The open file's descriptor (for an fsync in another thread)."""
+        return self._stream.fileno()
 
     def close(self) -> None:
         """Finish the file (summary, footer) and give it its final name."""

@@ -8,7 +8,9 @@ figures (drawn on the fly, outside the run directory, where a run has none), and
 ``variant`` column: the controller, robot and settings of the case's cell.
 
 Several runs in one report get a comparison table whose ratios are coloured beyond the
-tolerance; ``harness compare`` (``harness.compare``) is the CI gate.
+tolerance, each run labelled by what tells it apart from the others (controller, robot,
+suite, seeds, settings; its folder only when those are all alike); ``harness compare``
+(``harness.compare``) is the CI gate.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import UserError
-from harness.results import Key, case_key, format_key, load_results, safe_name
+from harness.results import Key, case_key, format_key, format_mm, load_results, safe_name
 
 DEFAULT_TOLERANCE = 0.10
 
@@ -40,24 +42,13 @@ def _finite(v: Any) -> bool:
     return isinstance(v, float) and math.isfinite(v)
 
 
-def _fmt_mm(mean: float, std: float | None, unit: str = " mm") -> str:
-    """Three significant digits on the mean, the std to the same decimals."""
-    if not _finite(mean):
-        return "n/a"
-    digits = 2 - math.floor(math.log10(abs(mean))) if mean else 2
-    digits = min(max(digits, 0), 6)
-    s = f"{mean:.{digits}f}"
-    if std is not None and _finite(std):
-        s += f"±{std:.{digits}f}"
-    return s + unit
-
-
-def _cell(row: dict[str, Any] | None) -> str:
+def _cell(row: dict[str, Any] | None, unit: bool = False) -> str:
+    """A case's Euclidean mean ± std (``format_mm``, as the results table and summary.md)."""
     if row is None:
         return "n/a"
     if not _ok(row):
         return "failed"
-    return _fmt_mm(row["e_mean_mm"], row.get("e_std_mm"), unit="mm")
+    return format_mm(row["e_mean_mm"], row.get("e_std_mm"), unit=unit, missing="n/a")
 
 
 def _ratio(before: float, after: float) -> float:
@@ -127,6 +118,71 @@ def _load_run(path: Path) -> _Run:
         pass
     config = _read_text(run / "config.toml") or _read_text(run / "sweep.toml")
     return _Run(run, rows, _logs(run, rows), config, env)
+
+
+def _seeds_text(seeds: Sequence[int]) -> str:
+    """``seed 0``, ``seeds 0-4`` (a range), ``seeds 0, 2, 7``."""
+    seeds = sorted(set(seeds))
+    if len(seeds) == 1:
+        return f"seed {seeds[0]}"
+    if seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"seeds {seeds[0]}-{seeds[-1]}"
+    return "seeds " + ", ".join(map(str, seeds))
+
+
+def _run_config(run: _Run) -> dict[str, Any]:
+    """The ``[run]`` table of a run's ``config.toml`` (empty when it has none or it does not parse)."""
+    import tomllib
+
+    try:
+        table = tomllib.loads(run.config).get("run")
+    except tomllib.TOMLDecodeError:
+        return {}
+    return table if isinstance(table, dict) else {}
+
+
+def _facets(run: _Run) -> dict[str, str]:
+    """What may tell a run apart from another, in the order a label names it: controller,
+    robot, suite, seeds, then each setting (``k=v``; a robot's as ``robot.k=v``)."""
+    config = _run_config(run)
+
+    def values(column: str) -> str:
+        """The column's values in the rows (a sweep has several), else what config.toml says."""
+        seen = dict.fromkeys(str(r[column]) for r in run.rows if r.get(column))
+        return "+".join(seen) or str(config.get(column, ""))
+
+    out = {"controller": values("controller"), "robot": values("robot"), "suite": values("suite")}
+    out["seeds"] = _seeds_text([int(r["seed"]) for r in run.rows]) if run.rows else ""
+    for table, prefix in (("controller_config", ""), ("robot_config", "robot.")):
+        settings = config.get(table)
+        for k, v in (settings if isinstance(settings, dict) else {}).items():
+            out[f"setting {prefix}{k}"] = f"{prefix}{k}={v}"
+    return out
+
+
+def _run_labels(runs: Sequence[_Run]) -> list[str]:
+    """Each run named by what tells it apart from the others: its controller, robot, suite,
+    seeds and the settings that differ (``trpo on i-support, seeds 0-2, steps=4096``); where
+    those are all alike, by the shortest trailing part of its folder (the run's time)."""
+    facets = [_facets(r) for r in runs]
+    names = list(dict.fromkeys(k for f in facets for k in f))
+    differ = [k for k in names if len({f.get(k, "") for f in facets}) > 1]
+    labels = []
+    for f in facets:
+        parts = []
+        who = [f[k] for k in ("controller", "robot") if k in differ and f.get(k)]
+        if who:
+            parts.append(" on ".join(who) if len(who) == 2 else who[0])
+        parts += [f[k] for k in ("suite", "seeds") if k in differ and f.get(k)]
+        # a setting one run has and another lacks: the lacking run is at that setting's default
+        parts += [f.get(k) or f"{k.removeprefix('setting ')}=default" for k in differ if k.startswith("setting ")]
+        labels.append(", ".join(parts))
+    if len(runs) > 1 and all(labels) and len(set(labels)) == len(labels):
+        return labels
+    folders = _labels([r.path for r in runs])
+    if len(runs) == 1 or not any(labels):
+        return folders
+    return [f"{label} ({folder})" if label else folder for label, folder in zip(labels, folders, strict=True)]
 
 
 def _labels(paths: Sequence[Path]) -> list[str]:
@@ -202,10 +258,7 @@ def _img(png: bytes, alt: str) -> str:
 
 
 def _pm(row: dict[str, Any], stem: str) -> str:
-    mean, std = row.get(f"{stem}_mean_mm"), row.get(f"{stem}_std_mm")
-    if not _finite(mean):
-        return "-"
-    return f"{mean:.2f} ± {std:.2f}" if _finite(std) else f"{mean:.2f}"
+    return format_mm(row.get(f"{stem}_mean_mm"), row.get(f"{stem}_std_mm"), unit=False)
 
 
 def _results_table(rows: list[dict[str, Any]]) -> str:
@@ -287,7 +340,7 @@ def _run_section(run: _Run, multi: bool) -> str:
     for row in rows:
         key = case_key(row)
         figs = run.figures.get(key, [])
-        out.append(f"<details open><summary><b>{_e(format_key(key))}</b> — {_e(_cell(row))}</summary>")
+        out.append(f"<details open><summary><b>{_e(format_key(key))}</b> — {_e(_cell(row, unit=True))}</summary>")
         if figs:
             out.append('<div class="grid">' + "".join(_img(png, f"{format_key(key)}: {k}") for k, png in figs))
             out.append("</div>")
@@ -348,7 +401,7 @@ def write_report(
     if not run_dirs:
         raise UserError("give at least one run directory")
     runs = [_load_run(Path(p)) for p in run_dirs]
-    for run, label in zip(runs, _labels([r.path for r in runs]), strict=True):
+    for run, label in zip(runs, _run_labels(runs), strict=True):
         run.label = label
     if out is None:
         out = runs[0].path / "report.html" if len(runs) == 1 else Path("report.html")

@@ -94,10 +94,21 @@ class ResultsWriter:
         _atomic.write_text(self.run_dir / "summary.md", markdown_summary(self.results, self.title))
 
 
+def format_mm(mean: Any, std: Any = None, *, unit: bool = True, missing: str = "-") -> str:
+    """An error as every human-readable output writes it (the terminal table, ``summary.md``,
+    ``report.html``, progress lines): two decimals, spaced, ``6.69 ± 0.60 mm`` and ``0.76 ±
+    0.30 mm`` (a hundredth of a mm is finer than any arm here is measured); without the
+    unit under a header that says ``[mm]``; ``missing`` when there is no finite mean."""
+    if not isinstance(mean, int | float) or isinstance(mean, bool) or not math.isfinite(mean):
+        return missing
+    text = f"{mean:.2f}"
+    if isinstance(std, int | float) and not isinstance(std, bool) and math.isfinite(std):
+        text += f" ± {std:.2f}"
+    return text + (" mm" if unit else "")
+
+
 def _pm(mean: Any, std: Any) -> str:
-    if mean in ("", None) or (isinstance(mean, float) and math.isnan(mean)):
-        return "-"
-    return f"{mean:.2f} ± {std:.2f}"
+    return format_mm(mean, std, unit=False)
 
 
 def table_rows(results: Iterable[CaseResult]) -> tuple[list[str], list[list[str]]]:

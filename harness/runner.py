@@ -39,11 +39,11 @@ import tomli_w
 from harness import _atomic, metrics, plugins
 from harness import trajectories as trajs
 from harness._arrays import to_numpy
-from harness.errors import UserError
+from harness.errors import PluginError, UserError
 from harness.interfaces import Controller, Robot, SamplesReachable
 from harness.progress import Progress
 from harness.recording import McapWriter, line_strip, pose_in_frame
-from harness.results import CaseResult, ResultsWriter, safe_name
+from harness.results import CaseResult, ResultsWriter, format_mm, safe_name
 from harness.spec import MAX_SEED, MM_PER_M, RobotSpec, Scenario
 from harness.suite import Case, Suite, check_distinct
 
@@ -331,6 +331,8 @@ def run_case(
             obs, o = _advance(robot, a, t)
             tips[t] = o[0, 0]
             log.step(t, target, o[0], to_numpy(a)[0])
+        if hw is not None:
+            hw.vent()  # the case is over: a real arm does not hold its last command until the next reset
         if hw is not None and (reason := hw.timing_failure()) is not None:
             raise CaseFailure(f"real-time: {reason}")
     scored = slice(trajectory.n_lead_in, len(targets))
@@ -380,6 +382,11 @@ def environment() -> dict[str, Any]:
         "packages": {d: ver(d) for d in ("torch", "torchrl", "tensordict", "gymnasium", "numpy", "pandas", "mcap")},
         "plugins": [
             {"name": p.name, "distribution": p.distribution, "version": p.version} for p in plugins.registry().loaded
+        ],
+        # installed plugins skipped because they failed to import: a run on another machine may have had them
+        "broken_plugins": [
+            {"name": b.name, "distribution": b.distribution, "version": b.version, "error": b.error}
+            for b in plugins.registry().broken
         ],
         "command": sys.argv,
         "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -501,6 +508,25 @@ def make_controller(name: str, config: dict[str, Any], spec: RobotSpec | None = 
     return controller
 
 
+def check_reset_signature(controller_name: str, controller: Controller, spec: RobotSpec) -> None:
+    """Stop the run once, before any training or case, when the controller's ``reset``
+    cannot take what the run loop passes it (an older form the harness adapts has been
+    adapted by now): otherwise every case would fail alike, one by one."""
+    import inspect
+
+    try:
+        sig = inspect.signature(controller.reset)
+    except (TypeError, ValueError):  # a builtin or C callable: nothing to check before calling it
+        return
+    try:
+        sig.bind(spec, np.zeros((1, 3)), 0, n_lead_in=0)
+    except TypeError as exc:
+        raise PluginError(
+            f"controller {controller_name}: reset{sig} cannot be called as reset(spec, trajectory, seed, "
+            f"n_lead_in=...) ({exc}); see the Controller contract in docs/plugins.md"
+        ) from None
+
+
 def check_compatible(controller_name: str, controller: Controller, robot_name: str) -> None:
     """Refuse a controller that needs a robot capability this robot lacks."""
     caps = set(plugins.get_robot(robot_name).capabilities)
@@ -552,18 +578,64 @@ def _prepare(
 
     if request.artifact is not None:
         return use_artifact(request.controller, controller, request.artifact, spec)
+    seed = request.resolved_seeds()[0] if seed is None else seed
+    if training.is_trainable(controller):
+        why = why_not_cached(request.controller, request.controller_config, spec, seed)
+        if why:
+            echo(why)
     return training.ensure(
         controller,
         request.controller,
         request.controller_config,
         spec,
         training_factory(request.robot, spec, robot_factory, echo),
-        seed=request.resolved_seeds()[0] if seed is None else seed,
+        seed=seed,
         allow_train=request.train,
         allow_hardware=request.train_on_hardware,
         confirm=confirm,
         log=echo,
         progress=progress,
+    )
+
+
+def _differences(ours: dict[str, Any], theirs: dict[str, Any]) -> list[str]:
+    return sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+
+
+def why_not_cached(name: str, config: dict[str, Any], spec: RobotSpec, seed: int) -> str | None:
+    """When the cache has no artifact for these inputs but has one of the same controller,
+    robot and seed: the line that says what differs (a ``--robot-set`` changes the robot's
+    spec, so the artifact is trained again; a user should not find that out from the
+    minutes it takes). None when the artifact is cached or nothing similar is."""
+    from harness import training
+    from harness.artifacts import _SPEC_IGNORED, Cache
+
+    cache = Cache()
+    if cache.get(training.artifact_key(name, config, spec, seed)) is not None:
+        return None
+    ours_spec = {k: v for k, v in spec.to_dict().items() if k not in _SPEC_IGNORED}
+    ours_config = training.keyed_config(name, config, spec)
+    versions = training.controller_versions(name)
+    best: tuple[int, str, list[str]] | None = None
+    for entry in cache.entries():
+        theirs_spec = entry.get("robot_spec")
+        if entry.get("kind") != "controller" or entry.get("name") != name or entry.get("seed") != seed:
+            continue
+        if not isinstance(theirs_spec, dict) or theirs_spec.get("name") != spec.name or entry.get("damaged"):
+            continue
+        theirs_spec = {k: v for k, v in theirs_spec.items() if k not in _SPEC_IGNORED}
+        what = [f"robot spec field {k}" for k in _differences(ours_spec, theirs_spec)]
+        what += [f"setting {k}" for k in _differences(ours_config, dict(entry.get("config") or {}))]
+        if entry.get("versions") != versions:
+            what.append("the versions it was trained with")
+        if best is None or len(what) < best[0]:
+            best = (len(what), entry["key"], what)
+    if best is None or not best[2]:
+        return None
+    shown = ", ".join(best[2][:4]) + (f" and {len(best[2]) - 4} more" if len(best[2]) > 4 else "")
+    return (
+        f"the cache has {name} for {spec.name} (seed {seed}) as {best[1]}, but it differs in {shown}, "
+        "so this trains a new artifact"
     )
 
 
@@ -705,23 +777,57 @@ def _play(item: PlannedCase, request: RunRequest, robot: Robot, controller: Cont
 
 
 def notify(hook: str, **kwargs: Any) -> None:
-    """Call a result hook of every plugin; one that fails is reported in one line and the
-    run goes on (its results are on disk already)."""
-    for impl in getattr(plugins.registry().pm.hook, hook).get_hookimpls():
+    """Call a result hook of every plugin, in pluggy's order (``tryfirst`` first, then the
+    most recently registered; ``wrapper=True`` and old-style ``hookwrapper=True``
+    implementations around the others), each with only the arguments it names. One that
+    fails is reported in one line and the run goes on (its results are on disk already):
+    that is why this is not pluggy's own call, which stops at the first exception."""
+    import pluggy
+
+    def warn(impl: Any, exc: BaseException) -> None:
+        print(
+            f"harness: warning: plugin {impl.plugin_name!r}: {hook} raised {type(exc).__name__}: {exc}",
+            file=sys.stderr,
+        )
+
+    impls = getattr(plugins.registry().pm.hook, hook).get_hookimpls()
+    is_wrapper = [bool(getattr(i, "wrapper", False) or getattr(i, "hookwrapper", False)) for i in impls]
+    opened: list[tuple[Any, Any]] = []
+    for impl in reversed([i for i, w in zip(impls, is_wrapper, strict=True) if w]):  # outermost first
         try:
-            impl.function(**kwargs)
+            gen = impl.function(**{a: kwargs[a] for a in impl.argnames})
+            next(gen)
+            opened.append((impl, gen))
+        except StopIteration:
+            warn(impl, RuntimeError("the wrapper did not yield"))
         except Exception as exc:
-            print(
-                f"harness: warning: plugin {impl.plugin_name!r}: {hook} raised {type(exc).__name__}: {exc}",
-                file=sys.stderr,
-            )
+            warn(impl, exc)
+    results = []
+    for impl in reversed([i for i, w in zip(impls, is_wrapper, strict=True) if not w]):
+        try:
+            out = impl.function(**{a: kwargs[a] for a in impl.argnames})
+        except Exception as exc:
+            warn(impl, exc)
+        else:
+            if out is not None:
+                results.append(out)
+    for impl, gen in reversed(opened):  # innermost first, as pluggy unwinds them
+        try:
+            gen.send(pluggy.Result(results, None) if getattr(impl, "hookwrapper", False) else results)
+        except StopIteration:
+            continue
+        except Exception as exc:
+            warn(impl, exc)
+            continue
+        gen.close()
+        warn(impl, RuntimeError("the wrapper yielded twice"))
 
 
 def _progress_line(result: CaseResult, took: float) -> str:
     label = f"{result.trajectory} / {result.scenario} / seed {result.seed}"
     if not result.ok:
         return f"{label}: FAILED: {result.error}"
-    return f"{label}: {result.metrics['e_mean_mm']:.2f} ± {result.metrics['e_std_mm']:.2f} mm ({took:.1f} s)"
+    return f"{label}: {format_mm(result.metrics['e_mean_mm'], result.metrics['e_std_mm'])} ({took:.1f} s)"
 
 
 def run(
@@ -743,6 +849,7 @@ def run(
         _check_scenarios(request.robot, spec, scenarios)
         controller = make_controller(request.controller, request.controller_config, spec)
         check_compatible(request.controller, controller, request.robot)
+        check_reset_signature(request.controller, controller, spec)
         sampler = robot.sample_reachable if isinstance(robot, SamplesReachable) else None
         plan = build_plan(suite, request.resolved_seeds(), scenarios, spec, sampler)
         run_dir = out_dir if out_dir is not None else default_run_dir(suite.name, request.controller, request.robot)

@@ -156,7 +156,10 @@ def from_dict(data: dict[str, Any], source: str = "<suite>", known_trajectories:
         _check_table(where, c, _CASE_KEYS, ("trajectory",))
         traj = c["trajectory"]
         if known_trajectories is not None and traj not in known_trajectories:
-            raise UserError(f"{where}: unknown trajectory {traj!r}; known: {', '.join(sorted(known_trajectories))}")
+            raise UserError(
+                f"{where}: unknown trajectory {traj!r}; known: {', '.join(sorted(known_trajectories))}"
+                + _broken_note()
+            )
         name = c.get("name", traj)
         if not name.strip():
             raise UserError(f"{where}: 'name' must not be empty")
@@ -228,4 +231,12 @@ def load(name_or_path: str | Path) -> Suite:
         return load_file(p)
     raise UserError(
         f"unknown suite {text!r}; known suites: {', '.join(sorted(files)) or 'none'} (or give a .toml path)"
+        + _broken_note()
     )
+
+
+def _broken_note() -> str:
+    """What an unknown-name error adds when a plugin failed to load (the name may be its)."""
+    from harness import plugins
+
+    return plugins.registry().broken_note()

@@ -73,6 +73,7 @@ import tomli_w
 
 from harness import _atomic
 from harness.errors import Terminated, UserError
+from harness.spec import MAX_SEED
 from harness.suite import Suite
 
 MAX_CELLS = 10_000  # a grid that large is a typo, not a plan
@@ -226,8 +227,8 @@ def parse_seeds(items: Sequence[Any], where: str = "seeds") -> tuple[int, ...]:
                 raise UserError(f"{where}: the range {p} runs backwards")
             if hi - lo + 1 + len(out) > MAX_SEEDS:
                 raise UserError(f"{where}: at most {MAX_SEEDS} seeds per sweep")
-            if hi >= 2**63:
-                raise UserError(f"{where}: seed {hi} is too large")
+            if hi > MAX_SEED:  # the same bound as every other seed (run --seed, rerun, results.csv)
+                raise UserError(f"{where}: seed {hi} is above the largest seed, {MAX_SEED}")
             out += range(lo, hi + 1)
     if not out:
         raise UserError(f"{where}: give at least one seed")
@@ -1150,7 +1151,6 @@ def _check_cell_cases(path: Path, rows: list[dict[str, Any]], cell: Cell, names:
 def _cell_json(path: Path, csv_rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """A cell's ``results.json``: a list of case objects, the fields the sweep reads checked,
     the same cases as its ``results.csv``."""
-    from harness.spec import MAX_SEED
 
     try:
         data = json.loads(path.read_bytes().decode("utf-8"))

@@ -148,7 +148,6 @@ def _build(
     verb = "resuming" if resumed else "training"
     log(f"{verb} {name} for {spec.name} (seed {seed}); the artifact goes to {cache.path(key)}")
     meta = controller.fit(robot_factory, seed=seed, workdir=work, progress=progress)
-    _plot_curve(work, log)
     base = {
         "kind": "controller",
         "name": name,
@@ -157,18 +156,20 @@ def _build(
         "seed": seed,
         "versions": controller_versions(name),
     }
+    _plot_curve(work, base, log)
     return cache.commit(key, work, {**(meta or {}), **base})
 
 
-def _plot_curve(work: Path, log: Callable[[str], None]) -> None:
+def _plot_curve(work: Path, meta: dict[str, Any], log: Callable[[str], None]) -> None:
     """The learning curve's figure, drawn into the artifact before it is committed (a
-    committed entry is never written to again: its hashes cover every file)."""
+    committed entry is never written to again: its hashes cover every file), titled by
+    what was trained (``meta``: controller, robot, seed, settings), not by the cache key."""
     from harness import plots
 
     curve = work / "learning_curve.csv"
     if not curve.is_file():
         return
     try:
-        plots.plot_learning_curve(curve, work / plots.LEARNING_CURVE_PNG)
+        plots.plot_learning_curve(curve, work / plots.LEARNING_CURVE_PNG, title=plots.learning_curve_title(meta))
     except Exception as exc:  # a figure is never worth a training
         log(f"no {plots.LEARNING_CURVE_PNG}: {type(exc).__name__}: {exc}")

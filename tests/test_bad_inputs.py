@@ -305,6 +305,7 @@ def _spawn(args: list[str], tmp_path: Path) -> subprocess.Popen:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig, code, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
 def test_signals_during_training_are_one_line_and_keep_the_work(tmp_path, sig, code, word):
     proc = _spawn(["train", *IK_ARM, "--set", "static_samples=20000"], tmp_path)
@@ -352,6 +353,7 @@ def test_ctrl_c_in_the_first_second(tmp_path):
     assert "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_same_out_reusable_after_an_interrupted_training(tmp_path):
     out = tmp_path / "r"
     proc = _spawn(["run", "suite", *IK_ARM, "--set", "static_samples=20000", "--out", str(out)], tmp_path)
@@ -544,6 +546,7 @@ def test_duplicate_seeds_or_scenarios_are_refused_before_any_work(capsys, tmp_pa
 # --------------------------------------------------------------------------- one key, one artifact
 
 
+@pytest.mark.slow
 def test_a_training_killed_while_babbling_resumes_to_the_uninterrupted_artifact(tmp_path, monkeypatch):
     """SIGKILL while the static babbling is on disk, the same command again: the artifact is
     the one an uninterrupted training gives, file by file (the partial babbling is not resumed)."""

@@ -219,6 +219,7 @@ def test_calibrate_frame_level_is_checked_before_the_arm(capsys, tmp_path, rig):
     assert bytes(rig.box.received) == b""
 
 
+@pytest.mark.slow
 def test_sigterm_during_calibrate_frame_vents_and_exits_143(tmp_path, rig):
     out = tmp_path / "frame.toml"
     argv = [*HARNESS, "calibrate", "frame", "--robot", "i-support-hw", *robot_args(rig, max_pose_age_ms=300)]
@@ -248,3 +249,18 @@ def test_sigterm_during_calibrate_frame_vents_and_exits_143(tmp_path, rig):
     assert [e.kind for e in rig.box.events()[n_events:]][-1] == "vent" and rig.box.logic.outputs == [0, 0, 0]
     assert not [e for e in rig.box.events("trip") if e.t >= t_sig]  # vented by the harness, not its watchdog
     assert list(tmp_path.iterdir()) == []  # no frame file, and no temporary one
+
+
+def test_an_arm_fault_outside_a_case_is_one_line_exit_1(monkeypatch, capsys):
+    """collect, train and calibrate drive the arm outside a case: a fault there (the arm is
+    vented already) ends the command in one line, not a traceback."""
+    from harness import cli
+    from harness.hardware.robot import PoseImplausible
+
+    def fault(argv):
+        raise PoseImplausible("the tip moved 29.9 mm in 10 ms (17.0 mm allowed); vented")
+
+    monkeypatch.setattr(cli, "_dispatch", fault)
+    assert cli.main(["collect", "dynamic"]) == 1
+    err = capsys.readouterr().err
+    assert err == "harness: error: the arm: the tip moved 29.9 mm in 10 ms (17.0 mm allowed); vented\n"

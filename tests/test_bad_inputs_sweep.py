@@ -159,6 +159,7 @@ def _harness_lines(err: str) -> list[str]:
     return [line for line in err.splitlines() if line.startswith("harness:")]
 
 
+@pytest.mark.slow
 def test_joining_a_cluster_that_does_not_answer_is_bounded(tmp_path):
     proc, port, out = _hanging_sweep(tmp_path, connect_timeout_s=5)
     try:
@@ -171,6 +172,7 @@ def test_joining_a_cluster_that_does_not_answer_is_bounded(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig, code, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")])
 def test_a_signal_stops_a_driver_that_waits_for_a_cluster(tmp_path, sig, code, word):
     proc, port, out = _hanging_sweep(tmp_path, connect_timeout_s=3600)  # only the signal can end it
@@ -199,6 +201,7 @@ def _finished_cells(d: Path) -> dict[str, int]:
     return {p.name: (p / "env.json").stat().st_ino for p in cells.iterdir() if not p.name.startswith(".")}
 
 
+@pytest.mark.slow
 def test_sigterm_to_a_ray_driver_is_one_line_exit_143_and_leaves_no_half_cell(tmp_path):
     """It exited 1 with Ray's crash dump: Ray's handlers had replaced the driver's."""
     pytest.importorskip("ray", reason="ray is not installed (pip install -c constraints.txt -e '.[ray]')")
@@ -410,6 +413,7 @@ TAMPERED = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("what", list(TAMPERED))
 def test_a_tampered_sweep_directory_is_one_line_naming_the_file_and_field(finished_sweep, tmp_path, capsys, what):
     tamper, needle = TAMPERED[what]
@@ -422,6 +426,7 @@ def test_a_tampered_sweep_directory_is_one_line_naming_the_file_and_field(finish
     assert (d / "results.csv").read_bytes() == gathered  # refused before anything was rewritten
 
 
+@pytest.mark.slow
 def test_a_journal_line_torn_by_a_kill_is_passed_over_and_mended(finished_sweep, tmp_path):
     """A driver killed while appending leaves a last line without its newline: that is no
     error, and the next record does not run into it."""
@@ -441,3 +446,13 @@ def test_a_sweep_directory_written_before_the_digest_line_still_continues(finish
     (d / "sweep.toml").write_text(text.split("\n", 1)[1])  # as an earlier version wrote it
     assert main(["sweep", str(d), "--quiet"]) == 0
     assert os.path.getsize(d / "results.csv") > 0
+
+
+def test_a_sweep_seed_has_the_bound_every_other_seed_has():
+    from harness.errors import UserError
+    from harness.spec import MAX_SEED
+    from harness.sweep import parse_seeds
+
+    assert parse_seeds([MAX_SEED]) == (MAX_SEED,)
+    with pytest.raises(UserError, match=f"above the largest seed, {MAX_SEED}"):
+        parse_seeds([f"{MAX_SEED}-{MAX_SEED + 1}"])

@@ -43,6 +43,7 @@ def test_suites_lists_standard():
     assert "standard:" in out.stdout and "circle-v1" in out.stdout
 
 
+@pytest.mark.slow
 def test_run_suite_prints_the_table_and_exits_0(tmp_path):
     out = sh(
         "run", "suite", "standard", "--controller", "test-inverse", "--robot", "test-arm", "--out", str(tmp_path / "r")
@@ -53,6 +54,7 @@ def test_run_suite_prints_the_table_and_exits_0(tmp_path):
     assert (tmp_path / "r" / "results.csv").is_file()
 
 
+@pytest.mark.slow
 def test_rerun_reproduces_the_numbers(tmp_path):
     sh(
         "run",
@@ -75,6 +77,7 @@ def test_rerun_reproduces_the_numbers(tmp_path):
     ).read_text()
 
 
+@pytest.mark.slow
 def test_run_trajectory_from_csv(tmp_path):
     f = tmp_path / "line.csv"
     f.write_text("\n".join(f"{0.0005 * i},0,-0.21" for i in range(30)))
@@ -85,6 +88,7 @@ def test_run_trajectory_from_csv(tmp_path):
     assert "line" in out.stdout
 
 
+@pytest.mark.slow
 def test_a_failing_case_exits_1_and_keeps_results(tmp_path):
     out = sh("run", "suite", "--controller", "test-nan", "--robot", "test-arm", "--out", str(tmp_path / "r"))
     assert out.returncode == 1
@@ -100,6 +104,7 @@ def _one_line_error(out, needle):
     assert needle in lines[0]
 
 
+@pytest.mark.slow
 def test_unknown_robot_is_one_line_exit_2():
     _one_line_error(
         sh("run", "suite", "--controller", "test-inverse", "--robot", "no-such-arm"), "unknown robot 'no-such-arm'"
@@ -110,6 +115,7 @@ def test_unknown_controller_is_one_line_exit_2():
     _one_line_error(sh("run", "suite", "--controller", "nope", "--robot", "test-arm"), "unknown controller 'nope'")
 
 
+@pytest.mark.slow
 def test_malformed_suite_is_one_line_exit_2(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[suite\nname = 1\n")
@@ -118,6 +124,7 @@ def test_malformed_suite_is_one_line_exit_2(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_trajectory_outside_workspace_is_one_line_exit_2():
     out = sh(
         "run", "trajectory", "circle-v1", "--param", "size=0.5", "--controller", "test-inverse", "--robot", "test-arm"
@@ -160,10 +167,12 @@ def test_trajectory_outside_workspace_is_one_line_exit_2():
         (["models", "sweep", "fm-lstm", "--robot", "test-arm", "--delta", "0"], "--delta"),
     ],
 )
+@pytest.mark.slow
 def test_other_bad_inputs_are_one_line_exit_2(args, needle):
     _one_line_error(sh(*args), needle)
 
 
+@pytest.mark.slow
 def test_cache_list_and_clear(tmp_path):
     env = cli_env(HARNESS_CACHE_DIR=str(tmp_path / "c"))
     (tmp_path / "c" / "controller-x-0123456789abcdef").mkdir(parents=True)
@@ -175,6 +184,7 @@ def test_cache_list_and_clear(tmp_path):
     assert "(empty)" in sh("cache", "list", env=env).stdout
 
 
+@pytest.mark.slow
 def test_a_run_never_overwrites_an_earlier_one(tmp_path):
     args = ["run", "suite", "--controller", "test-inverse", "--robot", "test-arm", "--out", str(tmp_path / "r")]
     assert sh(*args).returncode == 0

@@ -151,6 +151,7 @@ def test_junit_xml_has_one_test_case_per_suite_case(pair, tmp_path):
     assert failed == ["circle-v1 (nominal, seed 0)"]
 
 
+@pytest.mark.slow
 def test_check_runs_the_baselines_suite_and_gates(base_run, tmp_path):
     arm = ["--robot", "test-arm"]
     same = sh("check", str(base_run), "--controller", "test-inverse", *arm, "--out", str(tmp_path / "a"))

@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from conftest import cli_env
 
 from harness.results import load_results
@@ -25,6 +26,7 @@ def _spawn(args: list[str], cache: Path) -> subprocess.Popen:
     )
 
 
+@pytest.mark.slow
 def test_three_processes_needing_one_artifact_train_it_once(tmp_path):
     cache = tmp_path / "cache"
     procs = [_spawn(["run", "suite", *IK, "--out", str(tmp_path / f"r{i}"), "--no-plots"], cache) for i in range(3)]
@@ -38,6 +40,7 @@ def test_three_processes_needing_one_artifact_train_it_once(tmp_path):
     assert rows[0] == rows[1] == rows[2]  # the same artifact, so the same numbers
 
 
+@pytest.mark.slow
 def test_runs_racing_for_one_out_directory_lose_nothing(tmp_path):
     out = tmp_path / "r"
     args = ["run", "suite", "--controller", "test-inverse", "--robot", "test-arm", "--out", str(out), "--no-plots"]
@@ -49,6 +52,7 @@ def test_runs_racing_for_one_out_directory_lose_nothing(tmp_path):
     assert [r["status"] for r in load_results(out)] == ["ok"] * 3
 
 
+@pytest.mark.slow
 def test_a_killed_training_resumes_and_a_held_lock_dies_with_its_process(tmp_path):
     cache = tmp_path / "cache"
     first = _spawn(["train", *IK], cache)

@@ -60,6 +60,7 @@ def frozen(tmp_path_factory) -> Installed:
     return Installed(src, root / "site", root)
 
 
+@pytest.mark.slow
 def test_it_is_listed_with_the_contract_it_is_taken_to_be_written_for(frozen):
     out = frozen.harness("plugins")
     assert out.returncode == 0, out.stderr
@@ -69,6 +70,7 @@ def test_it_is_listed_with_the_contract_it_is_taken_to_be_written_for(frozen):
     assert "contract: written for >=1.0,<2 (not declared); this harness has 1.5" in shown.stdout
 
 
+@pytest.mark.slow
 def test_plugins_check_passes_on_each_of_its_plugins_with_one_warning_per_older_form(frozen):
     data = frozen.root / "static.mcap"
     out = frozen.harness("collect", "static", "--robot", "frozen-arm", "--samples", "60", "--out", str(data), "--quiet")
@@ -86,6 +88,7 @@ def test_plugins_check_passes_on_each_of_its_plugins_with_one_warning_per_older_
     assert len(warnings) == 5, warnings
 
 
+@pytest.mark.slow
 def test_its_own_tests_pass_with_the_pytest_plugin(frozen):
     ini = frozen.src / "pyproject.toml"
     cmd = [sys.executable, "-m", "pytest", "-c", str(ini), "--rootdir", str(frozen.src), "-p", "no:cacheprovider"]
@@ -99,6 +102,7 @@ def test_its_own_tests_pass_with_the_pytest_plugin(frozen):
     assert out.stdout.count(RESET) == 1, out.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", ["frozen-open", "frozen-feedback", "frozen-learned"])
 def test_run_suite_with_each_of_its_controllers(frozen, controller):
     run_dir = frozen.root / f"run-{controller}"

@@ -72,6 +72,7 @@ def run_episode(env, seed=0, steps=None):
             return info
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_each_env_accepts_render_mode_and_draws_the_episode(env_id, sim_dir):
     env = gymnasium.make(env_id, render_mode="rgb_array", **env_kwargs(env_id, sim_dir))
@@ -93,6 +94,7 @@ def test_each_env_accepts_render_mode_and_draws_the_episode(env_id, sim_dir):
         assert quiet.render() is None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("env_id", "size"), [(ENV_IDS[0], 9), (ENV_IDS[1], 18), (ENV_IDS[2], 9)])
 def test_the_v0_ids_keep_the_task_they_were_registered_with(env_id, size, sim_dir):
     """Alg. 3's observation as Table 6.4 writes it (Model 3: target, tip, error; the AM's
@@ -173,6 +175,7 @@ ACCEPTED = (
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_each_env_passes_gymnasium_s_and_sb3_s_checkers(env_id, sim_dir, agg):
     _need_sb3()
@@ -200,6 +203,7 @@ def _train_sb3(venv, steps):
 
 
 # the AM-I-Support twin steps about four times slower than the I-Support's (two PCC modules)
+@pytest.mark.slow
 @pytest.mark.parametrize(("env_id", "steps"), [(ENV_IDS[0], 2048), (ENV_IDS[1], 1024), (ENV_IDS[2], 2048)])
 def test_sb3_trains_on_each_env_through_make_vec_env(env_id, steps, sim_dir):
     _need_sb3()
@@ -219,6 +223,7 @@ def test_sb3_trains_on_each_env_through_make_vec_env(env_id, steps, sim_dir):
     venv.close()
 
 
+@pytest.mark.slow
 def test_sb3_trains_through_subprocesses(sim_dir):
     _need_sb3()
     from stable_baselines3.common.env_util import make_vec_env

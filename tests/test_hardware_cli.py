@@ -76,6 +76,7 @@ def wait_for_second_case(rig: Rig, tmp_path: Path) -> None:
     wait_for(lambda: len(rig.box.events("set")) > mark + 10, what="the second case")
 
 
+@pytest.mark.slow
 def test_a_killed_harness_is_vented_by_the_box_watchdog(rig, tmp_path):
     proc = start_run(rig, tmp_path)
     try:
@@ -97,6 +98,7 @@ def test_a_killed_harness_is_vented_by_the_box_watchdog(rig, tmp_path):
     assert trip.digits == (0, 0, 0) and rig.box.logic.outputs == [0, 0, 0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig, code, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
 def test_an_interrupt_vents_at_once_keeps_finished_cases_and_exits_130_or_143(rig, tmp_path, sig, code, word):
     proc = start_run(rig, tmp_path)
@@ -125,6 +127,7 @@ def test_an_interrupt_vents_at_once_keeps_finished_cases_and_exits_130_or_143(ri
     assert timing["steps"] == 15 and abs(timing["period_p50_ms"] - 100.0) < 5.0
 
 
+@pytest.mark.slow
 def test_collection_on_the_arm_flushes_resumes_and_vents_when_interrupted(rig, tmp_path):
     from harness import datasets
 
@@ -158,6 +161,7 @@ def test_collection_on_the_arm_flushes_resumes_and_vents_when_interrupted(rig, t
     assert int(ds.chain.max()) == 1  # the resumed part is a new chain (the arm restarted at rest)
 
 
+@pytest.mark.slow
 def test_the_rig_command_and_a_run_through_it_from_the_command_line(tmp_path):
     rig = subprocess.Popen(
         [*HARNESS, "rig", "--duration", "30", "--latency-ms", "3", "--log", str(tmp_path / "rig.json")],
@@ -212,6 +216,7 @@ def test_the_rig_command_and_a_run_through_it_from_the_command_line(tmp_path):
     assert result["status"] == "ok" and result["timing"]["tracker_latency_p99_ms"] > 3.0
 
 
+@pytest.mark.slow
 def test_calibrate_frame_from_the_command_line(tmp_path):
     offset = FrameTransform.from_pose([0.1, 0.2, 0.9], [0.0, 0.0, 60.0])
     with Rig(RigOptions(frame_offset=offset)) as rig:
@@ -242,6 +247,7 @@ def test_calibrate_frame_from_the_command_line(tmp_path):
     assert abs(back[0, 0] - 1) < 1e-3 and frame.meta["twin"] == "i-support" and len(frame.meta["residual_deg"]) == 3
 
 
+@pytest.mark.slow
 def test_without_the_hardware_extra_a_hardware_robot_says_what_to_install(rig, tmp_path):
     blocker = tmp_path / "blocked"
     blocker.mkdir()
@@ -293,3 +299,48 @@ def test_without_the_hardware_extra_a_hardware_robot_says_what_to_install(rig, t
         timeout=120,
     )
     assert twin.returncode == 0, twin.stderr
+
+
+@pytest.mark.slow
+def test_sigterm_to_a_sweep_on_the_arm_vents_and_exits_143(rig, tmp_path):
+    """SIGTERM exited 130 with a hardware robot, in a run and in a sweep (143 with a twin)."""
+    cmd = [*HARNESS, "sweep", "--controller", "test-inverse", "--robot", "i-support-hw"]
+    cmd += ["--suite", str(suite_file(tmp_path, (300,))), "--workers", "1", "--out", str(tmp_path / "sweep")]
+    proc = popen([*cmd, *robot_args(rig)])
+    try:
+        wait_for(lambda: len(rig.box.events("set")) > 20, what="the cell to command the arm")
+        n_events = len(rig.box.events())
+        proc.send_signal(signal.SIGTERM)
+        t_sig = time.monotonic()
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines()[-1].startswith("harness: terminated;") and "Traceback" not in err, err
+    vent = next(e for e in rig.box.events()[n_events:] if e.kind == "vent")
+    assert vent.t - t_sig < 0.5 and rig.box.logic.outputs == [0, 0, 0]
+    time.sleep(0.6)
+    assert not [e for e in rig.box.events("trip") if e.t >= t_sig]  # vented by the harness, not its watchdog
+
+
+@pytest.mark.slow
+def test_sigterm_during_collection_on_the_arm_vents_and_exits_143(rig, tmp_path):
+    from harness import datasets
+
+    out = tmp_path / "dyn.mcap"
+    cmd = [*HARNESS, "collect", "dynamic", "--robot", "i-support-hw", "--samples", "400", "--out", str(out), "--quiet"]
+    proc = popen([*cmd, *robot_args(rig)])
+    try:
+        wait_for(lambda: len(rig.box.events("set")) > 60, what="sixty babbling steps")
+        n_events = len(rig.box.events())
+        proc.send_signal(signal.SIGTERM)
+        t_sig = time.monotonic()
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143 and err.strip().splitlines()[-1].startswith("harness: terminated;"), err
+    vent = next(e for e in rig.box.events()[n_events:] if e.kind == "vent")
+    assert vent.t - t_sig < 0.2 and rig.box.logic.outputs == [0, 0, 0]
+    assert len(datasets.load(out, recover=True)) >= 50  # the samples so far are readable

@@ -137,3 +137,45 @@ def test_no_port_or_no_box_is_one_clear_line(tmp_path):
             BoxDriver(fake.port, boot_s=0.3).hello(3)
     finally:
         fake.close()
+
+
+def test_an_idle_trip_at_the_default_watchdog_leaves_every_vent_working():
+    """The issue's repro: hello, a command, 0.7 s idle at the firmware's 500 ms; the vent
+    after it failed on the box's report (the second one worked)."""
+    fake = FakeBox(3, watchdog_s=0.5).start()
+    d = BoxDriver(fake.port)
+    try:
+        d.hello(3)
+        d.set_all([30, 0, 0])
+        time.sleep(0.7)
+        assert fake.events("trip")
+        assert d.vent() < 0.05 and d.vent() < 0.05
+        assert fake.logic.outputs == [0, 0, 0]
+    finally:
+        d.close()
+        fake.close()
+
+
+class _LosesOneVentReply(BoxLogic):
+    lost = False
+
+    def handle(self, line, now):
+        out = super().handle(line, now)
+        if line.startswith(b"X") and not type(self).lost:
+            type(self).lost = True
+            return b""  # the acknowledgement lost on the line: the box vented, the host heard nothing
+        return out
+
+
+def test_a_vent_whose_acknowledgement_is_lost_is_sent_once_more():
+    fake = FakeBox(3, baud=None).start()
+    fake.logic.__class__ = _LosesOneVentReply
+    d = BoxDriver(fake.port, ack_timeout_s=0.05)
+    try:
+        d.hello(3)
+        d.set_all([10, 0, 0])
+        assert d.vent() < 0.2 and d.resent == 1
+        assert fake.logic.outputs == [0, 0, 0]
+    finally:
+        d.close()
+        fake.close()

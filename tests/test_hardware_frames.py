@@ -61,6 +61,7 @@ def test_frame_files_round_trip_and_bad_ones_are_one_line(tmp_path):
         load_frame(tmp_path / "bad2.toml")
 
 
+@pytest.mark.slow
 def test_calibration_on_a_rig_with_a_moved_tracker_frame_gives_back_the_twins_frame(tmp_path):
     # The mocap's frame is y-up and turned and shifted, as a lab's often is.
     offset = FrameTransform.from_pose([0.35, 1.2, -0.4], [90.0, 0.0, 25.0])

@@ -148,6 +148,7 @@ def _case(robot: HardwareRobot, controller: Controller, tmp_path: Path, points: 
     return runner.run_case(robot, controller, traj, seed=0, scenario=NOMINAL, log_path=tmp_path / "case.mcap")
 
 
+@pytest.mark.slow
 def test_a_short_tracker_dropout_holds_the_last_pose_and_is_counted(rig, tmp_path):
     robot = hw(rig, max_stale_steps=4, max_dropped_pct=50)
     seen = []
@@ -186,6 +187,7 @@ def test_a_lost_tracker_fails_the_case_and_vents_at_once(rig, tmp_path):
         robot.close()
 
 
+@pytest.mark.slow
 def test_too_many_dropped_frames_fail_the_case_at_its_end(tmp_path):
     with Rig(RigOptions(drop_rate=0.6, drop_burst=8)) as rig:
         robot = hw(rig, max_stale_steps=50, max_dropped_pct=5)
@@ -231,6 +233,7 @@ def test_slow_waits_before_a_reset_or_a_first_command_do_not_trip_the_box(rig):
         robot.close()
 
 
+@pytest.mark.slow
 def test_overruns_fail_the_case_with_the_reason(rig, tmp_path):
     robot = hw(rig, max_overrun_pct=5, overrun_ms=5.0)
     slow = {i: (lambda: time.sleep(0.13)) for i in range(5, 9)}
@@ -254,6 +257,7 @@ def test_a_slew_limit_spreads_a_jump_over_steps(rig):
         robot.close()
 
 
+@pytest.mark.slow
 def test_whole_digits_carry_their_rounding_error_and_stay_inside_the_bounds(rig):
     """The box takes whole digits: by default each chamber's rounding error goes into its next
     command, so the digits average to what was asked; 'round' holds the bias instead."""
@@ -340,3 +344,62 @@ def test_a_hardware_robot_without_a_port_says_how_to_get_one():
         plugins.instantiate(plugins.get_robot("i-support-hw"), {})
     with pytest.raises(UserError, match="actuation_high must be"):
         plugins.instantiate(plugins.get_robot("am-i-support-hw"), {"actuation_high": 150})
+
+
+# --------------------------------------------------------------------------- arming lifecycle
+
+
+def test_the_box_is_armed_only_from_the_first_command_to_the_end_of_the_case(rig, tmp_path):
+    from harness.hardware import ArmState
+    from harness.hardware.protocol import BoxState
+
+    robot = hw(rig)
+    try:
+        assert robot.state is ArmState.OPEN and rig.box.logic.state is BoxState.UNARMED
+        robot.reset()
+        assert robot.state is ArmState.INACTIVE and rig.box.logic.state is BoxState.UNARMED  # only the tracker
+        robot.step(torch.tensor([[30.0, 0.0, 0.0]], dtype=torch.float64))
+        assert robot.state is ArmState.ARMED and rig.box.logic.state is BoxState.ARMED
+        robot.vent()
+        assert robot.state is ArmState.VENTED and rig.box.logic.state is BoxState.UNARMED
+        robot.step(torch.tensor([[30.0, 0.0, 0.0]], dtype=torch.float64))  # a command after a vent arms again
+        assert robot.state is ArmState.ARMED and rig.box.logic.outputs == [30, 0, 0]
+    finally:
+        robot.close()
+    assert robot.state is ArmState.CLOSED and rig.box.logic.state is BoxState.UNARMED
+    assert not rig.box.events("trip")
+
+
+@pytest.mark.slow
+def test_a_case_ends_vented_rather_than_holding_its_last_command(rig, tmp_path):
+    """Between two cases the last command was held, armed, until the next reset vented it."""
+    from harness.hardware.protocol import BoxState
+
+    robot = hw(rig)
+    try:
+        _case(robot, Scripted({}), tmp_path)
+        last_set, vent = rig.box.events("set")[-1], rig.box.events()[-1]
+        assert vent.kind == "vent" and vent.t - last_set.t < 0.15  # right after the last step's period
+        assert rig.box.logic.state is BoxState.UNARMED and rig.box.logic.outputs == [0, 0, 0]
+        time.sleep(0.45)  # the work between two cases, longer than the rig's 300 ms watchdog
+        assert not rig.box.events("trip")  # disarmed: nothing to trip, nothing left in the line
+        _case(robot, Scripted({}), tmp_path, points=8)  # and the next case starts as the first did
+    finally:
+        robot.close()
+
+
+def test_a_watchdog_trip_mid_case_fails_that_case_with_its_reason_and_the_next_case_runs(rig, tmp_path):
+    robot = hw(rig)
+    try:
+        with pytest.raises(
+            runner.CaseFailure,
+            match=r"watchdog vented the arm .*: \d+ ms after the previous command, "
+            r"the box's watchdog is 300 ms; vented",
+        ):
+            _case(robot, Scripted({5: lambda: time.sleep(0.45)}), tmp_path)
+        assert rig.box.events("trip") and rig.box.logic.outputs == [0, 0, 0]
+        time.sleep(0.1)
+        steps, metrics = _case(robot, Scripted({}), tmp_path, points=8)  # the report read, the next case is ok
+        assert steps > 0 and np.isfinite(metrics["e_mean_mm"])
+    finally:
+        robot.close()

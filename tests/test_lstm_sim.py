@@ -18,12 +18,14 @@ def artifacts(tmp_path_factory):
     return d
 
 
+@pytest.mark.slow
 def test_the_simulator_conforms_and_keeps_the_source_spec(artifacts):
     sim = LSTMSimulator(str(artifacts / "lstm"))
     check_robot(sim)
     assert sim.spec.name == "test-arm" and sim.spec.n_actuators == 3
 
 
+@pytest.mark.slow
 def test_each_step_is_the_models_own_prediction(artifacts):
     sim = LSTMSimulator(str(artifacts / "lstm"))
     sim.reset(0, batch_size=4)

@@ -33,6 +33,7 @@ def test_splits_are_contiguous_blocks_in_the_thesis_proportions():
     assert np.count_nonzero(np.diff(labels)) <= 40  # changes only at block edges
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cls", [FMANN, FMLSTM])
 def test_forward_models_learn_the_dynamics_and_generalise_to_fresh_data(cls, dyn, fresh, tmp_path):
     m = cls(horizon=2, **FAST).fit(dyn, progress=False)
@@ -90,6 +91,7 @@ def test_an_artifact_for_another_robot_is_refused(dyn, tmp_path):
         FMLSTM.load(tmp_path / "m")
 
 
+@pytest.mark.slow
 def test_ik_learns_the_static_map(tmp_path):
     ds = datasets.load(datasets.collect(LagArm(), "static", 1000, tmp_path / "s.mcap", chains=2, progress=False))
     ik = IKANN(epochs=200, patience=30).fit(ds, progress=False)
@@ -98,6 +100,7 @@ def test_ik_learns_the_static_map(tmp_path):
     assert sum(p.numel() for p in ik.net.parameters()) == 3 * 64 + 64 + 64 * 3 + 3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cls", [IDANN, IDLSTM])
 def test_inverse_dynamics_hold_out_whole_trajectories(cls, dyn):
     m = cls(horizon=1, test_chains=2, **FAST).fit(dyn, progress=False)
@@ -148,3 +151,33 @@ def test_batches_whose_activations_would_not_fit_in_memory_are_refused_when_buil
     assert cls(hidden=4096, horizon=3, batch_size=limit).settings.batch_size == limit
     with pytest.raises(UserError, match="lower hidden or batch_size"):
         cls(hidden=4096, horizon=3, batch_size=limit + 1)
+
+
+@pytest.mark.slow
+def test_a_fit_that_stops_early_says_so_and_every_fit_ends_with_its_held_out_error(dyn, fresh, capsys):
+    stopped = FMANN(horizon=1, epochs=150, patience=2, batch_size=128).fit(dyn)
+    err = capsys.readouterr().err
+    curve = stopped.meta["learning_curve"]
+    run = stopped.meta["epochs_run"]
+    assert run < 150, "patience 2 should stop this fit early"
+    best = 1 + min(range(len(curve)), key=lambda i: curve[i]["val_loss"])
+    assert (
+        f"stopped early at epoch {run} of 150: the validation loss did not improve for 2 epochs (patience); "
+        f"keeping the weights of epoch {best}"
+    ) in err
+    test = stopped.meta["test"]
+    assert (
+        f"fm-ann held-out error ({stopped.meta['n_test']} test windows): "
+        f"tip {test['tip_mean_mm']:.2f} ± {test['tip_std_mm']:.2f} mm one step ahead"
+    ) in err.splitlines()[-1]
+
+    full = IKANN(epochs=3).fit(fresh)  # runs every epoch: no early-stop line, the error in % of the range
+    err = capsys.readouterr().err
+    test = full.meta["test"]
+    assert "stopped early" not in err
+    assert err.splitlines()[-1] == (
+        f"  ik-ann held-out error ({full.meta['n_test']} test windows): "
+        f"{test['act_mean_pct']:.2f} ± {test['act_std_pct']:.2f} % of the actuation range"
+    )
+    FMANN(horizon=1, epochs=2).fit(fresh, progress=False)
+    assert capsys.readouterr().err == ""  # quiet means quiet

@@ -1,9 +1,11 @@
 """The chapter-5 pipeline (ik, id) end to end on the test arm, small settings."""
 
+import re
 import subprocess
 import sys
 
 import numpy as np
+import pytest
 from conftest import cli_env
 
 from harness import datasets, suite
@@ -14,6 +16,7 @@ IK_SMALL = {"static_samples": 400, "ik_epochs": 60}
 SMALL = {**IK_SMALL, "trajectories": 40, "id_epochs": 40, "test_trajectories": 5}
 
 
+@pytest.mark.slow
 def test_id_trains_through_the_harness_and_beats_ik(tmp_path):
     results = {}
     for name in ("ik", "id"):
@@ -33,7 +36,8 @@ def test_id_trains_through_the_harness_and_beats_ik(tmp_path):
     assert (tmp_path / "id" / "config.toml").read_text().count("artifact = ") == 1
 
 
-def test_an_interrupted_training_resumes_from_its_finished_steps(tmp_path, monkeypatch):
+@pytest.mark.slow
+def test_an_interrupted_training_resumes_from_its_finished_steps(tmp_path, monkeypatch, capsys):
     from harness_plugins.controllers import openloop
 
     calls = []
@@ -53,13 +57,25 @@ def test_an_interrupted_training_resumes_from_its_finished_steps(tmp_path, monke
     assert (work / "static.done").exists() and (work / "ik" / "meta.json").exists()
     ik_mtime = (work / "ik" / "meta.json").stat().st_mtime
     monkeypatch.setattr(openloop, "play_trajectories", real)
-    run(req, tmp_path / "b", progress=False)
+    capsys.readouterr()
+    run(req, tmp_path / "b", progress=True)
     assert Cache().entries() and not (Cache().root / ".work" / work.name).exists()
     assert calls == [1]
+    # the resumed pipeline numbers every step, says which were done already, and what each will do
+    stages = [ln for ln in capsys.readouterr().err.splitlines() if re.match(r"\[\d/4\] ", ln)]
+    assert [ln.split(":")[0] for ln in stages] == [
+        "[1/4] collect static babbling",
+        "[2/4] fit ik-ann",
+        "[3/4] play the IK's splines on the robot",
+        "[4/4] fit id-lstm",
+    ]
+    assert "done already" in stages[0] and "done already" in stages[1]
+    assert "40 random splines" in stages[2] and "at most 40 epochs, 5 splines held out whole" in stages[3]
     entry = Cache().entries()[0]["path"]
     assert abs(__import__("os").stat(f"{entry}/ik/meta.json").st_mtime - ik_mtime) < 1e-6  # not refitted
 
 
+@pytest.mark.slow
 def test_collect_fit_sweep_and_train_from_the_command_line(tmp_path):
     env = cli_env(HARNESS_CACHE_DIR=str(tmp_path / "cache"))
 
@@ -97,7 +113,9 @@ def test_collect_fit_sweep_and_train_from_the_command_line(tmp_path):
     args = [f"--set={k}={v}" for k, v in IK_SMALL.items()]
     out = sh("train", "--controller", "ik", "--robot", "test-arm", *args)
     assert out.returncode == 0, out.stderr
-    assert "ik_test" in out.stdout and "learning curve" in out.stdout
+    assert "learning curve" in out.stdout
+    held_out = r"ik, held-out error: actuation \d+\.\d\d ± \d+\.\d\d % of the range \(over \d+ held-out"
+    assert re.search(held_out, out.stdout), out.stdout
     listed = sh("cache", "list")  # the figure is part of the entry, covered by its hashes
     assert listed.returncode == 0 and "controller-ik-" in listed.stdout, listed.stderr
     assert "DAMAGED" not in listed.stdout, listed.stdout
@@ -105,6 +123,7 @@ def test_collect_fit_sweep_and_train_from_the_command_line(tmp_path):
     assert out.returncode == 2 and "nothing to train" in out.stderr
 
 
+@pytest.mark.slow
 def test_each_seed_of_a_run_trains_its_own_artifact(tmp_path):
     import tomllib
     from pathlib import Path

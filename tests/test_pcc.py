@@ -115,6 +115,7 @@ def _free_run(arm: PCCArm, q: torch.Tensor, h: float, steps: int) -> tuple[torch
     return q, v, energies
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n_modules", [1, 2])
 def test_energy_is_conserved_without_damping(n_modules: int) -> None:
     """Damping and actuation off, released bent (Coriolis terms active): the total energy

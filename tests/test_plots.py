@@ -56,6 +56,7 @@ def _colour_mask(img: np.ndarray, hex_rgb: str, tol: float = 0.12) -> np.ndarray
     return np.all(np.abs(img[..., :3] - rgb) < tol, axis=-1)
 
 
+@pytest.mark.slow
 def test_write_run_plots_writes_every_figure(plotted):
     run_copy, written = plotted
     names = {p.name for p in written}
@@ -66,6 +67,7 @@ def test_write_run_plots_writes_every_figure(plotted):
         _assert_real_png(p)
 
 
+@pytest.mark.slow
 def test_the_plane_figure_shows_the_circle_round_and_the_star_pointed(plotted):
     run_copy, _ = plotted
     for case, min_fill in ((CASES[0], 0.5), (CASES[2], 0.3)):
@@ -91,6 +93,7 @@ def test_the_actuation_figure_marks_the_bounds(plotted):
     assert (dark.sum(axis=1) > 0.3 * img.shape[1]).sum() >= 2
 
 
+@pytest.mark.slow
 def test_failed_cases_get_what_their_partial_log_holds_and_never_crash(tmp_path):
     boom = _run(tmp_path / "boom", "test-boom")  # the circle fails at step 0, the others run
     written = {p.name for p in plots.write_run_plots(boom, progress=False)}
@@ -168,6 +171,7 @@ def test_plot_error_bars_overlays_runs_and_marks_failures(tmp_path):
     _assert_real_png(plots.plot_error_bars([("a", a), ("b", b)], tmp_path / "bars.png"))
 
 
+@pytest.mark.slow
 def test_harness_run_writes_the_plots_and_no_escape_codes_in_a_pipe(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "harness.cli", "run", "suite", "--controller", "test-inverse", "--robot", "test-arm"]
@@ -182,3 +186,59 @@ def test_harness_run_writes_the_plots_and_no_escape_codes_in_a_pipe(tmp_path):
     pngs = sorted((tmp_path / "r" / "plots").glob("*.png"))
     assert len(pngs) == 13
     _assert_real_png(tmp_path / "r" / "plots" / f"{CASES[0]}-3d.png")
+
+
+def _drawn(monkeypatch) -> list:
+    """The figures the plots module saves, kept open to read their axes (labels, data)."""
+    figs = []
+    monkeypatch.setattr(plots, "_save", lambda fig, out: figs.append(fig) or out)
+    return figs
+
+
+def test_actuations_are_drawn_in_kpa_when_the_spec_knows_the_pressure_per_unit(base_run, tmp_path, monkeypatch):
+    import dataclasses
+
+    path = base_run / "cases" / f"{CASES[0]}.mcap"
+    before = path.read_bytes()
+    log = plots.read_case_log(path)
+    figs = _drawn(monkeypatch)
+    plots.plot_case_actuations(log, tmp_path / "units.png")  # the test arm's spec gives no pressure
+    pa = 1.5e5 / 255  # the I-Support's box: digits 0-255 for 0-1.5 bar
+    kpa = dataclasses.replace(log, spec={**log.spec, "extra": {"units": "digits", "pa_per_unit": pa}})
+    plots.plot_case_actuations(kpa, tmp_path / "kpa.png")
+    (units,), (pressure,) = (f.axes for f in figs)
+    assert units.get_ylabel() == "actuation [device units]" and pressure.get_ylabel() == "commanded pressure [kPa]"
+    sent = np.concatenate([log.lead_actuation, log.actuation])[:, 0]
+    np.testing.assert_allclose(units.lines[0].get_ydata(), sent)
+    np.testing.assert_allclose(pressure.lines[0].get_ydata(), sent * pa / 1000)
+    dashed = [line.get_ydata() for line in pressure.lines if line.get_linestyle() == "--"]
+    bounds = sorted({float(y[0]) for y in dashed if len(y)})  # the legend's proxy line has no data
+    np.testing.assert_allclose(bounds, [0.0, 100.0 * pa / 1000])
+    named = dataclasses.replace(log, spec={**log.spec, "extra": {"units": "digits"}})
+    plots.plot_case_actuations(named, tmp_path / "named.png")
+    assert figs[-1].axes[0].get_ylabel() == "actuation [digits]"
+    assert path.read_bytes() == before  # the log keeps the device units: only the figure changes
+
+
+def test_the_learning_curve_is_titled_by_what_was_trained_not_its_cache_key(tmp_path, monkeypatch):
+    import json
+
+    entry = tmp_path / "controller-test-inverse-0123456789abcdef"
+    entry.mkdir()
+    csv_path = _curve(entry / plots.LEARNING_CURVE_CSV)
+    spec = {"name": "test-arm", "training_defaults": {"test-inverse": {"steps": 500}}}
+    meta = {"kind": "controller", "name": "test-inverse", "seed": 3, "robot_spec": spec, "config": {"steps": 500}}
+    (entry / "meta.json").write_text(json.dumps(meta))
+    figs = _drawn(monkeypatch)
+    plots.plot_learning_curve(csv_path, tmp_path / "a.png")  # the robot's own defaults distinguish nothing
+    meta["config"] = {"steps": 900, "lr": 0.1}
+    (entry / "meta.json").write_text(json.dumps(meta))
+    plots.plot_learning_curve(csv_path, tmp_path / "b.png")
+    (entry / "meta.json").unlink()
+    plots.plot_learning_curve(csv_path, tmp_path / "c.png")  # nothing says what trained it: the folder
+    titles = [f._suptitle.get_text().replace("\n", " ") for f in figs]
+    assert titles == [
+        "learning curve: test-inverse on test-arm, seed 3",
+        "learning curve: test-inverse on test-arm, seed 3 (lr=0.1, steps=900)",
+        f"learning curve: {entry.name}",
+    ]

@@ -498,6 +498,7 @@ def test_an_old_model_is_fitted_with_its_settings_and_saved_without_meta(monkeyp
     assert capsys.readouterr().out.splitlines() == [f"{name}: ok"]
 
 
+@pytest.mark.slow
 def test_warnings_follow_python_s_own_switches(tmp_path):
     import os
     import subprocess

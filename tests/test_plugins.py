@@ -35,6 +35,7 @@ def _harness(args, pythonpath, **env):
     )
 
 
+@pytest.mark.slow
 def test_an_installed_third_party_plugin_shows_up_and_runs_standard(tmp_path):
     target = tmp_path / "site"
     pip = subprocess.run(
@@ -98,13 +99,15 @@ def test_an_installed_third_party_plugin_shows_up_and_runs_standard(tmp_path):
         cwd=tmp_path,
     )
     assert own.returncode == 0, own.stdout + own.stderr
-    assert "2 passed" in own.stdout
+    # the conformance test passes; the run's check_baseline() has no --harness-baseline and says so as a skip
+    assert "1 passed, 1 skipped" in own.stdout
     # disabling it by entry-point name, or all third-party autoloading, hides it again
     assert "example-point-arm" not in _harness(["plugins"], target, HARNESS_DISABLED_PLUGINS="example").stdout
     hidden = _harness(["plugins"], target, HARNESS_DISABLE_PLUGIN_AUTOLOAD="1")
     assert "example-point-arm" not in hidden.stdout and "circle-v1" in hidden.stdout
 
 
+@pytest.mark.slow
 def test_duplicate_names_are_an_error_naming_both_distributions(tmp_path):
     _fake_dist(tmp_path, "pkg-alpha", "alpha_plugin", "dup-arm")
     _fake_dist(tmp_path, "pkg-beta", "beta_plugin", "dup-arm")

@@ -39,12 +39,17 @@ def harness_tests(pytester, monkeypatch, tmp_path):
     return pytester
 
 
+@pytest.mark.slow
 def test_the_fixtures_run_suites_and_a_failure_names_the_kept_run_directory(harness_tests):
-    result = harness_tests.runpytest_subprocess("-p", "no:cacheprovider")
-    result.assert_outcomes(passed=2, failed=1)
-    result.stdout.fnmatch_lines(["*cases above 1e-06 mm*", "*run directories (kept): *harness-run*"])
+    result = harness_tests.runpytest_subprocess("-p", "no:cacheprovider", "-rs")
+    # test_tracks: its asserts pass, then check_baseline() has no baseline and says so as a skip
+    result.assert_outcomes(passed=1, failed=1, skipped=1)
+    result.stdout.fnmatch_lines(
+        ["*cases above 1e-06 mm*", "*run directories (kept): *harness-run*", "*no baseline to compare with*"]
+    )
 
 
+@pytest.mark.slow
 def test_a_baseline_gates_the_run(harness_tests, tmp_path):
     from harness import runner, suite
     from harness.runner import RunRequest

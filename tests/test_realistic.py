@@ -37,6 +37,7 @@ def _random_plan(k: int = 3, n: int = 30, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).uniform(0.0, 100.0, size=(n, k))
 
 
+@pytest.mark.slow
 def test_registered_conformant_and_shaped_like_the_clean_twins() -> None:
     for name, clean in (("i-support-r1", "i-support"), ("am-i-support-r1", "am-i-support")):
         rec = plugins.get_robot(name)
@@ -87,6 +88,7 @@ def test_commands_are_quantised_to_the_box_resolution() -> None:
     assert not np.allclose(a, _play(robot, hold))
 
 
+@pytest.mark.slow
 def test_regulator_hysteresis_draws_a_loop_as_wide_as_its_play() -> None:
     """Alone, a play of half-width r shifts the pressure by r against the direction of
     travel: the slow-triangle loop (tip positions at the same command) is the static map
@@ -98,6 +100,7 @@ def test_regulator_hysteresis_draws_a_loop_as_wide_as_its_play() -> None:
     assert narrow - none > 1.0 and (wide - none) == pytest.approx(2 * (narrow - none), rel=0.25)
 
 
+@pytest.mark.slow
 def test_braid_friction_draws_a_loop_and_its_force_never_exceeds_the_sliding_force() -> None:
     robot = _r1(friction_n=0.02)
     assert measurements.hysteresis_mm(robot, period_s=120.0) > 2.0
@@ -107,6 +110,7 @@ def test_braid_friction_draws_a_loop_and_its_force_never_exceeds_the_sliding_for
         assert float(robot._z.abs().max()) <= 0.02 + 1e-12
 
 
+@pytest.mark.slow
 def test_creep_moves_the_tip_during_a_hold_but_not_where_it_ends() -> None:
     """A standard linear solid keeps the long-term stiffness: a long hold ends at the clean
     static equilibrium, after creeping towards it from the instantaneous response."""
@@ -119,6 +123,7 @@ def test_creep_moves_the_tip_during_a_hold_but_not_where_it_ends() -> None:
     assert np.allclose(end, robot.steady_state(hold[:1])[0, 0].numpy(), atol=0.2e-3)
 
 
+@pytest.mark.slow
 def test_process_noise_spreads_repeated_runs_and_the_tracker_never_moves_the_arm() -> None:
     plan = _random_plan(n=20)
     noisy = _r1(regulator_noise_mbar=3.0, drift_mbar=4.0, delay_jitter_s=0.02)
@@ -170,6 +175,7 @@ def test_sampling_jitter_reads_the_arm_slightly_before_the_tick() -> None:
     assert 0.0 <= t <= 0.02 / robot.h + 1e-9 and float((obs - X[1]).norm()) > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cls", [ISupportR1, AMISupportR1])
 def test_stable_under_bang_bang_with_every_scenario_family(cls: type) -> None:
     robot = cls()
@@ -212,6 +218,7 @@ def test_i_support_r1_damping_settings_set_its_modules_damping() -> None:
     assert measurements.settle_time(soft, n=4) > measurements.settle_time(_r1(), n=4)
 
 
+@pytest.mark.slow
 def test_i_support_r1_payload_delta_m_is_the_thesis_0_6() -> None:
     """§6.4: a 25 g weight on the open-loop circle gave δm of about 0.6 (the clean twin: 0.8)."""
     dm = measurements.payload_delta_m(ISupportR1())

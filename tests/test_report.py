@@ -100,6 +100,7 @@ def _check_png(png: bytes) -> None:
     assert img.shape[0] >= 200 and img[..., :3].std() > 0.02
 
 
+@pytest.mark.slow
 def test_report_embeds_every_figure_the_table_config_and_env(base_run, tmp_path):
     run = Path(shutil.copytree(base_run, tmp_path / "run"))
     path = report.write_report([run], progress=False)
@@ -116,6 +117,7 @@ def test_report_embeds_every_figure_the_table_config_and_env(base_run, tmp_path)
     assert not (run / "plots").exists(), "the report must not write into the run directory"
 
 
+@pytest.mark.slow
 def test_report_uses_the_figures_a_run_already_has(plotted_run, tmp_path):
     run = plotted_run
     marker = (run / "plots" / "suite-errors.png").read_bytes()
@@ -235,6 +237,7 @@ def test_the_foxglove_layout_matches_what_a_run_log_holds(base_run):
     assert isinstance(layout["layout"], dict)
 
 
+@pytest.mark.slow
 def test_a_run_of_several_scenarios_reads_robustness_at_a_glance(tmp_path):
     from harness import runner
     from harness import suite as suites
@@ -257,3 +260,93 @@ def test_a_run_of_several_scenarios_reads_robustness_at_a_glance(tmp_path):
     assert "| mean over shapes |" in summary
     page = report.write_report([run_dir], progress=False).read_text()
     assert "Robustness: mean error [mm] (ratio to nominal)" in page
+
+
+# --------------------------------------------------------------------------- labels and numbers
+
+
+def _runs_like_the_default_folders(plotted_run: Path, root: Path, *edits) -> list[Path]:
+    """Copies of a run under ``runs/<suite>/<controller>--<robot>/<UTC time>/``, as ``harness run``
+    names them without ``--out``, each changed by its edit of (results rows, config.toml text)."""
+    out = []
+    for i, edit in enumerate(edits):
+        folder = root / "runs" / "standard" / "test-inverse--test-arm" / f"2025010{i}T1200Z"
+        run = Path(shutil.copytree(plotted_run, folder))
+        rows, config = edit
+        if rows:
+            _edit_csv(run, rows)
+        if config:
+            (run / "config.toml").write_text(config((run / "config.toml").read_text()))
+        out.append(run)
+    return out
+
+
+def _overlay_labels(monkeypatch) -> list[list[str]]:
+    from harness import plots
+
+    seen: list[list[str]] = []
+    draw = plots.plot_error_bars
+
+    def record(runs, out_png, title=""):
+        seen.append([label for label, _ in runs])
+        return draw(runs, out_png, title=title)
+
+    monkeypatch.setattr(plots, "plot_error_bars", record)
+    return seen
+
+
+def _headers(page: str) -> tuple[list[str], list[str], str]:
+    comparison = page.split("<h2>Comparison</h2>")[1].split("<section>")[0]
+    columns = [h.removesuffix(" [mm]") for h in re.findall(r"<th>([^<]*) \[mm\]</th>", comparison)]
+    sections = re.findall(r"<section><h2>([^<]*?): ", page)
+    base = re.search(r"ratio to the first run \(([^)]*)\)", comparison).group(1)
+    return columns, sections, base
+
+
+def test_several_runs_are_labelled_by_what_tells_them_apart(plotted_run, tmp_path, monkeypatch):
+    overlay = _overlay_labels(monkeypatch)
+    with_gain = lambda text: text.replace("[run.controller_config]\n", "[run.controller_config]\ngain = 0.98\n")  # noqa: E731
+    other_robot = lambda row: row.update(robot="test-arm-b")  # noqa: E731
+    runs = _runs_like_the_default_folders(plotted_run, tmp_path, (None, None), (None, with_gain), (other_robot, None))
+    page = report.write_report(runs, tmp_path / "r.html", progress=False).read_text()
+    expected = ["test-arm, gain=default", "test-arm, gain=0.98", "test-arm-b, gain=default"]
+    columns, sections, base = _headers(page)
+    assert columns == sections == expected and base == expected[0]
+    assert overlay[-1] == expected  # the overlaid bars' legend
+    assert "2025010" not in "".join(expected)
+
+    # Seeds and controllers, and both: the controller on the robot
+    other_seed = lambda row: row.update(seed="7", controller="test-nan")  # noqa: E731
+    runs = _runs_like_the_default_folders(plotted_run, tmp_path / "b", (None, None), (other_seed, None))
+    _, sections, _ = _headers(report.write_report(runs, tmp_path / "b.html", progress=False).read_text())
+    assert sections == ["test-inverse, seed 0", "test-nan, seed 7"]
+
+
+def test_runs_alike_in_everything_are_labelled_by_their_folders(plotted_run, tmp_path, monkeypatch):
+    overlay = _overlay_labels(monkeypatch)
+    runs = _runs_like_the_default_folders(plotted_run, tmp_path, (None, None), (None, None))
+    columns, sections, base = _headers(report.write_report(runs, tmp_path / "r.html", progress=False).read_text())
+    assert columns == sections == overlay[-1] == ["20250100T1200Z", "20250101T1200Z"] and base == columns[0]
+
+
+def test_the_report_and_summary_md_write_errors_alike(plotted_run, tmp_path):
+    """One format (two decimals, spaced) in the report's tables, its case lines and summary.md,
+    for errors under and over a millimetre."""
+    from harness.results import load_results
+
+    small = Path(shutil.copytree(plotted_run, tmp_path / "small"))
+    _edit_csv(small, lambda row: row.update(e_mean_mm="0.7571", e_std_mm="0.3012"))  # under a mm
+    big = Path(shutil.copytree(plotted_run, tmp_path / "big"))
+    _edit_csv(big, lambda row: row.update(e_mean_mm="6.6912", e_std_mm="0.6049"))
+    page = report.write_report([small, big], tmp_path / "r.html", progress=False).read_text()
+    comparison = page.split("<h2>Comparison</h2>")[1].split("<section>")[0]
+    assert "<td>0.76 ± 0.30</td><td>6.69 ± 0.60</td>" in comparison
+    assert "— 0.76 ± 0.30 mm</summary>" in page and "— 6.69 ± 0.60 mm</summary>" in page
+    assert "±0" not in page and "0.757" not in page
+    rows = {r["trajectory"]: r for r in load_results(plotted_run)}
+    summary = (plotted_run / "summary.md").read_text()
+    own = report.write_report([plotted_run], tmp_path / "own.html", progress=False).read_text()
+    for name, r in rows.items():
+        shown = f"{r['e_mean_mm']:.2f} ± {r['e_std_mm']:.2f}"
+        assert f"| {shown} |" in next(line for line in summary.splitlines() if line.startswith(f"| {name} |"))
+        assert f"<td>{shown}</td>" in own and f"— {shown} mm</summary>" in own

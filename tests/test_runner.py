@@ -116,3 +116,18 @@ def test_metrics_match_the_metrics_module(tmp_path):
     steps = [m for _, _, m in read_messages(log, ["/step"])]
     s = metrics.summarize(np.array([m["target"] for m in steps]), np.array([m["tip"] for m in steps]))
     assert s == pytest.approx(results[0].metrics, abs=1e-12)
+
+
+def test_the_printed_table_summary_md_and_progress_lines_write_errors_alike():
+    from harness.results import CaseResult, format_mm, markdown_summary, text_table
+    from harness.runner import _progress_line
+
+    metrics = {"e_mean_mm": 0.7571, "e_std_mm": 0.3012, "ex_mean_mm": 6.6912, "ex_std_mm": 0.6049, "e_max_mm": 1.2}
+    ok = CaseResult("standard", "circle-v1", "nominal", 0, "c", "r", metrics=metrics)
+    failed = CaseResult("standard", "star-v1", "nominal", 0, "c", "r", status="failed", error="boom")
+    table, summary = text_table([ok, failed]), markdown_summary([ok, failed])
+    for text in (table, summary):
+        assert "0.76 ± 0.30" in text and "6.69 ± 0.60" in text and "0.757" not in text
+    assert "| star-v1 | nominal | 0 | failed | - | - | - | - | - |" in summary
+    assert _progress_line(ok, 1.0) == "circle-v1 / nominal / seed 0: 0.76 ± 0.30 mm (1.0 s)"
+    assert format_mm(float("nan"), 1.0) == "-" and format_mm(2.0, None) == "2.00 mm"

@@ -60,7 +60,7 @@ def test_i_support_benchmark_shapes_are_reachable(isup: ISupport) -> None:
         assert np.abs(isup.steady_state(u)[:, 0].numpy() - pts).max() < 1e-9
 
 
-@pytest.mark.parametrize("robot", ["i-support", "am-i-support"])
+@pytest.mark.parametrize("robot", ["i-support", pytest.param("am-i-support", marks=pytest.mark.slow)])
 def test_controller_conformance(robot: str) -> None:
     spec = plugins.instantiate(plugins.get_robot(robot)).spec
     check_controller(StaticInverse(), spec)

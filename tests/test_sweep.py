@@ -211,6 +211,7 @@ def finished(tmp_path_factory):
         plugins.reset_registry()
 
 
+@pytest.mark.slow
 def test_a_local_sweep_writes_a_run_directory_per_cell_and_gathers_them(finished, tmp_path):
     plan, outcome, lines, _ = finished
     assert outcome.code == 0 and outcome.finished == outcome.total == 8
@@ -233,6 +234,7 @@ def test_a_local_sweep_writes_a_run_directory_per_cell_and_gathers_them(finished
     assert [json.loads(x)["status"] for x in (d / "journal.jsonl").read_text().splitlines()] == ["done"] * 10
 
 
+@pytest.mark.slow
 def test_a_cell_gives_the_numbers_a_plain_run_gives(finished, tmp_path, monkeypatch):
     plan, _, _, cache = finished
     monkeypatch.setenv("HARNESS_CACHE_DIR", str(cache))  # the sweep's trained artifacts
@@ -242,6 +244,7 @@ def test_a_cell_gives_the_numbers_a_plain_run_gives(finished, tmp_path, monkeypa
     assert [float(r["e_mean_mm"]) for r in mine] == [r.metrics["e_mean_mm"] for r in results]
 
 
+@pytest.mark.slow
 def test_the_summary_gives_the_mean_and_students_t_interval_across_seeds(finished):
     import statistics
 
@@ -273,6 +276,7 @@ def test_the_summary_gives_the_mean_and_students_t_interval_across_seeds(finishe
     assert sweep.interval95([3.0]) == (3.0, None)
 
 
+@pytest.mark.slow
 def test_a_finished_sweep_runs_nothing_again(finished, monkeypatch):
     plan, _, _, cache = finished
     monkeypatch.setenv("HARNESS_CACHE_DIR", str(cache))
@@ -288,6 +292,7 @@ def test_a_finished_sweep_runs_nothing_again(finished, monkeypatch):
     assert (plan.dir / "results.csv").read_bytes() == csv_before
 
 
+@pytest.mark.slow
 def test_a_failed_training_is_recorded_with_its_error_and_retried_only_on_request(tmp_path, monkeypatch):
     blocked = tmp_path / "cache"
     blocked.write_text("not a folder")  # the cache cannot be written: every training fails
@@ -314,6 +319,7 @@ def test_a_failed_training_is_recorded_with_its_error_and_retried_only_on_reques
     assert len(read_rows(plan.dir / "results.csv")) == 4 * 2
 
 
+@pytest.mark.slow
 def test_cases_that_fail_are_results_and_make_exit_code_1(tmp_path):
     spec = sweep.load_file(sweep_file(tmp_path, 'controllers = ["test-nan"]\nrobots = ["test-arm"]'))
     plan = sweep.make_plan(spec, tmp_path / "s")
@@ -336,6 +342,7 @@ def test_a_second_driver_on_the_same_sweep_is_refused(tmp_path):
 # --------------------------------------------------------------------------- the command line
 
 
+@pytest.mark.slow
 def test_the_cli_runs_a_sweep_from_flags_and_continues_it(tmp_path):
     suite_path = tmp_path / "quick.toml"
     suite_path.write_text(SUITE)
@@ -378,12 +385,14 @@ def test_the_cli_runs_a_sweep_from_flags_and_continues_it(tmp_path):
         (["missing.toml"], "does not exist"),
     ],
 )
+@pytest.mark.slow
 def test_bad_input_on_the_command_line_is_one_line_exit_2(tmp_path, args, needle):
     out = sh("sweep", *args, "--out", str(tmp_path / "s"))
     assert out.returncode == 2 and needle in out.stderr, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
 
 
+@pytest.mark.slow
 def test_report_and_compare_accept_a_sweep_directory(finished, tmp_path):
     plan, _, _, _ = finished
     base = Path(shutil.copytree(plan.dir, tmp_path / "base"))
@@ -485,6 +494,7 @@ needs_proc = pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="fi
     "sig, code, word",
     [(signal.SIGKILL, -signal.SIGKILL, ""), (signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")],
 )
+@pytest.mark.slow
 def test_a_driver_stopped_mid_sweep_continues_without_running_a_finished_cell_again(tmp_path, sig, code, word):
     train = sig == signal.SIGKILL  # one with trained artifacts to find again in the cache
     p, d, args, n_cells = _start(tmp_path, train)
@@ -505,6 +515,7 @@ def test_a_driver_stopped_mid_sweep_continues_without_running_a_finished_cell_ag
     assert len(Cache(tmp_path / "cache").entries()) == (2 if train else 0)
 
 
+@pytest.mark.slow
 @needs_proc
 def test_a_killed_worker_is_replaced_and_no_cell_runs_twice(tmp_path):
     p, d, args, n_cells = _start(tmp_path, train=True)
@@ -519,6 +530,7 @@ def test_a_killed_worker_is_replaced_and_no_cell_runs_twice(tmp_path):
     _finish_and_check(d, args, finished_before, n_cells, tmp_path / "cache")
 
 
+@pytest.mark.slow
 def test_a_pool_that_breaks_between_two_submissions_is_rebuilt(tmp_path, monkeypatch):
     """A worker can die after the driver's wait and before its next submit: the submit
     raises, that unit has not started, and the sweep goes on in a new pool (this race once
@@ -563,6 +575,7 @@ def test_the_ray_executor_without_ray_is_one_clear_error(monkeypatch):
         sweep.RayExecutor(2)
 
 
+@pytest.mark.slow
 def test_a_local_ray_cluster_gives_the_same_results_csv_as_local_workers(finished, tmp_path, monkeypatch):
     # pytest -ra (the project's default) prints the reason with the skip
     ray = pytest.importorskip("ray", reason="ray is not installed (pip install -c constraints.txt -e '.[ray]')")

@@ -1,3 +1,5 @@
+import shutil
+
 import gymnasium
 import numpy as np
 import pytest
@@ -227,6 +229,7 @@ def test_episodes_start_on_their_trajectory_as_alg_3(sim_dir):
     torch.testing.assert_close(-reward, info["error_mm"])  # Eq. 6.8
 
 
+@pytest.mark.slow
 def test_training_reduces_the_tracking_error_and_is_seeded(sim_dir):
     # a wider trust region than Table 6.6's so that 32 updates show the trend
     cfg = TRPOSettings(steps=32 * 1024, n_envs=16, init_log_std=-1.0, max_kl=0.05)
@@ -241,6 +244,7 @@ def test_training_reduces_the_tracking_error_and_is_seeded(sim_dir):
     assert all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters(), strict=True))
 
 
+@pytest.mark.slow
 def test_a_checkpoint_resumes_training(sim_dir, tmp_path):
     cfg = TRPOSettings(steps=4096, n_envs=16)
     ckpt = tmp_path / "ckpt.pt"
@@ -251,6 +255,7 @@ def test_a_checkpoint_resumes_training(sim_dir, tmp_path):
     assert len(curve2) == 6 and curve2[:4] == curve
 
 
+@pytest.mark.slow
 def test_trpo_trains_through_the_harness_and_runs_a_suite(tmp_path):
     settings = {"samples": 2000, "fm_epochs": 20, "steps": 4096, "n_envs": 16, "bank": 32, "n_min": 30, "n_max": 60}
     req = RunRequest(suite=suite.load("standard"), controller="trpo", robot="test-arm", controller_config=settings)
@@ -295,6 +300,7 @@ def test_the_gymnasium_envs(sim_dir):
     assert obs.shape == twin.observation_space.shape
 
 
+@pytest.mark.slow
 def test_running_normalisation_is_carried_by_the_trained_policy(tmp_path):
     settings = {"samples": 2000, "fm_epochs": 20, "steps": 4096, "n_envs": 16, "bank": 32, "n_min": 30, "n_max": 60}
     settings.update(obs_norm=True, reward_norm=True)
@@ -326,6 +332,7 @@ def test_the_preview_the_policy_sees_is_the_same_in_training_and_on_the_arm(sim_
     torch.testing.assert_close(ctl._preview(1)[0], torch.arange(30.0).reshape(10, 3)[[9, 9]])
 
 
+@pytest.mark.slow
 def test_a_training_continued_from_its_checkpoint_records_where(tmp_path):
     """A policy trained on from a checkpoint is not the uninterrupted one: its meta says so."""
     from harness import plugins
@@ -341,3 +348,63 @@ def test_a_training_continued_from_its_checkpoint_records_where(tmp_path):
     (work / "policy.pt").unlink()
     longer = TRPOController(**small, steps=6144).fit(factory, seed=0, workdir=work, progress=False)
     assert longer["train_resumed_from_step"] == 4096
+
+
+def test_a_tiny_training_numbers_its_stages_and_says_what_its_last_error_measures(tmp_path, capsys, monkeypatch):
+    """What a newcomer reads while trpo trains: each stage with its number of the total and
+    what it will do, each fit's held-out error, and a last line that says the training's
+    episode error is not the suite's score; the learning curve titled by what was trained."""
+    from harness import plots, plugins, training
+    from harness.artifacts import Cache, read_meta
+
+    titles = []
+    draw = plots.plot_learning_curve
+    monkeypatch.setattr(plots, "plot_learning_curve", lambda *a, **kw: titles.append(kw.get("title")) or draw(*a, **kw))
+    small = {"samples": 2000, "fm_epochs": 20, "n_envs": 16, "bank": 32, "n_min": 30, "n_max": 60, "steps": 2048}
+    spec = plugins.instantiate(plugins.get_robot("test-arm")).spec
+    factory = lambda: plugins.instantiate(plugins.get_robot("test-arm"))  # noqa: E731
+    ctl = TRPOController(**small)
+    path = training.ensure(ctl, "trpo", small, spec, factory, seed=0, cache=Cache(tmp_path / "c"), log=lambda m: None)
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    stages = [line for line in lines if line.startswith("[")]
+    assert [s.split(":")[0] for s in stages] == [
+        "[1/4] collect dynamic babbling",
+        "[2/4] fit fm-ann",
+        "[3/4] fit fm-lstm",
+        "[4/4] train trpo",
+    ]
+    assert "2000 samples on test-arm at 10 Hz" in stages[0]
+    assert "2000 samples, horizon T = 3, at most 20 epochs" in stages[1]
+    assert stages[3].endswith("2048 steps in the LSTM simulator (16 side by side, 2 updates of 1024 steps)")
+    meta = read_meta(path)
+    for name in ("fm-ann", "fm-lstm"):
+        test = meta[f"{name.replace('-', '_')}_test"]
+        held_out = f"  {name} held-out error ({test['n']} test windows): tip {test['tip_mean_mm']:.2f} ± "
+        assert any(line.startswith(held_out) and line.endswith(" mm one step ahead") for line in lines), name
+    last = lines[-1]
+    assert last.startswith(f"  training episode error {meta['final_episode_error_mm']:.2f} mm: the last update's ")
+    for words in ("sampled (exploring) actions", "in the LSTM simulator", "gains jittered", "deterministic policy"):
+        assert words in last
+    assert titles == [plots.learning_curve_title(meta)]
+    assert titles[0].startswith("trpo on test-arm, seed 0 (") and "steps=2048" in titles[0]
+
+    # Trained on from the same work folder, the finished stages are numbered and skipped.
+    work = tmp_path / "work"
+    shutil.copytree(path, work)
+    (work / "policy.pt").unlink()
+    TRPOController(**small).fit(factory, seed=0, workdir=work, progress=True)
+    stages = [line for line in capsys.readouterr().err.splitlines() if line.startswith("[")]
+    assert [s.split(": ", 1)[1] for s in stages[:3]] == ["done already (in the work folder), skipped"] * 3
+    assert stages[3].endswith("done already (the checkpoint is at step 2048)")
+
+
+def test_trpo_robust_numbers_its_calibration_as_a_fifth_stage(tmp_path, capsys):
+    from harness_plugins.controllers.trpo_robust import TRPORobustController
+
+    ctl = TRPORobustController(variant=3, calibration_scenario="stiffness-80")  # which the test arm lacks
+    with pytest.raises(UserError, match="calibration_scenario stiffness-80"):
+        ctl.fit(LagArm, seed=0, workdir=tmp_path, progress=True)
+    assert capsys.readouterr().err.splitlines() == [
+        "[1/5] calibrate delta_m: an open-loop circle from the static inverse under stiffness-80 (Eq. 6.12)"
+    ]

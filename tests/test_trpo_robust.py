@@ -88,6 +88,7 @@ def _core(sim_dir, variant=1, n_envs=8, **kw):
     return RobustCore(sim, task, bank, cfg, torch.tensor([0.6, 0.6, 0.6]) if variant == 3 else None)
 
 
+@pytest.mark.slow
 def test_in_the_simulator_the_read_out_is_scaled_the_state_is_not_and_the_policy_sees_delta_m(sim_dir):
     core = _core(sim_dir, filter="none")
     core.reset()
@@ -143,6 +144,7 @@ def test_variant_2_jitters_each_step_and_the_env_keeps_torchrl_specs(sim_dir):
 SMALL = {"samples": 2000, "fm_epochs": 20, "steps": 4096, "n_envs": 16, "bank": 32, "n_min": 30, "n_max": 60}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", [1, 3])
 def test_trpo_robust_trains_through_the_harness_and_runs_disturbed(tmp_path, variant):
     req = RunRequest(

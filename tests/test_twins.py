@@ -38,7 +38,7 @@ def test_registered_with_capabilities() -> None:
         assert robot.spec.name == name
 
 
-@pytest.mark.parametrize("cls", [ISupport, AMISupport])
+@pytest.mark.parametrize("cls", [ISupport, pytest.param(AMISupport, marks=pytest.mark.slow)])
 def test_conformance_kit(cls: type) -> None:
     check_robot(cls())
 
@@ -129,6 +129,7 @@ def _bang_bang(k: int, batch: int = 8, steps: int = 30, seed: int = 3) -> list[t
     return [(torch.rand(batch, k, generator=g, dtype=F64) > 0.5).to(F64) * 100.0 for _ in range(steps)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cls, bound_mm", [(ISupport, 0.5), (AMISupport, 2.5)])
 def test_integrator_under_bang_bang_inputs_is_second_order_and_near_a_fine_step(cls: type, bound_mm: float) -> None:
     """Measured: 0.41 mm (I-Support) and 1.95 mm (AM-I-Support) from a 20x finer step at
@@ -141,6 +142,7 @@ def test_integrator_under_bang_bang_inputs_is_second_order_and_near_a_fine_step(
     assert 3.0 < d5 / d10 < 5.0
 
 
+@pytest.mark.slow
 def test_uniform_random_inputs_stay_within_half_a_millimetre_of_a_ten_times_finer_step() -> None:
     for cls in (ISupport, AMISupport):
         coarse, fine = cls(noise_mm=0.0), cls(noise_mm=0.0, substeps=50)
@@ -158,6 +160,7 @@ def test_without_damping_at_the_default_step_the_twin_is_refused_in_one_line() -
     assert "\n" not in msg and "c_bend=0, c_axial=0" in msg and "diverges" in msg and "substeps" in msg
 
 
+@pytest.mark.slow
 def test_stable_non_default_settings_are_accepted_and_the_defaults_need_no_stress_test(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -181,6 +184,7 @@ def test_stable_non_default_settings_are_accepted_and_the_defaults_need_no_stres
             assert bool(torch.isfinite(r.step(u)).all())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cls", [ISupport, AMISupport])
 def test_every_scenario_family_is_stable_under_bang_bang_at_the_default_step(cls: type) -> None:
     robot = cls(noise_mm=0.0)
@@ -323,6 +327,7 @@ def test_the_new_families_are_listed_in_the_specs(isup: ISupport, am: AMISupport
     assert S("chamber-leak-2-30").family == "chamber-leak"
 
 
+@pytest.mark.slow
 def test_malformed_scenarios_exit_2_with_one_line_from_the_command_line(tmp_path) -> None:
     import subprocess
     import sys
@@ -448,6 +453,7 @@ def test_am_module_elongation_and_bending_match_fig_2_4(am: AMISupport) -> None:
     assert 0.9 < el2 / el < 0.99 and 0.9 < bend2 / bend < 0.99  # "slightly different" (Fig. 2.5)
 
 
+@pytest.mark.slow
 def test_am_task_space_is_about_50_by_50_cm_and_the_mid_section_moves_much_less(am: AMISupport) -> None:
     """Fig. 6.11. The z extent comes out larger than the thesis's 17 cm (see docs/robots.md)."""
     u = np.random.default_rng(0).uniform(0.0, 100.0, size=(1000, 6))
@@ -470,6 +476,7 @@ def test_workspace_holds_the_benchmark_shapes_and_the_task_space(isup: ISupport,
             assert np.all((pts > lo) & (pts < hi))
 
 
+@pytest.mark.slow
 def test_describe_measures_through_the_api() -> None:
     d = ISupport().describe()
     assert d["units"] == "digits"

@@ -1,19 +1,36 @@
-# .gitlab-ci.yml: fail a merge request whose controller tracks worse.
+# .gitlab-ci.yml in a lab's controller repository: fail a merge request whose controller
+# tracks worse than the baseline committed there.
+#
+# The harness is not on the package index: the job clones the harness's git repository at a
+# pinned tag, installs it with that tag's constraints.txt (the CPU build of torch; a looser
+# pin pulls a multi-GB CUDA build) and runs that tag's ci-gate.sh.
+# Set once, in this project: Settings > CI/CD > Variables, a variable HARNESS_REPO holding
+# the URL `git clone` takes for the harness's repository (a private one on the same GitLab
+# can be read with the job's token: https://gitlab-ci-token:${CI_JOB_TOKEN}@ before its host).
 tracking-gate:
   image: python:3.11
   variables:
+    HARNESS_REF: v0.3.0         # the harness's release tag; bump it to upgrade
     HARNESS_CACHE_DIR: "$CI_PROJECT_DIR/.harness-cache"
     CONTROLLER: id
     ROBOT: i-support
     BASELINE: baselines/standard/id--i-support
+    PIP_ROOT_USER_ACTION: ignore  # the image's pip runs as root: no warning about it
   cache:
-    key: harness-artifacts
-    paths: [.harness-cache/]      # trained artifacts: only the first pipeline trains
+    key: harness-$HARNESS_REF
+    paths: [.harness-cache/]    # trained artifacts: only the first pipeline trains
   script:
-    - pip install -c constraints.txt soft-robot-harness
-    - bash examples/ci/ci-gate.sh
+    - |
+      if [ -z "${HARNESS_REPO:-}" ]; then
+        echo "error: HARNESS_REPO is not set: make it a CI/CD variable, the harness's git URL" >&2
+        exit 2
+      fi
+    - rm -rf .harness-src
+    - git -c advice.detachedHead=false clone --quiet --depth 1 --branch "$HARNESS_REF" "$HARNESS_REPO" .harness-src
+    - python -m pip install -c .harness-src/constraints.txt ./.harness-src
+    - bash .harness-src/examples/ci/ci-gate.sh
   artifacts:
     when: always
     paths: [gate.md, gate.xml, gate-run/]
     reports:
-      junit: gate.xml             # one test case per suite case in the merge request
+      junit: gate.xml           # one test case per suite case in the merge request

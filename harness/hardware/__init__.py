@@ -6,12 +6,14 @@ when a tracker of that kind is built, and the twin only by the rig):
 
 - ``protocol``: the box's line protocol and :class:`BoxLogic`, the box's state machine;
 - :class:`BoxDriver` (pyserial), :class:`HardwareError`, :class:`BoxStalled`, :class:`BoxFault`,
-  :class:`UnsafeCommand`;
+  :class:`WatchdogTripped`, :class:`UnsafeCommand`;
 - :class:`Tracker`, :class:`MotionCaptureTracker`, :class:`LoopbackTracker`, :func:`open_tracker`,
   :func:`import_motioncapture`;
 - :class:`FrameTransform`, :func:`fit_frame`, :func:`load_frame`, :func:`save_frame`;
 - :class:`Pacer`, :class:`TimingLog`, :class:`TimingLimits`;
-- :class:`HardwareRobot`, :class:`Safety`, :class:`TrackerLost`, :class:`Terminated` (``harness.errors``'s);
+- :class:`HardwareRobot`, :class:`ArmState`, :class:`Safety`, :class:`TrackerLost`, :class:`PoseImplausible`,
+  :class:`Terminated` (``harness.errors``'s);
+- :class:`GateLimits`, :class:`PoseGates` (``gates``: is a measured pose one the arm can be in?);
 - ``harness.hardware.rig``: :class:`~harness.hardware.rig.Rig` (imports the twin's plugin
   through the registry when built).
 """
@@ -27,12 +29,17 @@ _EXPORTS = {
     "BoxStalled": "driver",
     "HardwareError": "driver",
     "UnsafeCommand": "driver",
+    "WatchdogTripped": "driver",
+    "GateLimits": "gates",
+    "PoseGates": "gates",
     "require_port": "driver",
     "FrameTransform": "frames",
     "fit_frame": "frames",
     "load_frame": ("frames", "load"),
     "save_frame": ("frames", "save"),
+    "ArmState": "robot",
     "HardwareRobot": "robot",
+    "PoseImplausible": "robot",
     "Safety": "robot",
     "Terminated": "robot",
     "TrackerLost": "robot",
@@ -52,7 +59,19 @@ def __getattr__(name: str) -> Any:  # PEP 562
 
     target = _EXPORTS.get(name)
     if target is None:
-        if name in ("protocol", "driver", "natnet", "tracker", "frames", "timing", "robot", "rig", "calibrate", "cli"):
+        if name in (
+            "protocol",
+            "driver",
+            "natnet",
+            "tracker",
+            "frames",
+            "gates",
+            "timing",
+            "robot",
+            "rig",
+            "calibrate",
+            "cli",
+        ):
             return importlib.import_module(f"harness.hardware.{name}")
         raise AttributeError(f"module 'harness.hardware' has no attribute {name!r}")
     module, attr = target if isinstance(target, tuple) else (target, name)
@@ -60,16 +79,20 @@ def __getattr__(name: str) -> Any:  # PEP 562
 
 
 __all__ = [
+    "ArmState",
     "BoxDriver",
     "BoxFault",
     "BoxInfo",
     "BoxStalled",
     "FrameTransform",
+    "GateLimits",
     "HardwareError",
     "HardwareRobot",
     "LoopbackTracker",
     "MotionCaptureTracker",
     "Pacer",
+    "PoseGates",
+    "PoseImplausible",
     "Safety",
     "Terminated",
     "TimingLimits",
@@ -77,6 +100,7 @@ __all__ = [
     "Tracker",
     "TrackerLost",
     "UnsafeCommand",
+    "WatchdogTripped",
     "fit_frame",
     "load_frame",
     "import_motioncapture",

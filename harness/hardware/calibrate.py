@@ -59,8 +59,9 @@ def calibrate_frame(
     samples: int = 10,
     echo: Callable[[str], None] = print,
 ) -> FrameCalibration:
-    """Measure rest and one pose per actuator on ``robot`` (a hardware robot measuring in the
-    tracker's frame) and fit the frame against ``twin`` (a simulated robot with the same spec)."""
+    """Measure rest and one pose per actuator on ``robot`` (a hardware robot, built without a
+    frame file: it measures in the tracker's frame) and fit the frame against ``twin`` (a
+    simulated robot with the same spec)."""
     spec = robot.spec
     if twin.spec.n_actuators != spec.n_actuators or twin.spec.tracked_points != spec.tracked_points:
         raise UserError(f"{twin.spec.name} is not a model of {spec.name}: other actuators or tracked points")
@@ -73,13 +74,16 @@ def calibrate_frame(
         acts[j + 1, j] = lo[j] + level * (hi[j] - lo[j])
     settle_steps = max(1, int(round(settle_s * spec.control_rate_hz)))
 
-    robot.reset()
-    measured = []
-    for i, u in enumerate(acts):
-        what = "rest" if i == 0 else f"actuator {i} at {u[i - 1]:g}"
-        echo(f"calibrate: {what} ({settle_s:g} s to settle, then {samples} samples)")
-        measured.append(_hold(robot, u[None], settle_steps, samples)[0])
-    robot.vent()
+    # In the tracker's frame, no pose can be judged against the rest pose or the workspace:
+    # only the speed gate stays on (a glitch is a glitch in any frame).
+    with robot.measuring_in_tracker_frame():
+        robot.reset()
+        measured = []
+        for i, u in enumerate(acts):
+            what = "rest" if i == 0 else f"actuator {i} at {u[i - 1]:g}"
+            echo(f"calibrate: {what} ({settle_s:g} s to settle, then {samples} samples)")
+            measured.append(_hold(robot, u[None], settle_steps, samples)[0])
+        robot.vent()
     measured_a = np.stack(measured)
 
     twin.reset(seed=0, batch_size=k + 1)
@@ -106,6 +110,9 @@ def write(path: Path, cal: FrameCalibration, robot_name: str, twin_name: str, le
         level=level,
         rest_tracker=cal.measured[0, 0].tolist(),
         rest_base=cal.model[0, 0].tolist(),
+        # every tracked point's measured rest in the base frame (the tip's is rest_base), so
+        # that a reset checks the mid-section's too, against this arm's rest, not its twin's
+        rest_base_points=cal.frame.apply(cal.measured[0]).tolist(),
         residual_deg=[round(float(r), 3) for r in cal.residual_deg],
         actuations=cal.actuations.tolist(),
         measured_tracker=cal.measured.reshape(len(cal.measured), -1).tolist(),

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from harness.errors import UserError
+from harness.errors import HardwareError, UserError
 from harness.hardware.protocol import (
     ERRORS,
     MAX_CHANNELS,
@@ -34,16 +34,17 @@ MAX_WATCHDOG_MS = 60_000  # a box whose watchdog waits longer than a minute is n
 MAX_FIRMWARE_NAME = 32
 
 
-class HardwareError(RuntimeError):
-    """A fault of the arm's hardware during a case (the case fails; the arm is vented)."""
-
-
 class BoxStalled(HardwareError):
     """The box did not answer in time."""
 
 
 class BoxFault(HardwareError):
     """The box refused a command, vented on its watchdog, or applied other digits."""
+
+
+class WatchdogTripped(BoxFault):
+    """The box reported that its watchdog vented the arm while a command was awaited (armed:
+    no valid command reached it within its ``watchdog_ms``)."""
 
 
 class UnsafeCommand(ValueError):
@@ -261,15 +262,24 @@ class BoxDriver:
         raise AssertionError("unreachable")
 
     def vent(self) -> float:
-        """Every chamber to 0, acknowledged; return the latency."""
-        seq = self._next_seq()
-        t0 = time.monotonic()
-        self._write(encode("X", seq))
+        """Every chamber to 0, acknowledged; return the latency. Sent once more when its
+        acknowledgement does not come in time (a vent is idempotent too)."""
         n = self.info.channels if self.info else 0
-        # A watchdog trip reported before the acknowledgement (the box sat armed without a
-        # command, e.g. after a failed case) vented the arm already: not a fault of the vent.
-        self._await_ack(seq, [0] * n, t0, any_digits=self.info is None, trip_is_fault=False)
-        return time.monotonic() - t0
+        t0 = time.monotonic()
+        for attempt in range(self.retries + 1):
+            seq = self._next_seq()
+            sent = time.monotonic()
+            self._write(encode("X", seq))
+            try:
+                # A watchdog trip reported before the acknowledgement (the box sat armed without
+                # a command, e.g. after a failed case) vented the arm already: not a fault of the vent.
+                self._await_ack(seq, [0] * n, sent, any_digits=self.info is None, trip_is_fault=False)
+                return time.monotonic() - t0
+            except BoxStalled:
+                if attempt == self.retries:
+                    raise
+                self.resent += 1
+        raise AssertionError("unreachable")
 
     def _await_ack(
         self, seq: int, digits: list[int], t0: float, any_digits: bool = False, trip_is_fault: bool = True
@@ -288,7 +298,7 @@ class BoxDriver:
                 raise BoxFault(f"garbled reply from the box: {exc}") from None
             kind = tokens[0]
             if kind == "W" and trip_is_fault:
-                raise BoxFault("the box's watchdog vented the arm (no valid command reached it in time)")
+                raise WatchdogTripped("the box's watchdog vented the arm (no valid command reached it in time)")
             if kind == "E":
                 code = tokens[2] if len(tokens) > 2 else "?"
                 # Only the protocol's codes are shown as they are: anything else could hold

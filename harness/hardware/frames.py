@@ -15,6 +15,8 @@ The file is TOML, written atomically::
     translation = [0.0, 0.0, 0.0]                                    # t, metres
     rest_tracker = [0.1, 0.2, 1.3]     # the rest position measured (tracker frame, m)
     rest_base = [0.0, 0.0, -0.219]     # where it maps: the twin's rest (base frame, m)
+    rest_base_points = [[0.0, 0.0, -0.219]]  # every tracked point's measured rest (base frame, m)
+    twin = "i-support"                 # the model robot; robot and twin are checked when the file is used
     residual_deg = [0.4, 0.6, 0.2]     # per calibration pose, angle between measured and model directions
 """
 
@@ -135,6 +137,13 @@ def load(path: str | Path) -> FrameTransform:
         raise UserError(f"frame file {path} does not exist (write one with 'harness calibrate frame')")
     try:
         table = tomllib.loads(path.read_text())["frame"]
-        return FrameTransform(np.array(table["rotation"], dtype=np.float64), np.array(table["translation"]), table)
+        frame = FrameTransform(np.array(table["rotation"], dtype=np.float64), np.array(table["translation"]), table)
+        # The rest pose every reset is checked against: finite metres, one row per point.
+        for key, shape in (("rest_base", (3,)), ("rest_base_points", (-1, 3))):
+            if key in table:
+                rest = np.asarray(table[key], dtype=np.float64)
+                if rest.ndim != len(shape) or rest.shape[-1] != 3 or not np.isfinite(rest).all():
+                    raise ValueError(f"{key} must be {'3' if len(shape) == 1 else 'rows of 3'} finite numbers (m)")
+        return frame
     except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
         raise UserError(f"{path} is not a valid frame file: {exc}") from None

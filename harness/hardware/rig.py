@@ -22,7 +22,10 @@ the real arm (the same driver, protocol, watchdog, tracker client, frames and pa
   localhost at ``rate_hz``. Each frame shows the arm at ``now - latency`` (plus
   uniform ``jitter``), linearly interpolated between the twin's step ends, moved into
   the tracker's frame by ``frame_offset`` (the base frame's pose in the tracker frame);
-  a fraction ``drop_rate`` of frames is not sent (in bursts of ``drop_burst``).
+  a fraction ``drop_rate`` of frames is not sent (in bursts of ``drop_burst``). Faults
+  for the plausibility gates: ``drop_next`` (an occlusion), ``jump_next`` (a false pose
+  of one point) and ``swap_next`` (two bodies exchanged), the faulty frames' send times
+  in ``fault_sent``.
 
 The box and the tracker run in threads; what ends one of them is kept (``Rig.failure``,
 ``Rig.check()``), so that ``harness rig`` stops with that reason rather than serving on
@@ -208,6 +211,10 @@ class FakeTracker:
         self.dropped = 0
         self.frame_number = 0
         self._drop_left = 0
+        # Injected faults (tests, rehearsals): a false pose of one point, or two bodies exchanged.
+        self._jump: tuple[int, np.ndarray, int] | None = None  # (frames left, offset in m, point)
+        self._swap_left = 0
+        self.fault_sent: list[float] = []  # monotonic times the faulty frames were sent
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.error: BaseException | None = None  # what stopped the tracker's thread, if anything did
@@ -222,6 +229,32 @@ class FakeTracker:
         """Do not send the next ``n`` frames (a test's occlusion or network loss)."""
         with self._lock:
             self._drop_left += int(n)
+
+    def jump_next(self, offset_m: tuple[float, float, float], frames: int, point: int = 0) -> None:
+        """Show tracked point ``point`` moved by ``offset_m`` (base frame) in the next ``frames``
+        frames, then where it is again: a reflection or a mislabelled marker."""
+        with self._lock:
+            self._jump = (int(frames), np.asarray(offset_m, dtype=np.float64), int(point))
+
+    def swap_next(self, frames: int) -> None:
+        """Send the first two bodies' positions exchanged in the next ``frames`` frames."""
+        with self._lock:
+            self._swap_left = int(frames)
+
+    def _faulty(self, points: np.ndarray) -> tuple[np.ndarray, bool]:
+        with self._lock:
+            faulty = False
+            if self._jump is not None:
+                left, offset, point = self._jump
+                points = points.copy()
+                points[point] += offset
+                self._jump = (left - 1, offset, point) if left > 1 else None
+                faulty = True
+            if self._swap_left > 0 and len(points) > 1:
+                points = points[[1, 0, *range(2, len(points))]]
+                self._swap_left -= 1
+                faulty = True
+        return points, faulty
 
     def _serve_commands(self) -> None:
         while True:
@@ -277,6 +310,7 @@ class FakeTracker:
         points = self.pose_at(captured)
         if points is None:
             return
+        points, faulty = self._faulty(np.asarray(points, dtype=np.float64))
         points = self.to_tracker.apply(points)
         bodies = [natnet.BodyPose(i, tuple(float(v) for v in p)) for i, p in enumerate(points, start=1)]
         packet = natnet.pack_frame(self.frame_number, bodies, int(captured * 1e9), time.monotonic_ns())
@@ -286,6 +320,8 @@ class FakeTracker:
             except OSError:
                 pass
         self.sent += 1
+        if faulty:
+            self.fault_sent.append(time.monotonic())
 
     def close(self) -> None:
         self._stop.set()

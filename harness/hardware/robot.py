@@ -19,13 +19,23 @@ Each step's timing goes into ``timing`` (a :class:`~harness.hardware.timing.Timi
 which the runner writes to the case's ``/timing`` channel and ``results.json`` and
 judges at the end of the case (too many overruns or dropped frames fail it).
 
-Safety: the box is armed (a hello) right before each episode's first command, so that its
-watchdog guards the commands and not the wait for them (the first pose, a controller's
-planning); it is vented when the robot is closed (normal exit, exception, a failed
-case), when a step fails (stalled box, lost tracker), and at once on SIGTERM, which is
-turned into an interruption (``Terminated``, a ``KeyboardInterrupt``) while the robot is
-open so that the run's cleanup and the finished cases' files happen as on Ctrl-C. The
-firmware's watchdog covers what no code can: a killed process, a pulled cable.
+Arming, as a lifecycle (``HardwareRobot.state``, an :class:`ArmState`)::
+
+    open      built: the box answered its hello and was vented (disarmed)
+    inactive  reset: vented and disarmed, the arm coming to rest; only the tracker is read
+    armed     from the episode's first command (a hello right before it): the box's
+              watchdog guards the commands, and a trip fails the case
+    vented    the episode ended (the runner vents at the end of each case) or failed
+    closed    ``close()``: vented, the port released
+
+so the box is never armed while nothing commands it (the wait for the first pose, a
+controller planning its trajectory, the work between two cases), and a watchdog report
+read while vented is no error. It is vented when the robot is closed (normal exit,
+exception, a failed case), when a step or a plausibility gate fails (stalled box, lost
+tracker, a pose the arm cannot be in: ``harness.hardware.gates``), and at once on SIGTERM,
+which is turned into an interruption (``Terminated``, a ``KeyboardInterrupt``) while the
+robot is open so that the run's cleanup and the finished cases' files happen as on Ctrl-C.
+The firmware's watchdog covers what no code can: a killed process, a pulled cable.
 """
 
 from __future__ import annotations
@@ -34,15 +44,18 @@ import gc
 import signal
 import threading
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
 
 from harness.errors import Terminated, UserError
-from harness.hardware.driver import BoxDriver, BoxFault, HardwareError, UnsafeCommand
+from harness.hardware.driver import BoxDriver, BoxFault, HardwareError, UnsafeCommand, WatchdogTripped
 from harness.hardware.frames import FrameTransform
+from harness.hardware.gates import GateLimits, PoseGates
 from harness.hardware.timing import Pacer, TimingLimits, TimingLog, TimingRow
 from harness.hardware.tracker import Frame, Tracker
 from harness.interfaces import Robot
@@ -51,6 +64,21 @@ from harness.spec import RobotSpec, Scenario
 
 class TrackerLost(HardwareError):
     """The tracker gave no fresh pose for too long (the case fails: never act on a stale pose)."""
+
+
+class PoseImplausible(HardwareError):
+    """A measured pose the arm cannot be in (a moved frame, a marker glitch, swapped markers):
+    the arm is vented and the case fails with the gate's reason."""
+
+
+class ArmState(StrEnum):
+    """Where a hardware robot is in its arming lifecycle (see the module docstring)."""
+
+    OPEN = "open"
+    INACTIVE = "inactive"
+    ARMED = "armed"
+    VENTED = "vented"
+    CLOSED = "closed"
 
 
 @dataclass(frozen=True)
@@ -73,6 +101,7 @@ class Safety:
     # "diffuse": carry each chamber's rounding error into its next command (the digits then
     # average to what was asked); "round": round each command on its own.
     quantise: str = "diffuse"
+    gates: GateLimits = field(default_factory=GateLimits)
 
 
 def whole_digits(
@@ -99,9 +128,10 @@ class HardwareRobot(Robot):
         box: the pressure box driver (its ``limit`` already at the spec's top in digits).
         tracker: the motion-capture source; ``bodies[i]`` is ``spec.tracked_points[i]``.
         digits_per_unit: box digits per device unit, per actuator or one for all.
-        frame: tracker frame -> base frame (``harness calibrate frame`` writes it).
+        frame: tracker frame -> base frame (``harness calibrate frame`` writes it); its
+            ``rest_base`` (and ``rest_base_points``) are the rest pose the reset checks.
         limits: when a case's timing fails it.
-        safety: slew limit, staleness and reset settings.
+        safety: slew limit, staleness, reset and plausibility-gate settings.
     """
 
     def __init__(
@@ -127,6 +157,7 @@ class HardwareRobot(Robot):
         self.tracker = tracker
         self.frame = frame or FrameTransform()
         self.safety = safety
+        self.gates = _gates_for(spec, safety.gates, frame)
         k = spec.n_actuators
         self.digits_per_unit = np.broadcast_to(np.asarray(digits_per_unit, dtype=np.float64), (k,)).copy()
         self.timing = TimingLog(spec.dt, limits)
@@ -137,11 +168,14 @@ class HardwareRobot(Robot):
         self._residual = np.zeros(k)  # digits asked for but not yet applied (error diffusion)
         self._last_obs: np.ndarray | None = None
         self._last_seq = 0
+        self._checked: tuple[Frame, np.ndarray] | None = None  # the last frame the gates passed, base frame
         self._stale = 0
         self._t_send = self._t_end = 0.0
         self._step_i = 0
         self._closed = False
         self._old_sigterm: Any = None
+        self.state = ArmState.OPEN
+        self.tripped: tuple[float, str] | None = None  # when (monotonic) and why a gate last vented the arm
         box.hello(k)  # is it a box of this protocol, with enough channels? (one line if not)
         self._vent_quietly()  # disarmed until the first command (see _arm): no watchdog trip while idle
         self._install_sigterm()
@@ -192,10 +226,78 @@ class HardwareRobot(Robot):
             and all(b in frame.bodies for b in self.tracker.bodies)
         )
 
+    # ------------------------------------------------------------------ plausibility
+    def _gate(self) -> None:
+        """Run every frame that arrived since the last one checked through the gates; a gate
+        that trips vents the arm at once and raises ``PoseImplausible`` with its reason."""
+        last = self._checked
+        for frame in self.tracker.since(last[0].seq if last is not None else 0):
+            if not all(b in frame.bodies for b in self.tracker.bodies):
+                continue  # a body unseen: the staleness rules deal with it
+            pts = self._observe(frame)
+            why = self.gates.pose_reason(pts)
+            if why is None and last is not None:
+                why = self.gates.move_reason(last[1], pts, _stamp(frame) - _stamp(last[0]))
+            if why is not None:
+                self._trip(why)
+            last = self._checked = (frame, pts)
+
+    def _trip(self, why: str) -> None:
+        self.tripped = (time.monotonic(), why)
+        self._vent_quietly()
+        raise PoseImplausible(f"{why}; vented")
+
+    def _await_rest(self, frame: Frame) -> Frame:
+        """After the vented settle: wait (at most ``rest_wait_s``) until every checked point is
+        within ``rest_tolerance_mm`` of the rest pose; the frame that is, or a trip."""
+        t0 = time.monotonic()
+        while True:
+            self._gate()
+            reason = self.gates.rest_reason(self._observe(frame), self.safety.reset_settle_s + time.monotonic() - t0)
+            if reason is None:
+                return frame
+            if time.monotonic() - t0 >= self.safety.gates.rest_wait_s:
+                self._trip(reason)
+            nxt = self._first_fresh_frame(self.safety.first_pose_timeout_s, after=frame.seq)
+            if nxt is None:
+                self._vent_quietly()
+                raise TrackerLost("the tracker lost the arm while it came to rest; vented")
+            frame = nxt
+
+    def _first_fresh_frame(self, timeout_s: float, after: int | None = None) -> Frame | None:
+        """The first fresh frame with every body (newer than ``after``, default the last one
+        used) within ``timeout_s``, or None: the newest frame when the reset asks may be an old
+        one (a dropout), and is then waited past."""
+        deadline = time.monotonic() + timeout_s
+        after = self._last_seq if after is None else after
+        while (remaining := deadline - time.monotonic()) > 0:
+            frame = self.tracker.wait_for_frame(remaining, after_seq=after)
+            if frame is None:
+                return None
+            if self._fresh(frame, time.monotonic()):
+                return frame
+            after = frame.seq
+        return None
+
+    @contextmanager
+    def measuring_in_tracker_frame(self) -> Iterator[HardwareRobot]:
+        """For a frame calibration: poses in the tracker's own frame, and only the gate that
+        needs no base frame (the speed limit); the frame and every gate return afterwards."""
+        saved = self.frame, self.gates
+        self.frame, self.gates = FrameTransform(), self.gates.tracker_frame_only()
+        self._checked = None
+        try:
+            yield self
+        finally:
+            self.frame, self.gates = saved
+            self._checked = None
+
     # ------------------------------------------------------------------ Robot
     def _reset(self, seed: int, scenario: Scenario, batch_size: int) -> Any:
         import torch
 
+        if self.state is ArmState.CLOSED:
+            raise RuntimeError("reset() of a closed hardware robot")
         self.timing.reset()
         # A full garbage collection scans every object of the process (tens of ms with torch
         # loaded): do it now, vented, and freeze what survives, so that one during the case
@@ -203,21 +305,30 @@ class HardwareRobot(Robot):
         gc.collect()
         gc.freeze()
         self.box.vent()  # a box that does not answer fails the reset, and so the case
+        self.state = ArmState.INACTIVE
         if self.safety.reset_settle_s > 0:
             time.sleep(self.safety.reset_settle_s)  # vented: the arm comes to rest
         # The box stays disarmed until the first command (see _arm): what comes between, the
         # first pose and the controller's reset, may take longer than the box's watchdog.
         self._prev_units = np.zeros(self.spec.n_actuators)
         self._residual = np.zeros(self.spec.n_actuators)
-        frame = self.tracker.wait_for_frame(self.safety.first_pose_timeout_s, after_seq=self._last_seq)
-        now = time.monotonic()
-        if not self._fresh(frame, now):
+        frame = self._first_fresh_frame(self.safety.first_pose_timeout_s)
+        if frame is None:
             self._vent_quietly()
             raise TrackerLost(
                 f"no fresh pose of {', '.join(self.tracker.bodies)} from the tracker within "
                 f"{self.safety.first_pose_timeout_s:g} s of the reset"
             )
         assert frame is not None
+        # The gates start over with this episode's first frame: the arm relaxed while vented, and
+        # the frames before (the last case's, a glitch that failed it) were judged then.
+        self._checked = None
+        first_pts = self._observe(frame)
+        if (why := self.gates.pose_reason(first_pts)) is not None:
+            self._trip(why)
+        self._checked = (frame, first_pts)
+        frame = self._await_rest(frame) if self.gates.checks_rest else frame
+        self._gate()
         self._last_seq = frame.seq
         self._last_obs = self._observe(frame)
         self._stale = 0
@@ -227,11 +338,13 @@ class HardwareRobot(Robot):
     def _step(self, actuation: Any) -> Any:
         import torch
 
+        if self.state in (ArmState.OPEN, ArmState.CLOSED) or self._last_obs is None:
+            raise RuntimeError(f"step() of a hardware robot that is {self.state} (reset it first)")
         units = actuation.detach().cpu().numpy().astype(np.float64)[0]
         if self.safety.max_slew is not None:
             units = self._prev_units + np.clip(units - self._prev_units, -self.safety.max_slew, self.safety.max_slew)
         digits = self.to_digits(units)
-        first = self._step_i == 0
+        first = self.state is not ArmState.ARMED  # the episode's first command, or the first after a vent
         if first:
             self._arm()
         t_send = time.monotonic()
@@ -239,6 +352,11 @@ class HardwareRobot(Robot):
             self.pacer.start()  # the schedule starts with the first command, not at the reset
         try:
             ack = self.box.set_all(digits)
+        except WatchdogTripped as exc:
+            self._vent_quietly()
+            gap = f"{(t_send - self._t_send) * 1000:.0f} ms after the previous command" if not first else "at arming"
+            wd = self.box.info.watchdog_ms if self.box.info is not None else "?"
+            raise WatchdogTripped(f"{exc}: {gap}, the box's watchdog is {wd} ms; vented") from None
         except HardwareError:
             self._vent_quietly()
             raise
@@ -254,6 +372,7 @@ class HardwareRobot(Robot):
                 self.pacer.nudge(synced.received - self.pacer.last - self.safety.frame_margin_s)
             frame = synced or frame
         now = self._t_end = time.monotonic()
+        self._gate()  # every frame since the last step, before the controller sees any of them
         fresh = self._fresh(frame, now)
         if fresh:
             assert frame is not None
@@ -288,15 +407,19 @@ class HardwareRobot(Robot):
         except (HardwareError, UserError) as exc:
             self._vent_quietly()
             raise BoxFault(f"the box did not arm for the first command: {exc}") from None
+        self.state = ArmState.ARMED
 
     def _vent_quietly(self) -> None:
+        if self.state not in (ArmState.OPEN, ArmState.CLOSED):
+            self.state = ArmState.VENTED
         try:
             self.box.vent()
         except (HardwareError, OSError, ValueError):
             pass  # the firmware watchdog vents a box we cannot reach
 
     def vent(self) -> None:
-        """Vent at once (best effort): the runner calls it when a case fails."""
+        """Vent and disarm at once (best effort): the runner calls it when a case ends, ok or
+        failed, so that the arm never holds a case's last command while nothing commands it."""
         self._vent_quietly()
 
     def timing_summary(self) -> dict[str, Any]:
@@ -312,6 +435,7 @@ class HardwareRobot(Robot):
         if self._closed:
             return
         self._closed = True
+        self.state = ArmState.CLOSED
         main = threading.current_thread() is threading.main_thread()
         # A second Ctrl-C or a SIGTERM must not cut the vent short.
         old = (
@@ -327,3 +451,23 @@ class HardwareRobot(Robot):
                 signal.signal(signal.SIGINT, old[0])
                 signal.signal(signal.SIGTERM, self._old_sigterm if self._old_sigterm is not None else old[1])
                 self._old_sigterm = None
+
+
+def _stamp(frame: Frame) -> float:
+    """When a frame was captured, or else when it arrived (monotonic seconds)."""
+    return frame.captured if frame.captured is not None else frame.received
+
+
+def _gates_for(spec: RobotSpec, limits: GateLimits, frame: FrameTransform | None) -> PoseGates:
+    """The gates of an arm whose base frame is ``frame`` (None: the tracker's): the rest pose
+    the frame file recorded, else the spec's rest position."""
+    meta = frame.meta if frame is not None else {}
+    rest = np.full((spec.n_points, 3), np.nan)
+    points = meta.get("rest_base_points")
+    if points is not None and np.shape(points) == (spec.n_points, 3):
+        rest[:] = np.asarray(points, dtype=np.float64)
+        return PoseGates(spec, limits, rest, "the frame file's rest pose")
+    if meta.get("rest_base") is not None and np.shape(meta["rest_base"]) == (3,):
+        rest[0] = np.asarray(meta["rest_base"], dtype=np.float64)
+        return PoseGates(spec, limits, rest, "the frame file's rest pose")
+    return PoseGates(spec, limits)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -48,12 +49,20 @@ class Frame:
     captured: float | None = None  # time.monotonic() of the capture, when the tracker says
 
 
+RECENT_FRAMES = 256  # frames kept for the robot's plausibility checks: 2.5 s at 100 Hz, 10 steps at 250 Hz
+
+
 class Tracker:
-    """Base class: a reader thread fills ``_latest``; subclasses implement ``_read_frame``."""
+    """Base class: a reader thread fills ``_latest``; subclasses implement ``_read_frame``.
+
+    The newest ``RECENT_FRAMES`` frames are kept too (:meth:`since`): the robot reads one
+    pose per step, but checks every frame in between, so that a glitch between two steps
+    is seen as well."""
 
     def __init__(self, bodies: tuple[str, ...]) -> None:
         self.bodies = tuple(bodies)
         self._latest: Frame | None = None
+        self._recent: deque[Frame] = deque(maxlen=RECENT_FRAMES)
         self._lock = threading.Lock()
         self._new_frame = threading.Condition(self._lock)
         self._stop = threading.Event()
@@ -80,6 +89,7 @@ class Tracker:
             with self._lock:
                 self.frames += 1
                 self._latest = Frame(self.frames, time.monotonic(), bodies, captured)
+                self._recent.append(self._latest)
                 self._new_frame.notify_all()
 
     def _read_frame(self) -> tuple[dict[str, np.ndarray], float | None] | None:
@@ -92,6 +102,13 @@ class Tracker:
             raise RuntimeError(f"the tracker's reader stopped: {type(self._error).__name__}: {self._error}")
         with self._lock:
             return self._latest
+
+    def since(self, seq: int) -> list[Frame]:
+        """The kept frames newer than ``seq``, oldest first (the oldest may be gone already)."""
+        with self._lock:
+            if not self._recent or self._recent[-1].seq <= seq:
+                return []
+            return [f for f in self._recent if f.seq > seq]
 
     def wait_for_frame(self, timeout_s: float, after_seq: int = 0) -> Frame | None:
         """The first frame newer than ``after_seq`` within ``timeout_s``, or None."""

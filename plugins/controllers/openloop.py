@@ -8,7 +8,8 @@ work folder, so an interrupted training resumes:
 3. ``id`` only: ``trajectories`` random splines (240: half of 60 points, half of 90,
    §5.4) through 5 reachable task-space points and the rest position, mapped to
    actuations by the IK network, played on the robot at the control rate, the
-   positions recorded (an MCAP dataset, one chain per trajectory);
+   positions recorded (an MCAP dataset, one chain per trajectory); on a real arm one
+   trajectory per episode, each kept as it is played, so that this step resumes too;
 4. ``id`` only: ``id-lstm`` (horizon T = 2, Table 5.1's best) fitted with the recorded
    positions as inputs and the played actuations as targets, 15 trajectories held out.
 
@@ -21,7 +22,10 @@ the tip should reach after it, so ``x_tar[t+1]`` is the runner's ``target[t]``.
 
 from __future__ import annotations
 
+import io
 import json
+import os
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -33,6 +37,7 @@ import harness
 from harness import datasets
 from harness import trajectories as trajs
 from harness.artifacts import check_spec
+from harness.progress import Stages
 from harness.recording import McapWriter
 from harness.results import write_curve
 from harness.settings import derived_seed
@@ -58,33 +63,106 @@ def _epoch_rows(curve: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def play_trajectories(robot: harness.Robot, plans: list[np.ndarray], out: Path, *, seed: int, meta: dict) -> Path:
-    """Play each actuation plan open loop from rest (trajectories of equal length as one
-    batch) and record a dataset: chain i holds (tau_t, x_t) of trajectory i."""
+    """Play each actuation plan open loop from rest and record a dataset: chain i holds
+    (tau_t, x_t) of trajectory i.
+
+    A simulated robot plays trajectories of equal length as one batch. A real arm plays one
+    per episode (batch 1), each from a vented rest, and keeps each one played at once (in
+    ``<out>.played/``), so that an interrupted playing goes on with the next one: on the arm
+    they take hours (thesis §5.4)."""
+    if robot.spec.hardware:
+        kept = out.with_name(out.name + ".played")
+        samples = _play_on_the_arm(robot, plans, kept, seed)
+    else:
+        kept, samples = None, _play_batched(robot, plans, seed)
+    _write_played(robot.spec, samples, out, meta)
+    if kept is not None:
+        shutil.rmtree(kept, ignore_errors=True)  # the dataset holds them now
+    return out
+
+
+Played = tuple[np.ndarray, np.ndarray, np.ndarray | None]  # actuations, tips, mids of one trajectory
+
+
+def _play_batched(robot: harness.Robot, plans: list[np.ndarray], seed: int) -> dict[int, Played]:
+    """Trajectories of equal length side by side, one batch per length."""
+    by_len: dict[int, list[int]] = {}
+    for i, p in enumerate(plans):
+        by_len.setdefault(len(p), []).append(i)
+    samples: dict[int, Played] = {}
+    for n, idx in sorted(by_len.items()):
+        acts = np.stack([plans[i] for i in idx], axis=1)  # (n, B, k)
+        tips, mids = _play(robot, acts, derived_seed(seed + n))
+        for j, i in enumerate(idx):
+            samples[i] = (acts[:, j], tips[:, j], None if mids is None else mids[:, j])
+    return samples
+
+
+def _play_on_the_arm(robot: harness.Robot, plans: list[np.ndarray], kept: Path, seed: int) -> dict[int, Played]:
+    """One trajectory per episode; each kept in ``kept`` as soon as it is played, and one kept
+    there already (an interrupted playing) taken as it is when it is the same plan."""
+    kept.mkdir(exist_ok=True)
+    samples: dict[int, Played] = {}
+    for i, plan in enumerate(plans):
+        path = kept / f"{i:05d}.npz"
+        done = _read_played(path, plan)
+        if done is None:
+            tips, mids = _play(robot, plan[:, None], derived_seed(seed + i))
+            done = (plan, tips[:, 0], None if mids is None else mids[:, 0])
+            _keep_played(path, done)
+        samples[i] = done
+    return samples
+
+
+def _play(robot: harness.Robot, acts: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """Play ``acts`` (n, B, k) from a reset; the tips (and mids) each actuation was applied at."""
     spec = robot.spec
+    n, b = acts.shape[:2]
+    obs = robot.reset(seed=seed, batch_size=b).numpy().astype(np.float64)
+    tips = np.empty((n, b, 3))
+    mids = np.empty((n, b, 3)) if "mid" in spec.tracked_points else None
+    for t in range(n):
+        tips[t] = obs[:, 0]
+        if mids is not None:
+            mids[t] = obs[:, spec.tracked_points.index("mid")]
+        obs = robot.step(torch.as_tensor(acts[t])).numpy().astype(np.float64)
+    return tips, mids
+
+
+def _keep_played(path: Path, played: Played) -> None:
+    a, x, m = played
+    buf = io.BytesIO()
+    np.savez(buf, actuation=a, tip=x, **({} if m is None else {"mid": m}))
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(buf.getvalue())
+    os.replace(tmp, path)  # a kill never leaves half a trajectory under its name
+
+
+def _read_played(path: Path, plan: np.ndarray) -> Played | None:
+    """A kept trajectory of this very plan, or None (none kept, or another plan's)."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as f:
+            a, x = f["actuation"], f["tip"]
+            m = f["mid"] if "mid" in f.files else None
+    except (OSError, ValueError, KeyError):
+        return None
+    if a.shape != plan.shape or not np.array_equal(a, plan) or x.shape != (len(plan), 3):
+        return None
+    return a, x, m
+
+
+def _write_played(spec: harness.RobotSpec, samples: dict[int, Played], out: Path, meta: dict) -> None:
+    """The dataset of the played trajectories, chain i for trajectory i."""
     tmp = out.with_name(out.name + ".part")
     w = McapWriter(tmp, atomic=False, metadata={"dataset": {"json": json.dumps(meta)}})
     for topic in ("/actuation", "/tip", "/time", *(["/mid"] if "mid" in spec.tracked_points else [])):
         w.add_channel(topic, f"harness.dataset{topic.replace('/', '.')}", {"type": "object"})
     # One message per (trajectory, t), naming its chain: trajectories differ in length.
-    by_len: dict[int, list[int]] = {}
-    for i, p in enumerate(plans):
-        by_len.setdefault(len(p), []).append(i)
-    samples: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
-    for n, idx in sorted(by_len.items()):
-        obs = robot.reset(seed=derived_seed(seed + n), batch_size=len(idx)).numpy().astype(np.float64)
-        acts = np.stack([plans[i] for i in idx], axis=1)  # (n, B, k)
-        tips = np.empty((n, len(idx), 3))
-        mids = np.empty((n, len(idx), 3)) if "mid" in spec.tracked_points else None
-        for t in range(n):
-            tips[t] = obs[:, 0]
-            if mids is not None:
-                mids[t] = obs[:, spec.tracked_points.index("mid")]
-            obs = robot.step(torch.as_tensor(acts[t])).numpy().astype(np.float64)
-        for j, i in enumerate(idx):
-            samples[i] = (acts[:, j], tips[:, j], None if mids is None else mids[:, j])
     dt = 1.0 / spec.control_rate_hz
     step = 0
-    for i in range(len(plans)):
+    for i in range(len(samples)):
         a, x, m = samples[i]
         for t in range(len(a)):
             w.write("/actuation", step, {"step": step, "chain": [i], "value": [a[t].tolist()]})
@@ -95,7 +173,6 @@ def play_trajectories(robot: harness.Robot, plans: list[np.ndarray], out: Path, 
             step += 1
     w.close()
     tmp.replace(out)
-    return out
 
 
 class OpenLoop(harness.TrainableController):
@@ -103,6 +180,7 @@ class OpenLoop(harness.TrainableController):
 
     needs_id = False
     Settings: type[IKControllerSettings] = IKControllerSettings
+    settle_s = 2.0  # Alg. 1's pause before each static reading (thesis §5.2); 20 held steps on the arm
 
     def __init__(self, settings: IKControllerSettings | None = None, **overrides: Any) -> None:
         self.settings = self.Settings.build(settings, overrides)
@@ -120,29 +198,56 @@ class OpenLoop(harness.TrainableController):
         workdir: Path,
         progress: bool = True,
     ) -> dict[str, Any]:
-        """Run the chapter-5 pipeline into ``workdir`` (resumable step by step)."""
-        ik = self._fit_ik(robot_factory, seed, workdir, progress)
+        """Run the chapter-5 pipeline into ``workdir`` (resumable step by step), each step
+        announced with its number (2 for ``ik``, 4 for ``id``) and what it will do."""
+        stages = Stages(4 if self.needs_id else 2, enabled=progress)
+        ik = self._fit_ik(robot_factory, seed, workdir, progress, stages)
         out: dict[str, Any] = {"ik_test": ik.meta["test"]}
         if not self.needs_id:
             write_curve(_epoch_rows(ik.meta["learning_curve"]), workdir / "learning_curve.csv")
             return out
         played = workdir / "trajectories.mcap"
-        if not played.exists():
+        if played.exists():
+            stages.skip("play the IK's splines on the robot")
+        else:
+            n = self.settings.trajectories  # type: ignore[attr-defined]
+            stages.start(
+                "play the IK's splines on the robot",
+                f"{n} random splines of 60 and 90 points at the control rate, recorded for the ID (§5.4)",
+            )
             self._play_ik_splines(robot_factory, ik, seed, played)
+        if (workdir / "id" / "meta.json").exists():
+            stages.skip("fit id-lstm")
+        else:
+            s = self.settings
+            stages.start(
+                "fit id-lstm",
+                f"horizon T = {s.horizon}, at most {s.id_epochs} epochs, "  # type: ignore[attr-defined]
+                f"{s.test_trajectories} splines held out whole",  # type: ignore[attr-defined]
+            )
         idm = self._fit_id(played, seed, workdir, progress)
         write_curve(_epoch_rows(idm.meta["learning_curve"]), workdir / "learning_curve.csv")
         out["id_test"] = idm.meta["test"]
         return out
 
-    def _fit_ik(self, robot_factory: Callable[[], harness.Robot], seed: int, workdir: Path, progress: bool) -> Any:
+    def _fit_ik(
+        self, robot_factory: Callable[[], harness.Robot], seed: int, workdir: Path, progress: bool, stages: Stages
+    ) -> Any:
         """Steps 1-2: static babbling (Alg. 1), then the IK network on it (§5.3)."""
         from harness_plugins.models.nets import IKANN
 
         s = self.settings
         static = workdir / "static.mcap"
-        if not (workdir / "static.done").exists():
+        if (workdir / "static.done").exists():
+            stages.skip("collect static babbling")
+        else:
             robot = robot_factory()
             chains = s.chains if s.chains is not None else (1 if robot.spec.hardware else 20)
+            stages.start(
+                "collect static babbling",
+                f"{s.static_samples} samples on {robot.spec.name} in {chains} chain{'s' if chains > 1 else ''}, "
+                "each held until the arm settles (Alg. 1)",
+            )
             datasets.collect(
                 robot,
                 "static",
@@ -150,11 +255,15 @@ class OpenLoop(harness.TrainableController):
                 static,
                 seed=seed,
                 chains=chains,
+                settle_s=self.settle_s,
                 resume=datasets.continue_in_pipeline(static, robot.spec),
                 progress=progress,
             )
             (workdir / "static.done").touch()
-        if not (workdir / "ik" / "meta.json").exists():
+        if (workdir / "ik" / "meta.json").exists():
+            stages.skip("fit ik-ann")
+        else:
+            stages.start("fit ik-ann", f"at most {s.ik_epochs} epochs")
             ik = IKANN(epochs=s.ik_epochs, seed=seed, expand=True).fit(datasets.load(static), progress=progress)
             ik.save(workdir / "ik")
             write_curve(_epoch_rows(ik.meta["learning_curve"]), workdir / "ik" / "learning_curve.csv")

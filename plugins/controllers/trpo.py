@@ -40,7 +40,7 @@ from torch import Tensor, nn
 import harness
 from harness import datasets
 from harness.artifacts import check_spec, load_tensors, save_tensors
-from harness.progress import Progress
+from harness.progress import Progress, Stages, say
 from harness.results import write_curve
 from harness.settings import derived_seed
 from harness_plugins.controllers.settings import TRPOSettings
@@ -458,12 +458,26 @@ class TRPOController(harness.TrainableController):
         progress: bool = True,
     ) -> dict[str, Any]:
         """Dynamic babbling -> fm-ann + fm-lstm -> TRPO in the LSTM simulator (resumable)."""
+        return self._pipeline(robot_factory, seed, workdir, Stages(4, enabled=progress))
+
+    def _pipeline(
+        self, robot_factory: Callable[[], harness.Robot], seed: int, workdir: Path, stages: Stages
+    ) -> dict[str, Any]:
+        """``fit``'s four steps, each announced in ``stages`` (a variant may number more before them)."""
         from harness_plugins.robots.lstm_sim import LSTMSimulator
 
         s = self.settings
+        progress = stages.enabled
         data = workdir / "dynamic.mcap"
-        if not (workdir / "dynamic.done").exists():
+        if (workdir / "dynamic.done").exists():
+            stages.skip("collect dynamic babbling")
+        else:
             robot = robot_factory()
+            stages.start(
+                "collect dynamic babbling",
+                f"{s.samples} samples on {robot.spec.name} at {robot.spec.control_rate_hz:g} Hz, each actuator "
+                f"stepping by up to {s.delta:.0%} of its range (Alg. 2)",
+            )
             datasets.collect(
                 robot,
                 "dynamic",
@@ -477,9 +491,16 @@ class TRPOController(harness.TrainableController):
             (workdir / "dynamic.done").touch()
         ds = None
         for fm, name in self._forward_models(seed):
-            if not (workdir / name / "meta.json").exists():
-                ds = ds or datasets.load(data)
-                fm.fit(ds, progress=progress).save(workdir / name)
+            if (workdir / name / "meta.json").exists():
+                stages.skip(f"fit {name}")
+                continue
+            ds = ds or datasets.load(data)
+            stages.start(
+                f"fit {name}",
+                f"{len(ds)} samples, horizon T = {fm.horizon}, at most {fm.settings.epochs} epochs (stopping after "
+                f"{fm.settings.patience} without a better validation loss)",
+            )
+            fm.fit(ds, progress=progress).save(workdir / name)
         sim = LSTMSimulator(model=str(workdir / "fm-lstm"), simple=str(workdir / "fm-ann"))
         spec = sim.spec
         # the run's seed plus the setting's, kept in range for the largest of both (derived_seed)
@@ -489,6 +510,15 @@ class TRPOController(harness.TrainableController):
         # A training continued from a checkpoint starts fresh episodes and random streams
         # there, so its policy is not the uninterrupted one: the artifact records where.
         resumed = int(torch.load(checkpoint, weights_only=True)["steps"]) if checkpoint.is_file() else 0
+        updates = math.ceil(cfg.steps / cfg.steps_per_batch)
+        plan = (
+            f"{cfg.steps} steps in the LSTM simulator ({cfg.n_envs} side by side, {updates} updates of "
+            f"{cfg.steps_per_batch} steps)"
+        )
+        if resumed:
+            done = resumed >= cfg.steps
+            plan += f", done already (the checkpoint is at step {resumed})" if done else f", resuming at step {resumed}"
+        stages.start("train trpo", plan)
         pnet, curve = train(
             make_torchrl_env(core),
             cfg,
@@ -510,8 +540,29 @@ class TRPOController(harness.TrainableController):
         }
         if 0 < resumed < cfg.steps:
             self.meta["train_resumed_from_step"] = resumed
+        if curve:
+            say("  " + self._episode_error_note(curve[-1]["mean_episode_error_mm"], cfg), enabled=progress)
         (workdir / "policy.json").write_text(json.dumps(self.meta, indent=2))
         return {k: v for k, v in self.meta.items() if k.endswith("_test") or k.startswith(("final", "train"))}
+
+    def _episode_error_note(self, error_mm: float, cfg: TRPOSettings) -> str:
+        """What the training's last episode error measures, and why a suite scores otherwise
+        (docs/learning.md, "What the training prints", has the measured parts)."""
+        how = ["sampled (exploring) actions", "in the LSTM simulator", "on random training splines"]
+        how += self._training_perturbations(cfg)
+        return (
+            f"training episode error {error_mm:.2f} mm: the last update's episodes, {', '.join(how)}; a suite "
+            "scores the deterministic policy on the robot along its own shapes, so the two differ (docs/learning.md)"
+        )
+
+    def _training_perturbations(self, cfg: TRPOSettings) -> list[str]:
+        """What the training episodes add to the nominal arm (a variant adds its own)."""
+        out = []
+        if cfg.gain_jitter:
+            out.append(f"gains jittered by up to {cfg.gain_jitter:.0%}")
+        if cfg.offset_jitter:
+            out.append(f"the arm shifted by up to {cfg.offset_jitter * 1000:g} mm")
+        return out
 
     def _core(self, sim: Any, data: Path, cfg: TRPOSettings, spec: harness.RobotSpec) -> TrackingCore:
         ds = datasets.load(data)

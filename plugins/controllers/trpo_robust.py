@@ -51,6 +51,7 @@ import torch
 from torch import Tensor
 
 import harness
+from harness.progress import Stages
 from harness_plugins.controllers.settings import DeltaFilter, TRPORobustSettings
 from harness_plugins.controllers.trpo import TRPOController
 from harness_plugins.controllers.trpo_env import Task, TrackingCore
@@ -168,11 +169,17 @@ class TRPORobustController(TRPOController):
     def fit(self, robot_factory: Any, *, seed: int, workdir: Path, progress: bool = True) -> dict[str, Any]:
         """``trpo``'s pipeline; variant 3 first measures delta_m_cal on the arm when not given."""
         s = self.settings
+        calibrate = s.variant == 3 and s.delta_m is None
+        stages = Stages(4 + calibrate, enabled=progress)
         if s.variant == 3:
-            value = s.delta_m
-            cal = [value] * 3 if value is not None else self._calibrate(robot_factory, seed)
+            if calibrate:
+                stages.start(
+                    "calibrate delta_m",
+                    f"an open-loop circle from the static inverse under {s.calibration_scenario} (Eq. 6.12)",
+                )
+            cal = [s.delta_m] * 3 if not calibrate else self._calibrate(robot_factory, seed)
             self.delta_cal = torch.tensor(cal, dtype=torch.float32)
-        meta = super().fit(robot_factory, seed=seed, workdir=workdir, progress=progress)
+        meta = self._pipeline(robot_factory, seed, workdir, stages)
         return {**meta, "delta_m_cal": None if self.delta_cal is None else self.delta_cal.tolist()}
 
     def _calibrate(self, robot_factory: Any, seed: int) -> list[float]:
@@ -204,6 +211,9 @@ class TRPORobustController(TRPOController):
 
     def _make_core(self, sim: Any, task: Task, bank: Any, cfg: Any) -> TrackingCore:
         return RobustCore(sim, task, bank, cfg, self.delta_cal)
+
+    def _training_perturbations(self, cfg: Any) -> list[str]:
+        return [*super()._training_perturbations(cfg), "the reach scaled by a drawn delta_m"]
 
     def load(self, artifact_dir: Path) -> None:
         """The policy and scaling (as ``trpo``), and the forward model that measures delta_m."""

@@ -18,6 +18,8 @@ from typing import Any
 from harness import UserError, plugins
 from harness.hardware import (
     BoxDriver,
+    FrameTransform,
+    GateLimits,
     HardwareRobot,
     Safety,
     TimingLimits,
@@ -70,7 +72,7 @@ class HardwareArm(HardwareRobot):
             },
         )
         # Everything a user can get wrong is refused before the port opens.
-        frame = load_frame(s.frame) if s.frame else None
+        frame = self._own_frame(s.frame) if s.frame else None
         options = s.mocap_options()
         require_port(s.port)  # the first thing to name, with or without the motion-capture extra
         if s.tracker is TrackerKind.MOTIONCAPTURE:
@@ -107,6 +109,12 @@ class HardwareArm(HardwareRobot):
                     reset_settle_s=s.reset_settle_s,
                     sync_to_frame=s.sync_to_frame,
                     quantise=str(s.quantise),
+                    gates=GateLimits(
+                        rest_tolerance_m=None if s.rest_tolerance_mm is None else s.rest_tolerance_mm / 1000.0,
+                        rest_wait_s=s.rest_wait_s,
+                        max_speed_m_s=None if s.max_speed_mm_s is None else s.max_speed_mm_s / 1000.0,
+                        workspace_margin_m=None if s.workspace_margin_mm is None else s.workspace_margin_mm / 1000.0,
+                    ),
                 ),
             )
         except BaseException:
@@ -117,6 +125,21 @@ class HardwareArm(HardwareRobot):
     def bodies(self, s: Any) -> tuple[str, ...]:
         """The tracker's body names, one per tracked point of the spec."""
         return (s.tip_body,)
+
+    def _own_frame(self, path: str) -> FrameTransform:
+        """The frame file, if ``harness calibrate frame`` wrote it for this arm and its twin: a
+        frame of another arm maps every pose wrongly, and nothing later would notice."""
+        frame = load_frame(path)
+        for key, ours in (("robot", self.robot_name), ("twin", self.twin)):
+            theirs = frame.meta.get(key)
+            if theirs != ours:
+                shown = repr(theirs) if len(repr(theirs)) <= 40 else repr(theirs)[:37] + "..."
+                said = f"is for {key} {shown}" if theirs is not None else f"names no {key}"
+                raise UserError(
+                    f"{self.robot_name}: frame file {path} {said}, not {ours!r}; calibrate this arm "
+                    f"('harness calibrate frame --robot {self.robot_name} --out FILE')"
+                )
+        return frame
 
 
 class ISupportHW(HardwareArm):

@@ -89,6 +89,32 @@ class ArmSettings(Settings):
     max_dropped_pct: float = setting(
         5.0, "a case with more steps without a fresh pose than this percentage fails", ge=0, le=100
     )
+    rest_tolerance_mm: float | None = setting(
+        5.0,
+        "at each reset the vented arm must come within this of the rest pose (the frame file's, else the spec's) "
+        "or the case fails (empty: not checked)",
+        gt=0,
+        le=1000,
+    )
+    rest_wait_s: float = setting(
+        5.0,
+        "longest extra vented wait at a reset, after reset_settle_s, for the arm to reach its rest pose (s)",
+        ge=0,
+        le=120,
+    )
+    max_speed_mm_s: float | None = setting(
+        1500.0,
+        "fastest a tracked point may move between two tracker frames (plus 2 mm of noise, frames at least 10 ms "
+        "apart); faster is a glitch: the arm is vented and the case fails (empty: not checked)",
+        gt=0,
+        le=100_000,
+    )
+    workspace_margin_mm: float | None = setting(
+        20.0,
+        "the tip may leave the spec's workspace box by this much before the case fails (empty: not checked)",
+        ge=0,
+        le=1000,
+    )
 
     @classmethod
     def from_config(cls: type[S], config: Mapping[str, Any] | None, owner: str = "") -> S:
@@ -154,4 +180,12 @@ class AMISupportHWSettings(ArmSettings):
 
     full_scale_bar: float = setting(4.0, "pressure at box digit 255 (bar); the modules work over 0-4 bar", gt=0, le=20)
     actuation_high: float = setting(100.0, "upper bound in percent of 4 bar", gt=0, le=100)
+    # Two modules at 0-4 bar move the tip up to 0.2 m in a step of 100 ms when babbling (the twins).
+    max_speed_mm_s: float | None = setting(
+        5000.0,
+        "fastest a tracked point may move between two tracker frames (plus 2 mm of noise, frames at least 10 ms "
+        "apart); faster is a glitch: the arm is vented and the case fails (empty: not checked)",
+        gt=0,
+        le=100_000,
+    )
     mid_body: str = setting("mid", "name of the mid-section's rigid body (end of the proximal module)")

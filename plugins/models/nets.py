@@ -263,7 +263,7 @@ class NetModel(Model):
         self.net = self._build(n_in, y_tr.shape[-1])
         opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
         bs = cfg.batch_size
-        best, best_state, bad = math.inf, None, 0
+        best, best_state, bad, best_epoch = math.inf, None, 0, 0
         curve = []
         gen = torch.Generator().manual_seed(cfg.seed)
         epochs = cfg.epochs
@@ -285,7 +285,7 @@ class NetModel(Model):
             curve.append({"epoch": epoch + 1, "loss": total / len(perm), "val_loss": val})
             bar.update(1, info=f"loss {total / len(perm):.4g} val {val:.4g}")
             if val < best - 1e-7:
-                best, bad = val, 0
+                best, bad, best_epoch = val, 0, epoch + 1
                 best_state = {k: v.clone() for k, v in self.net.state_dict().items()}
             else:
                 bad += 1
@@ -312,6 +312,14 @@ class NetModel(Model):
             "n_test": len(sets[2][0]),
             "test": self.evaluate_windows(*sets[2]),
         }
+        if len(curve) < epochs:
+            # the bar stops short of its total: say why, and which epoch's weights are kept
+            bar.note(
+                f"stopped early at epoch {len(curve)} of {epochs}: the validation loss did not improve for "
+                f"{cfg.patience} epochs (patience); keeping the weights of epoch {best_epoch}"
+            )
+        held_out = describe_errors(self.meta["test"])
+        bar.note(f"{self.kind} held-out error ({self.meta['n_test']} test windows): {held_out}")
         return self
 
     # -- inference on raw (unscaled) inputs
@@ -399,6 +407,21 @@ class NetModel(Model):
             raise UserError(f"{d}: the weights do not match its meta.json ({first})") from None
         m.net.eval()
         return m
+
+
+def describe_errors(test: dict[str, Any]) -> str:
+    """A model's test errors (``meta['test']``) in words with their units: ``tip 0.50 ± 0.24 mm
+    one step ahead`` for a forward model, ``2.10 ± 1.90 % of the actuation range`` for an
+    inverse one."""
+    parts = []
+    for point in ("tip", "mid"):
+        if f"{point}_mean_mm" in test:
+            parts.append(f"{point} {test[f'{point}_mean_mm']:.2f} ± {test.get(f'{point}_std_mm', math.nan):.2f} mm")
+    if parts:
+        return ", ".join(parts) + " one step ahead"
+    if "act_mean_pct" in test:
+        return f"{test['act_mean_pct']:.2f} ± {test.get('act_std_pct', math.nan):.2f} % of the actuation range"
+    return ", ".join(f"{k} {v:.3g}" for k, v in test.items() if k != "n" and isinstance(v, int | float))
 
 
 def _sha256(path: Path) -> str:

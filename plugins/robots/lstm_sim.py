@@ -3,9 +3,10 @@
 ``lstm-sim`` loads an ``fm-lstm`` artifact (``--robot-set model=DIR``) and, optionally,
 an ``fm-ann`` (``simple=DIR``) that fills the LSTM's actuation history for its first T
 steps, as Alg. 3 does. Its spec is the spec of the robot the data came from, so every
-controller runs on it unchanged (in silico, Fig. 6.14). It is batched: each step is one
-forward pass of the network over the window of the last T + 1 positions and
-actuations of every batch element::
+controller runs on it unchanged (in silico, Fig. 6.14); learned from a real arm, its spec
+says ``hardware = false`` (it is a simulation) and ``extra["hardware_arm"]`` names the arm.
+It is batched: each step is one forward pass of the network over the window of the last
+T + 1 positions and actuations of every batch element::
 
     x_{t+1} = FM([x_t .. x_{t-T}], [tau_t .. tau_{t-T}])
 
@@ -111,10 +112,13 @@ class LSTMSimulator(Robot):
         assert base is not None
         self.simple = FMANN.load(simple_dir, base) if simple_dir else None
         # Same spec as its source robot (controllers and artifacts are keyed by it); scenarios
-        # the simulator can play are those that only touch the read-out.
-        self.spec = RobotSpec.from_dict(
-            {**base.to_dict(), "scenarios": [s for s in ("nominal", "sensor-noise", "frame-shift")]}
-        )
+        # the simulator can play are those that only touch the read-out. Learned from a real
+        # arm, it is still a simulation (batched, nothing to vent): not hardware, and its
+        # ``extra["hardware_arm"]`` names the arm it imitates.
+        spec = {**base.to_dict(), "scenarios": [s for s in ("nominal", "sensor-noise", "frame-shift")]}
+        if base.hardware:
+            spec |= {"hardware": False, "extra": {**base.extra, "hardware_arm": base.name}}
+        self.spec = RobotSpec.from_dict(spec)
         self.noise_mm = self.settings.noise_mm
         self.T = self.fm.horizon
         self.P = 3 * self.spec.n_points
@@ -201,6 +205,7 @@ class LSTMSimulator(Robot):
         """What the simulator was built from."""
         return {
             "source_robot": self.spec.name,
+            "source_is_hardware": "hardware_arm" in self.spec.extra,
             "horizon": self.T,
             "fm_test_tip_mean_mm": self.fm.meta.get("test", {}).get("tip_mean_mm", float("nan")),
             "bridge_model": "fm-ann" if self.simple is not None else "none",
