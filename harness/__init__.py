@@ -18,6 +18,7 @@ from harness.interfaces import (
     Controller,
     Model,
     PluginDeprecationWarning,
+    RealTime,
     Robot,
     SamplesReachable,
     StaticInverse,
@@ -27,7 +28,7 @@ from harness.interfaces import (
 from harness.settings import SettingError, Settings, derived_seed, setting
 from harness.spec import MAX_CASE_SECONDS, MAX_SEED, MM_PER_M, NOMINAL, SCENARIO_FAMILIES, RobotSpec, Scenario
 
-__version__ = "0.3.0"
+__version__ = "0.4.0"
 """The package's version (CHANGELOG.md); ``CONTRACT_VERSION`` is the plugin contract's."""
 
 # Public modules, imported on first use so that ``import harness`` stays light.
@@ -76,6 +77,7 @@ __all__ = [
     "ROBOT_CAPABILITIES",
     "Robot",
     "RobotRecord",
+    "RealTime",
     "SamplesReachable",
     "RobotSpec",
     "Scenario",

@@ -15,8 +15,8 @@ magnitude on the plan enter the mean and the spread, so one ratio's error is at 
 over all steps, which weights each step by its magnitude and needs no threshold, is
 reported beside it; the two agree when the disturbance really is a scaling.
 
-The harness's ``calibrate delta-m`` command (``harness calibrate``, whose actions other
-modules add with :func:`add_calibrate_action`) and the twins' ``describe()`` use
+The ``harness calibrate delta-m`` command (:mod:`harness.calibration_cli`) and the
+twins' ``describe()`` use
 :func:`delta_m`; :func:`record_actuations` turns any controller into an open-loop plan
 (the actuations it sent on the undisturbed robot), so a closed-loop controller's reaction
 to the disturbance does not enter the ratio.
@@ -24,15 +24,12 @@ to the disturbance does not enter the ratio.
 
 from __future__ import annotations
 
-import argparse
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from harness.errors import UserError
-from harness.interfaces import StaticInverse
 from harness.spec import NOMINAL, Scenario
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -161,118 +158,3 @@ def delta_m(
     if point != 0:  # only the tip's rest is in the spec: take the other point's from the robot at rest
         rest = np.asarray(robot.reset(seed, NOMINAL, 1)[0, point], dtype=np.float64)
     return ratio(u, d, rest, min_fraction=min_fraction)
-
-
-# --------------------------------------------------------------------------- harness calibrate
-
-
-@dataclass(frozen=True)
-class CalibrateAction:
-    """One ``harness calibrate NAME`` subcommand (``configure(parser)``, ``run(args) -> exit code``)."""
-
-    name: str
-    help: str
-    configure: Callable[[argparse.ArgumentParser], None]
-    run: Callable[[argparse.Namespace], int]
-
-
-CALIBRATE_ACTIONS: dict[str, CalibrateAction] = {}
-_calibrate_sub: Any = None  # the subparsers of 'calibrate', once register() made them
-
-
-def add_calibrate_action(
-    name: str,
-    help: str,
-    *,
-    configure: Callable[[argparse.ArgumentParser], None],
-    run: Callable[[argparse.Namespace], int],
-) -> None:
-    """Register ``harness calibrate NAME`` (before or after ``register`` ran); a name
-    registered twice by different code is a bug."""
-    if name in CALIBRATE_ACTIONS and CALIBRATE_ACTIONS[name].run is not run:
-        raise ValueError(f"calibrate action {name!r} is registered twice")
-    CALIBRATE_ACTIONS[name] = CalibrateAction(name, help, configure, run)
-    if _calibrate_sub is not None:
-        configure(_calibrate_sub.add_parser(name, help=help))
-
-
-def _configure_delta_m(p: argparse.ArgumentParser) -> None:
-    from harness.cli import _seed  # the command line's seed check (cli is loaded by now)
-
-    p.add_argument("--robot", required=True, help="the arm (a twin, or a real one)")
-    p.add_argument("--scenario", required=True, help="the disturbance, e.g. payload-25g")
-    p.add_argument(
-        "--controller",
-        default="static-inverse",
-        help="whose open-loop actuations play the circle (default static-inverse)",
-    )
-    p.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting")
-    p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
-    p.add_argument("--laps", type=int, default=1, help="laps of the circle (default 1)")
-    p.add_argument("--seed", type=_seed, default=0, help="the robot's seed (default 0)")
-    p.add_argument("--min-fraction", type=float, default=0.25, help="steps that count: |u| >= this x max |u|")
-    p.add_argument("--json", action="store_true", help="machine-readable output")
-
-
-def _cmd_delta_m(args: argparse.Namespace) -> int:
-    """δm of a disturbance on an arm (Eq. 6.12): the open-loop circle with and without it."""
-    import json
-
-    from harness import training, trajectories
-    from harness.cli import _confirm, _parse_sets
-    from harness.runner import make_controller, make_robot, training_factory
-
-    scenario = Scenario.parse(args.scenario)
-    robot, factory = make_robot(args.robot, _parse_sets(args.robot_sets, "--robot-set"))
-    with robot:
-        spec = robot.spec
-        if not spec.supports(scenario):
-            raise UserError(f"robot {args.robot} does not support scenario {scenario.name}")
-        traj = trajectories.build("circle-v1", spec, {"laps": args.laps}, lead_in_s=3.0)
-        if args.controller == "static-inverse" and isinstance(robot, StaticInverse):
-            plan = np.asarray(robot.static_inverse(traj.points), dtype=np.float64)
-        else:
-            settings = _parse_sets(args.sets, "--set")
-            controller = make_controller(args.controller, settings, spec)
-            training.ensure(controller, args.controller, settings, spec, training_factory(args.robot, spec, factory),
-                            seed=args.seed, confirm=_confirm(False))  # fmt: skip
-            plan = record_actuations(robot, controller, traj.points, seed=args.seed)
-        found = delta_m(robot, plan, scenario, seed=args.seed, skip=traj.n_lead_in, min_fraction=args.min_fraction)
-    if args.json:
-        print(json.dumps(found.to_dict(), indent=2))
-        return 0
-    print(f"delta_m of {scenario.name} on {args.robot} (Eq. 6.12; open-loop circle by {args.controller}):")
-    for i, axis in enumerate("xyz"):
-        print(
-            f"  {axis}: {found.mean[i]:.3f} ± {found.std[i]:.3f} over {found.n_used[i]} steps; "
-            f"least-squares scale {found.lsq[i]:.3f}"
-        )
-    print(f"  trpo-robust variant 3: --set delta_m={np.mean(found.lsq[:2]):.3f} (the x-y mean of the scale)")
-    return 0
-
-
-add_calibrate_action(
-    "delta-m",
-    "the delta_m of a disturbance (thesis Eq. 6.12): an open-loop circle played with and without it",
-    configure=_configure_delta_m,
-    run=_cmd_delta_m,
-)
-
-
-def _cmd_calibrate(args: argparse.Namespace) -> int:
-    action = CALIBRATE_ACTIONS.get(getattr(args, "calibrate_action", None) or "")
-    if action is None:
-        raise UserError(
-            f"say what to calibrate: {', '.join(sorted(CALIBRATE_ACTIONS))} (see 'harness calibrate --help')"
-        )
-    return action.run(args)
-
-
-def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
-    """Add ``calibrate`` (its actions: ``CALIBRATE_ACTIONS``) to the ``harness`` subcommands."""
-    global _calibrate_sub
-    ca = sub.add_parser("calibrate", help="calibrate an arm: " + ", ".join(sorted(CALIBRATE_ACTIONS)))
-    _calibrate_sub = ca.add_subparsers(dest="calibrate_action", metavar="ACTION", parser_class=type(ca))
-    for action in CALIBRATE_ACTIONS.values():
-        action.configure(_calibrate_sub.add_parser(action.name, help=action.help))
-    return {"calibrate": _cmd_calibrate}

@@ -9,19 +9,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import re
 import signal
 import sys
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from harness import __version__
-from harness.argtypes import nonempty_path
+from harness import __version__, argtypes
 from harness.errors import HardwareError, Terminated, UserError
-from harness.spec import MAX_SEED
 
 
 class _Parser(argparse.ArgumentParser):
@@ -29,81 +25,25 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"harness: error: {message} (see '{self.prog} --help')\n")
 
 
-def _parse_sets(items: list[str] | None, flag: str) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, raw = item.partition("=")
-        if not sep or not key.strip():
-            raise UserError(f"{flag} expects key=value, got {item!r}")
-        try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except (tomllib.TOMLDecodeError, ValueError):  # ValueError: an integer of over 4300 digits
-            value = raw  # a bare word is a string (the setting's own check refuses it)
-        out[key.strip()] = value
-    return out
-
-
-def _seed(text: str) -> int:
-    """A seed: an integer in 0..MAX_SEED (what every generator the harness seeds accepts)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"seed must be an integer in 0..{MAX_SEED}, got {text!r}") from None
-    if not 0 <= value <= MAX_SEED:
-        raise argparse.ArgumentTypeError(f"seed must be an integer in 0..{MAX_SEED}, got {value}")
-    return value
-
-
-def _number(low: float, high: float, *, low_open: bool = False) -> Callable[[str], float]:
-    """An argparse type: a finite number in [low, high] (or (low, high])."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            value = math.nan
-        inside = (low < value if low_open else low <= value) and value <= high
-        if not (math.isfinite(value) and inside):
-            where = f"{'(' if low_open else '['}{low:g}, {high:g}]"
-            raise argparse.ArgumentTypeError(f"expected a number in {where}, got {text!r}")
-        return value
-
-    return parse
-
-
-def _count(low: int, high: int) -> Callable[[str], int]:
-    """An argparse type: an integer in [low, high]."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer in {low}..{high}, got {text!r}") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"expected an integer in {low}..{high}, got {value}")
-        return value
-
-    return parse
-
-
-_path = nonempty_path
-
-
 def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", required=True, help="controller name (see 'harness plugins')")
     p.add_argument("--robot", required=True, help="robot name (see 'harness plugins')")
     p.add_argument(
         "--seed",
-        type=_seed,
+        type=argtypes.seed,
         action="append",
         dest="seeds",
         help="seed (repeatable: each trains its own artifact; default: the suite's)",
     )
     p.add_argument("--scenario", action="append", dest="scenarios", help="scenario, e.g. payload-25g (repeatable)")
-    p.add_argument("--out", type=_path, help="run directory (default runs/<suite>/<controller>--<robot>/<time>)")
+    p.add_argument(
+        "--out", type=argtypes.nonempty_path, help="run directory (default runs/<suite>/<controller>--<robot>/<time>)"
+    )
     p.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting (repeatable)")
     p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
-    p.add_argument("--artifact", type=_path, help="use this trained artifact folder instead of the cache")
+    p.add_argument(
+        "--artifact", type=argtypes.nonempty_path, help="use this trained artifact folder instead of the cache"
+    )
     p.add_argument("--no-train", action="store_true", help="fail instead of training when no artifact is cached")
     p.add_argument("--train", action="store_true", help="allow training on a hardware robot")
     p.add_argument("--yes", action="store_true", help="confirm training on a hardware robot without asking")
@@ -116,8 +56,8 @@ COMMAND_MODULES = (
     "harness.report",
     "harness.compare",
     "harness.sweep",
-    "harness.calibration",
-    "harness.hardware.cli",
+    "harness.calibration_cli",
+    "harness.hardware_cli",
     "harness.doctor",
 )
 
@@ -151,13 +91,16 @@ def _add_run_commands(sub: Any) -> None:
     rt.add_argument("trajectory", help="trajectory id or path to an N x 3 CSV file in metres")
     rt.add_argument("--param", action="append", dest="params", metavar="KEY=VALUE", help="trajectory parameter")
     rt.add_argument(
-        "--lead-in", type=_number(0, 60), default=3.0, help="unscored seconds to reach the start (0-60, default 3)"
+        "--lead-in",
+        type=argtypes.number(0, 60),
+        default=3.0,
+        help="unscored seconds to reach the start (0-60, default 3)",
     )
     _add_run_args(rt)
 
     rr = sub.add_parser("rerun", help="run again what a run directory's config.toml describes")
-    rr.add_argument("config", type=_path, help="config.toml of an earlier run (or its run directory)")
-    rr.add_argument("--out", type=_path, help="new run directory")
+    rr.add_argument("config", type=argtypes.nonempty_path, help="config.toml of an earlier run (or its run directory)")
+    rr.add_argument("--out", type=argtypes.nonempty_path, help="new run directory")
     rr.add_argument("--yes", action="store_true", help="confirm training on a hardware robot without asking")
     rr.add_argument("--quiet", action="store_true", help="no progress lines")
     rr.add_argument("--no-plots", action="store_true", help="do not write PNG figures")
@@ -175,9 +118,9 @@ def _add_info_commands(sub: Any) -> None:
     pc.add_argument("--robot", default="", help="robot a controller or trajectory is checked on (default i-support)")
     pc.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="the plugin's settings")
     pc.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot settings")
-    pc.add_argument("--data", type=_path, help="dataset a model is fitted on")
+    pc.add_argument("--data", type=argtypes.nonempty_path, help="dataset a model is fitted on")
     pc.add_argument("--train", action="store_true", help="train a trainable controller first (cached)")
-    pc.add_argument("--steps", type=_count(10, 100_000), default=200, help="steps of each robot rollout (200)")
+    pc.add_argument("--steps", type=argtypes.count(10, 100_000), default=200, help="steps of each robot rollout (200)")
     sub.add_parser("suites", help="list available suites")
 
     ca = sub.add_parser("cache", help="inspect or clear the artifact cache")
@@ -199,7 +142,7 @@ def _add_learning_commands(sub: Any) -> None:
     tr = sub.add_parser("train", help="train a controller's pipeline for a robot (cached; resumable)")
     tr.add_argument("--controller", required=True)
     tr.add_argument("--robot", required=True)
-    tr.add_argument("--seed", type=_seed, default=0)
+    tr.add_argument("--seed", type=argtypes.seed, default=0)
     tr.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting")
     tr.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
     tr.add_argument("--force", action="store_true", help="train again even when the artifact is cached")
@@ -211,29 +154,39 @@ def _add_learning_commands(sub: Any) -> None:
     co.add_argument("algorithm", choices=("static", "dynamic"))
     co.add_argument("--robot", required=True)
     co.add_argument(
-        "--samples", type=_count(1, 100_000_000), required=True, help="samples (rounded up to a multiple of chains)"
+        "--samples",
+        type=argtypes.count(1, 100_000_000),
+        required=True,
+        help="samples (rounded up to a multiple of chains)",
     )
-    co.add_argument("--out", type=_path, required=True, help="dataset file (.mcap)")
-    co.add_argument("--seed", type=_seed, default=0)
+    co.add_argument("--out", type=argtypes.nonempty_path, required=True, help="dataset file (.mcap)")
+    co.add_argument("--seed", type=argtypes.seed, default=0)
     co.add_argument("--resume", action="store_true", help="continue an interrupted collection in --out")
     co.add_argument(
-        "--chains", type=_count(1, 10_000), help="chains side by side (default 20 static, 10 dynamic; 1 on hardware)"
+        "--chains",
+        type=argtypes.count(1, 10_000),
+        help="chains side by side (default 20 static, 10 dynamic; 1 on hardware)",
     )
     co.add_argument(
         "--delta",
-        type=_number(0, 1, low_open=True),
+        type=argtypes.number(0, 1, low_open=True),
         help="step as a fraction of the range (Alg. 1/2; default 0.1, dynamic: the robot's own, 0.2 on the -r1 twins)",
     )
     co.add_argument(
-        "--settle", type=_number(0, 600, low_open=True), default=2.0, help="static: seconds to settle per reading"
+        "--settle",
+        type=argtypes.number(0, 600, low_open=True),
+        default=2.0,
+        help="static: seconds to settle per reading",
     )
     co.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE")
     co.add_argument("--quiet", action="store_true")
 
     fi = sub.add_parser("fit", help="fit a learned model on a dataset")
     fi.add_argument("model", help="model kind (see 'harness plugins'): ik-ann, id-ann, id-lstm, fm-ann, fm-lstm")
-    fi.add_argument("--data", type=_path, required=True, help="dataset file (.mcap)")
-    fi.add_argument("--out", type=_path, required=True, help="artifact folder (must not exist, or --force)")
+    fi.add_argument("--data", type=argtypes.nonempty_path, required=True, help="dataset file (.mcap)")
+    fi.add_argument(
+        "--out", type=argtypes.nonempty_path, required=True, help="artifact folder (must not exist, or --force)"
+    )
     fi.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="e.g. horizon=3, epochs=300")
     fi.add_argument("--force", action="store_true", help="replace an existing artifact folder")
     fi.add_argument("--quiet", action="store_true")
@@ -242,18 +195,22 @@ def _add_learning_commands(sub: Any) -> None:
     mo_sub = mo.add_subparsers(dest="action", metavar="ACTION", parser_class=_Parser)
     sw = mo_sub.add_parser("sweep", help="fit models over horizons and print Tables 6.2/6.3 (FM) or 5.1 (ID)")
     sw.add_argument("models", nargs="+")
-    sw.add_argument("--horizons", type=_count(0, 50), nargs="+", default=[1, 2, 3, 4])
+    sw.add_argument("--horizons", type=argtypes.count(0, 50), nargs="+", default=[1, 2, 3, 4])
     src = sw.add_mutually_exclusive_group(required=True)
-    src.add_argument("--data", type=_path, help="dataset file")
+    src.add_argument("--data", type=argtypes.nonempty_path, help="dataset file")
     src.add_argument("--robot", help="collect a fresh dynamic dataset on this robot (forward models)")
-    sw.add_argument("--samples", type=_count(100, 100_000_000), default=10000, help="with --robot: dynamic samples")
+    sw.add_argument(
+        "--samples", type=argtypes.count(100, 100_000_000), default=10000, help="with --robot: dynamic samples"
+    )
     sw.add_argument(
         "--delta",
-        type=_number(0, 1, low_open=True),
+        type=argtypes.number(0, 1, low_open=True),
         help="with --robot: babbling step, a fraction of the range (default: the robot's; 0.2 on the -r1 twins)",
     )
-    sw.add_argument("--seed", type=_seed, default=0)
-    sw.add_argument("--out", type=_path, help="CSV file for the table (default: sweep-<robot or data>.csv)")
+    sw.add_argument("--seed", type=argtypes.seed, default=0)
+    sw.add_argument(
+        "--out", type=argtypes.nonempty_path, help="CSV file for the table (default: sweep-<robot or data>.csv)"
+    )
     sw.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE")
     sw.add_argument("--quiet", action="store_true")
 
@@ -321,8 +278,8 @@ def _check_plugins(args: argparse.Namespace) -> int:
         findings = testing.plugin_findings(
             name,
             robot=args.robot,
-            settings=_parse_sets(args.sets, "--set"),
-            robot_settings=_parse_sets(args.robot_sets, "--robot-set"),
+            settings=argtypes.parse_sets(args.sets, "--set"),
+            robot_settings=argtypes.parse_sets(args.robot_sets, "--robot-set"),
             data=str(args.data) if args.data else "",
             train=args.train,
             steps=args.steps,
@@ -384,7 +341,7 @@ def _cmd_cache(args: argparse.Namespace) -> int:
 def _cmd_robots(args: argparse.Namespace) -> int:
     from harness.runner import make_robot
 
-    robot, _ = make_robot(args.name, _parse_sets(args.robot_sets, "--robot-set"))
+    robot, _ = make_robot(args.name, argtypes.parse_sets(args.robot_sets, "--robot-set"))
     try:
         info: dict[str, Any] = {"spec": robot.spec.to_dict(), "calibration": robot.describe()}
     finally:
@@ -403,40 +360,11 @@ def _cmd_robots(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- running
 
 
-def _confirm(yes: bool) -> Callable[[str], bool]:
-    """The question asked before training on a real arm: type its name (or ``--yes``)."""
-
-    def ask(robot: str) -> bool:
-        if yes:
-            return True
-        if not sys.stdin.isatty():
-            return False
-        print(f"harness: training moves the real arm {robot} for a long time.", file=sys.stderr)
-        return input(f"harness: type {robot} to go on: ").strip() == robot
-
-    return ask
-
-
-def _finish(run_dir: Path, results: list[Any], plots: bool = True, quiet: bool = False) -> int:
-    from harness.results import text_table
-
-    if plots:
-        from harness import plots as figures
-
-        figures.write_run_plots(run_dir, progress=False if quiet else None)
-    print(text_table(results))
-    print(f"\nrun directory: {run_dir}")
-    failed = [r for r in results if not r.ok]
-    for r in failed:
-        print(f"FAILED {r.trajectory} / {r.scenario} / seed {r.seed}: {r.error}", file=sys.stderr)
-    return 1 if failed else 0
-
-
 def _trajectory_suite(args: argparse.Namespace) -> Any:
     """The one-case suite of ``harness run trajectory``."""
     from harness import suite
 
-    params = _parse_sets(args.params, "--param")
+    params = argtypes.parse_sets(args.params, "--param")
     traj = args.trajectory
     if traj.endswith(".csv") or Path(traj).is_file():
         params["path"] = str(Path(traj).resolve())
@@ -460,24 +388,24 @@ def _cmd_run(args: argparse.Namespace) -> int:
         suite=suite.load(args.suite) if args.what == "suite" else _trajectory_suite(args),
         controller=args.controller,
         robot=args.robot,
-        controller_config=_parse_sets(args.sets, "--set"),
-        robot_config=_parse_sets(args.robot_sets, "--robot-set"),
+        controller_config=argtypes.parse_sets(args.sets, "--set"),
+        robot_config=argtypes.parse_sets(args.robot_sets, "--robot-set"),
         seeds=tuple(args.seeds) if args.seeds else None,
         scenarios=tuple(args.scenarios) if args.scenarios else None,
         train=not args.no_train,
         train_on_hardware=args.train,
         artifact=args.artifact,
     )
-    run_dir, results = runner.run(request, args.out, progress=not args.quiet, confirm=_confirm(args.yes))
-    return _finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
+    run_dir, results = runner.run(request, args.out, progress=not args.quiet, confirm=argtypes.confirm(args.yes))
+    return argtypes.finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
 
 
 def _cmd_rerun(args: argparse.Namespace) -> int:
     from harness import runner
 
     request = runner.read_config(args.config)
-    run_dir, results = runner.run(request, args.out, progress=not args.quiet, confirm=_confirm(args.yes))
-    return _finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
+    run_dir, results = runner.run(request, args.out, progress=not args.quiet, confirm=argtypes.confirm(args.yes))
+    return argtypes.finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -485,8 +413,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from harness.artifacts import read_meta
     from harness.runner import check_compatible, make_controller, make_robot, training_factory
 
-    config = _parse_sets(args.sets, "--set")
-    robot, factory = make_robot(args.robot, _parse_sets(args.robot_sets, "--robot-set"))
+    config = argtypes.parse_sets(args.sets, "--set")
+    robot, factory = make_robot(args.robot, argtypes.parse_sets(args.robot_sets, "--robot-set"))
     spec = robot.spec
     robot.close()
     controller = make_controller(args.controller, config, spec)
@@ -501,7 +429,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         training_factory(args.robot, spec, factory),
         seed=args.seed,
         allow_hardware=args.train,
-        confirm=_confirm(args.yes),
+        confirm=argtypes.confirm(args.yes),
         force=args.force,
         progress=not args.quiet,
     )
@@ -543,7 +471,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from harness.runner import make_robot
 
     _atomic.check_writable(args.out)
-    robot, _ = make_robot(args.robot, _parse_sets(args.robot_sets, "--robot-set"))
+    robot, _ = make_robot(args.robot, argtypes.parse_sets(args.robot_sets, "--robot-set"))
     with robot:  # closed (left safe) whatever happens
         out = datasets.collect(
             robot,
@@ -566,7 +494,12 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     from harness import modeling
 
     model = modeling.fit(
-        args.model, args.data, args.out, _parse_sets(args.sets, "--set"), progress=not args.quiet, force=args.force
+        args.model,
+        args.data,
+        args.out,
+        argtypes.parse_sets(args.sets, "--set"),
+        progress=not args.quiet,
+        force=args.force,
     )
     test = ", ".join(f"{k} {v:.3f}" for k, v in model.meta["test"].items() if k != "n")
     print(f"{args.model} saved to {args.out}; held-out test split: {test or 'none reported (the model sets no meta)'}")
@@ -606,7 +539,7 @@ def _cmd_models(args: argparse.Namespace) -> int:
                     progress=not args.quiet,
                 )
         rows = modeling.sweep(
-            args.models, data, args.horizons, _parse_sets(args.sets, "--set"), progress=not args.quiet
+            args.models, data, args.horizons, argtypes.parse_sets(args.sets, "--set"), progress=not args.quiet
         )
     print(modeling.sweep_table(rows))
     modeling.write_csv(rows, out)

@@ -550,8 +550,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _cmd_check(args: argparse.Namespace) -> int:
     """Run what the baseline ran (its suite, seeds, scenarios) with this controller and
     robot, then gate on the comparison (exit 1 on a regression)."""
-    from harness import _atomic, runner
-    from harness.cli import _confirm, _finish, _parse_sets
+    from harness import _atomic, argtypes, runner
 
     if args.junit is not None:
         _atomic.check_writable(args.junit)
@@ -566,15 +565,15 @@ def _cmd_check(args: argparse.Namespace) -> int:
         suite=base.suite,
         controller=args.controller,
         robot=args.robot,
-        controller_config=_parse_sets(args.sets, "--set"),
-        robot_config=_parse_sets(args.robot_sets, "--robot-set"),
+        controller_config=argtypes.parse_sets(args.sets, "--set"),
+        robot_config=argtypes.parse_sets(args.robot_sets, "--robot-set"),
         seeds=base.resolved_seeds(),
         scenarios=base.resolved_scenarios(),
         train=not args.no_train,
         artifact=args.artifact,
     )
-    run_dir, results = runner.run(request, args.out, progress=not args.quiet, confirm=_confirm(False))
-    _finish(run_dir, results, plots=False, quiet=args.quiet)
+    run_dir, results = runner.run(request, args.out, progress=not args.quiet, confirm=argtypes.confirm(False))
+    argtypes.finish(run_dir, results, plots=False, quiet=args.quiet)
     print()
     return _gate(args, baseline, run_dir)
 

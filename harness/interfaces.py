@@ -51,6 +51,8 @@ class Robot:
       reach, so random trajectories are drawn inside the true task space, not its box.
     - ``steady_state`` (:class:`SteadyState`): the points held at rest under each
       actuation row (used to scale observations of the tracking environments).
+    - ``real_time`` (:class:`RealTime`, contract 1.6): a robot on the wall clock (a real
+      arm): extra log channels, the end of a case (vent), a timing summary, exclusive access.
 
     Free-form tags need no method: ``learned`` (a learned simulator; its spec names the
     arm it imitates, and controllers for it train on that arm).
@@ -143,10 +145,43 @@ class SteadyState(Protocol):
     def steady_state(self, actuation: Any) -> Any: ...
 
 
+@runtime_checkable
+class RealTime(Protocol):
+    """Capability ``real_time``: a robot that runs against the wall clock (a real arm).
+
+    The runner asks it, and nothing else, what a case on such a robot needs beyond
+    ``reset`` and ``step``:
+
+    - ``log_channels()``: extra channels of the case's MCAP log, ``{topic: (schema name,
+      JSON schema)}`` (the arm: ``/timing``);
+    - ``step_log()``: after each step, the messages for those channels, ``{topic: message}``
+      (a topic left out writes nothing for that step);
+    - ``end_case(failed)``: called once when a case ends, ``failed`` true when it failed
+      already (the arm vents here, so that it never holds a case's last command); returns
+      why the case fails after all (too many overruns, say), or None;
+    - ``case_summary()``: a JSON-serialisable dict stored as the case's ``timing`` in
+      ``results.json``;
+    - ``exclusive()``: true when one process at a time may hold the robot (a serial
+      port): the runner closes it before a training, which builds its own, and builds it
+      again afterwards.
+    """
+
+    def log_channels(self) -> dict[str, tuple[str, dict[str, Any]]]: ...
+
+    def step_log(self) -> dict[str, dict[str, Any]]: ...
+
+    def end_case(self, failed: bool) -> str | None: ...
+
+    def case_summary(self) -> dict[str, Any]: ...
+
+    def exclusive(self) -> bool: ...
+
+
 ROBOT_CAPABILITIES: dict[str, tuple[type, str]] = {
     "static_inverse": (StaticInverse, "static_inverse"),
     "sample_reachable": (SamplesReachable, "sample_reachable"),
     "steady_state": (SteadyState, "steady_state"),
+    "real_time": (RealTime, "end_case"),
 }
 """Capability tag -> (the protocol a robot with it implements, its method)."""
 

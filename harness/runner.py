@@ -40,7 +40,7 @@ from harness import _atomic, metrics, plugins
 from harness import trajectories as trajs
 from harness._arrays import to_numpy
 from harness.errors import PluginError, UserError
-from harness.interfaces import Controller, Robot, SamplesReachable
+from harness.interfaces import Controller, RealTime, Robot, SamplesReachable
 from harness.progress import Progress
 from harness.recording import McapWriter, line_strip, pose_in_frame
 from harness.results import CaseResult, ResultsWriter, format_mm, safe_name
@@ -202,9 +202,15 @@ class CaseLog:
     Foxglove poses and path; written as ``.part`` and renamed when the case finishes."""
 
     def __init__(
-        self, path: Path, spec: RobotSpec, trajectory: trajs.Trajectory, metadata: dict | None, hw: Any = None
+        self,
+        path: Path,
+        spec: RobotSpec,
+        trajectory: trajs.Trajectory,
+        metadata: dict | None,
+        channels: dict[str, tuple[str, dict[str, Any]]] | None = None,
     ) -> None:
-        self.spec, self.n_lead_in, self.hw = spec, trajectory.n_lead_in, hw
+        self.spec, self.n_lead_in = spec, trajectory.n_lead_in
+        self.channels = dict(channels or {})
         self.dt_ns = int(round(1e9 / spec.control_rate_hz))
         self.mid = spec.tracked_points.index("mid") if "mid" in spec.tracked_points else None
         self.writer = McapWriter(path, metadata=metadata)
@@ -213,14 +219,20 @@ class CaseLog:
         for topic in ("/target_pose", "/tip_pose") + (("/mid_pose",) if self.mid is not None else ()):
             self.writer.add_foxglove_channel(topic, "foxglove.PoseInFrame")
         self.writer.add_foxglove_channel("/path", "foxglove.SceneUpdate")
-        if hw is not None:  # a real arm: each step's period, tracker age and overruns
-            from harness.hardware.timing import TIMING_SCHEMA
-
-            self.writer.add_channel("/timing", "harness.Timing", TIMING_SCHEMA)
+        for topic, (schema_name, schema) in self.channels.items():  # a real-time robot's own (the arm: /timing)
+            self.writer.add_channel(topic, schema_name, schema)
         self.writer.write("/path", 0, line_strip(0, "target-path", trajectory.scored, (0.2, 0.6, 1.0, 1.0)))
 
-    def step(self, t: int, target: np.ndarray, points: np.ndarray, actuation: np.ndarray) -> None:
-        """Log step ``t``: its target, the observed points ``(n_points, 3)`` and the actuation sent."""
+    def step(
+        self,
+        t: int,
+        target: np.ndarray,
+        points: np.ndarray,
+        actuation: np.ndarray,
+        extra: dict[str, dict[str, Any]] | None = None,
+    ) -> None:
+        """Log step ``t``: its target, the observed points ``(n_points, 3)``, the actuation
+        sent and ``extra`` messages on the channels given at construction."""
         t_ns = (t + 1) * self.dt_ns
         tip = points[0]
         msg: dict[str, Any] = {
@@ -238,8 +250,10 @@ class CaseLog:
         self.writer.write("/step" if t >= self.n_lead_in else "/lead_in", t_ns, msg)
         self.writer.write("/target_pose", t_ns, pose_in_frame(t_ns, target))
         self.writer.write("/tip_pose", t_ns, pose_in_frame(t_ns, tip))
-        if self.hw is not None and self.hw.timing.last is not None:
-            self.writer.write("/timing", t_ns, self.hw.timing.last.message())
+        for topic, message in (extra or {}).items():
+            if topic not in self.channels:
+                raise CaseFailure(f"the robot logged on {topic!r}, not one of its log_channels()")
+            self.writer.write(topic, t_ns, message)
 
     def __enter__(self) -> CaseLog:
         return self
@@ -323,29 +337,44 @@ def run_case(
     spec, targets = robot.spec, trajectory.points
     bounds = _Bounds(spec)
     tips = np.empty((len(targets), 3))
-    hw = hardware(robot)
-    obs = _start_case(robot, controller, trajectory, seed, scenario)
-    with CaseLog(log_path, spec, trajectory, metadata, hw) as log:
-        for t, target in enumerate(targets):
-            a = bounds.act(controller, obs, target, t)
-            obs, o = _advance(robot, a, t)
-            tips[t] = o[0, 0]
-            log.step(t, target, o[0], to_numpy(a)[0])
-        if hw is not None:
-            hw.vent()  # the case is over: a real arm does not hold its last command until the next reset
-        if hw is not None and (reason := hw.timing_failure()) is not None:
-            raise CaseFailure(f"real-time: {reason}")
+    rt = robot if isinstance(robot, RealTime) else None
+    ended = False
+    try:
+        obs = _start_case(robot, controller, trajectory, seed, scenario)
+        with CaseLog(log_path, spec, trajectory, metadata, rt.log_channels() if rt is not None else None) as log:
+            for t, target in enumerate(targets):
+                a = bounds.act(controller, obs, target, t)
+                obs, o = _advance(robot, a, t)
+                tips[t] = o[0, 0]
+                log.step(t, target, o[0], to_numpy(a)[0], rt.step_log() if rt is not None else None)
+            if rt is not None:
+                # The case is over: a real arm vents rather than hold its last command.
+                ended = True
+                if (reason := _end_case(rt, failed=False)) is not None:
+                    raise CaseFailure(f"real-time: {reason}")
+    except CaseFailure:
+        if rt is not None and not ended:
+            _end_case(rt, failed=True)  # a failed case leaves the arm vented too
+        raise
     scored = slice(trajectory.n_lead_in, len(targets))
     return len(targets) - trajectory.n_lead_in, metrics.summarize(targets[scored], tips[scored])
 
 
-def hardware(robot: Robot) -> Any:
-    """The robot when it is a real arm with a step clock (``harness.hardware.HardwareRobot``), else None."""
-    if not robot.spec.hardware:
-        return None
-    from harness.hardware import HardwareRobot
+def _end_case(robot: RealTime, *, failed: bool) -> str | None:
+    """``robot.end_case(failed)``; when it raises, the case fails with that (a case that
+    failed already keeps its first reason)."""
+    try:
+        return robot.end_case(failed)
+    except Exception as exc:
+        if failed:
+            return None
+        raise CaseFailure(f"robot end_case failed: {type(exc).__name__}: {exc}") from exc
 
-    return robot if isinstance(robot, HardwareRobot) else None
+
+def exclusive(robot: Robot) -> bool:
+    """Whether one process at a time may hold ``robot`` (``RealTime.exclusive()``; a robot
+    without that capability: when its spec says it is hardware)."""
+    return bool(robot.exclusive()) if isinstance(robot, RealTime) else robot.spec.hardware
 
 
 # --------------------------------------------------------------------------- run directories
@@ -684,7 +713,7 @@ def ensure_trained(request: RunRequest, *, echo: Callable[[str], None] = print, 
         spec = robot.spec
         controller = make_controller(request.controller, request.controller_config, spec)
         check_compatible(request.controller, controller, request.robot)
-        if spec.hardware:
+        if exclusive(robot):
             robot.close()  # the training opens its own robot on the arm's port
         return _prepare(request, controller, spec, robot_factory, echo, progress, None)
     finally:
@@ -769,10 +798,12 @@ def _play(item: PlannedCase, request: RunRequest, robot: Robot, controller: Cont
         result.status, result.error = "failed", str(exc)
         partial = run_dir / "cases" / (item.log_name + ".part")
         result.log = f"cases/{partial.name}" if partial.exists() else ""
-        if (hw := hardware(robot)) is not None:
-            hw.vent()  # a failed case leaves the arm vented, not holding its last command
-    if (hw := hardware(robot)) is not None:
-        result.timing = hw.timing_summary()  # real-time statistics, into results.json
+    if isinstance(robot, RealTime):
+        try:
+            result.timing = robot.case_summary()  # real-time statistics, into results.json
+        except Exception as exc:
+            result.status = "failed"
+            result.error = result.error or f"robot case_summary failed: {type(exc).__name__}: {exc}"
     return result
 
 
@@ -856,10 +887,11 @@ def run(
         created = claim_run_dir(run_dir)
         writer: ResultsWriter | None = None
         try:
-            if spec.hardware:  # one process holds a real arm's port: training opens its own robot
+            held = exclusive(robot)
+            if held:  # one process holds a real arm's port: training opens its own robot
                 robot.close()
             artifacts = _prepare_seeds(request, controller, spec, robot_factory, echo, progress, confirm)
-            if spec.hardware:
+            if held:
                 robot = robot_factory()
             writer = _open_run_dir(run_dir, request, artifacts)
             loaded = artifacts[request.resolved_seeds()[-1]]  # _prepare_seeds loaded the last

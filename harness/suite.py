@@ -157,8 +157,7 @@ def from_dict(data: dict[str, Any], source: str = "<suite>", known_trajectories:
         traj = c["trajectory"]
         if known_trajectories is not None and traj not in known_trajectories:
             raise UserError(
-                f"{where}: unknown trajectory {traj!r}; known: {', '.join(sorted(known_trajectories))}"
-                + _broken_note()
+                f"{where}: unknown trajectory {traj!r}; known: {', '.join(sorted(known_trajectories))}" + _broken_note()
             )
         name = c.get("name", traj)
         if not name.strip():

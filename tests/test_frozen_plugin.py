@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+import harness
+
 FROZEN = Path(__file__).resolve().parent / "frozen_plugin"
 
 # The older forms the frozen plugin uses, each with the words its warning carries.
@@ -64,10 +66,10 @@ def frozen(tmp_path_factory) -> Installed:
 def test_it_is_listed_with_the_contract_it_is_taken_to_be_written_for(frozen):
     out = frozen.harness("plugins")
     assert out.returncode == 0, out.stderr
-    assert out.stdout.splitlines()[0].endswith("plugin contract 1.5")
+    assert out.stdout.splitlines()[0].endswith(f"plugin contract {harness.CONTRACT_VERSION}")
     assert "frozen-arm" in out.stdout and "[harness-frozen-plugin]" in out.stdout
     shown = frozen.harness("plugins", "show", "frozen-learned")
-    assert "contract: written for >=1.0,<2 (not declared); this harness has 1.5" in shown.stdout
+    assert f"contract: written for >=1.0,<2 (not declared); this harness has {harness.CONTRACT_VERSION}" in shown.stdout
 
 
 @pytest.mark.slow

@@ -6,6 +6,7 @@ import textwrap
 
 import pytest
 
+import harness
 from harness import PluginError, UserError, plugins
 from harness.cli import main
 
@@ -255,10 +256,10 @@ def test_a_declared_range_that_holds_loads_and_is_listed(monkeypatch, tmp_path, 
     _plugin(monkeypatch, tmp_path, "ranged_plugin", HEAD + f"@hookimpl\ndef harness_robots():\n    return [{record}]\n")
     row = plugins.describe(plugins.get_robot("ranged-arm"))
     assert row["capabilities"] == ["static_inverse"] and row["settings"] is None
-    assert (row["contract"], row["harness_contract"]) == ("~=1.5", "1.5")
+    assert (row["contract"], row["harness_contract"]) == ("~=1.5", harness.CONTRACT_VERSION)
     assert plugins.describe(plugins.get_robot("test-arm"))["contract"] is None
     assert main(["plugins", "show", "ranged-arm"]) == 0
-    assert "contract: written for ~=1.5; this harness has 1.5" in capsys.readouterr().out
+    assert f"contract: written for ~=1.5; this harness has {harness.CONTRACT_VERSION}" in capsys.readouterr().out
 
 
 def test_version_and_listing_name_the_contract(capsys):
@@ -271,10 +272,13 @@ def test_version_and_listing_name_the_contract(capsys):
     version = capsys.readouterr().out.strip()
     assert version == f"harness {harness.__version__} (plugin contract {harness.CONTRACT_VERSION})"
     assert main(["plugins"]) == 0
-    assert capsys.readouterr().out.splitlines()[0] == f"harness {harness.__version__}, plugin contract 1.5"
+    assert (
+        capsys.readouterr().out.splitlines()[0]
+        == f"harness {harness.__version__}, plugin contract {harness.CONTRACT_VERSION}"
+    )
     assert main(["plugins", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
-    assert {r["harness_contract"] for r in rows} == {"1.5"} and all("contract" in r for r in rows)
+    assert {r["harness_contract"] for r in rows} == {harness.CONTRACT_VERSION} and all("contract" in r for r in rows)
 
 
 # --------------------------------------------------------------------------- older forms, adapted

@@ -56,7 +56,7 @@ from harness.errors import Terminated, UserError
 from harness.hardware.driver import BoxDriver, BoxFault, HardwareError, UnsafeCommand, WatchdogTripped
 from harness.hardware.frames import FrameTransform
 from harness.hardware.gates import GateLimits, PoseGates
-from harness.hardware.timing import Pacer, TimingLimits, TimingLog, TimingRow
+from harness.hardware.timing import TIMING_SCHEMA, Pacer, TimingLimits, TimingLog, TimingRow
 from harness.hardware.tracker import Frame, Tracker
 from harness.interfaces import Robot
 from harness.spec import RobotSpec, Scenario
@@ -429,6 +429,31 @@ class HardwareRobot(Robot):
     def timing_failure(self) -> str | None:
         """Why this episode's timing fails the case, or None."""
         return self.timing.failure()
+
+    # The real_time capability (harness.RealTime): what the runner asks of a real arm.
+
+    def log_channels(self) -> dict[str, tuple[str, dict[str, Any]]]:
+        """Each step's period, tracker age and overruns go to ``/timing``."""
+        return {"/timing": ("harness.Timing", TIMING_SCHEMA)}
+
+    def step_log(self) -> dict[str, dict[str, Any]]:
+        """The last step's timing row."""
+        last = self.timing.last
+        return {} if last is None else {"/timing": last.message()}
+
+    def end_case(self, failed: bool) -> str | None:
+        """Vent (a real arm never holds a case's last command while nothing commands it);
+        when the case has not failed already, why its timing fails it, or None."""
+        self.vent()
+        return None if failed else self.timing_failure()
+
+    def case_summary(self) -> dict[str, Any]:
+        """The case's timing, for ``results.json``."""
+        return self.timing_summary()
+
+    def exclusive(self) -> bool:
+        """One process at a time holds the serial port."""
+        return True
 
     def close(self) -> None:
         """Vent, release the port and stop the tracker; safe to call twice, also mid-interrupt."""

@@ -21,7 +21,7 @@ def harness_robots() -> list[harness.RobotRecord]:
             factory=f"{_A}:ISupportHW",
             description="the real I-Support (§2.1): serial pressure box (digits 0-255 -> 0-1.5 bar) + motion capture",
             version="1",
-            capabilities=("hardware",),
+            capabilities=("hardware", "real_time"),
             settings=f"{_S}:ISupportHWSettings",
         ),
         harness.RobotRecord(
@@ -29,7 +29,7 @@ def harness_robots() -> list[harness.RobotRecord]:
             factory=f"{_A}:AMISupportHW",
             description="the real AM-I-Support (§2.2): serial pressure box (0-4 bar) + motion capture, tip + mid",
             version="1",
-            capabilities=("hardware",),
+            capabilities=("hardware", "real_time"),
             settings=f"{_S}:AMISupportHWSettings",
         ),
     ]

@@ -12,26 +12,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from harness.calibration import add_calibrate_action
+from harness import argtypes
+from harness.calibration_cli import add_calibrate_action
 from harness.errors import UserError
-
-
-def _parse_sets(items: list[str] | None, flag: str) -> dict[str, Any]:
-    from harness.cli import _parse_sets as parse
-
-    return parse(items, flag)
-
-
-def _seed(text: str) -> int:
-    from harness.cli import _seed as seed
-
-    return seed(text)
-
-
-def _path(text: str) -> Path:
-    from harness.cli import _path as path
-
-    return path(text)
 
 
 def _check_out_file(path: Path) -> None:
@@ -85,7 +68,7 @@ def _frame_offset(text: str) -> list[float]:
 def _configure_rig(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="i-support", help="the twin to simulate (default i-support)")
     p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="twin setting")
-    p.add_argument("--seed", type=_seed, default=0, help="the twin's noise seed")
+    p.add_argument("--seed", type=argtypes.seed, default=0, help="the twin's noise seed")
     p.add_argument("--watchdog-ms", type=float, default=500.0, help="box: vent after this long without a valid command")
     p.add_argument("--cap", type=int, default=255, help="box: the firmware's digit cap (0-255)")
     p.add_argument("--baud", type=int, default=250000, help="box: emulate this line speed (0: no delay)")
@@ -109,7 +92,9 @@ def _configure_rig(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tracker-port", type=int, default=0, help="tracker: UDP command port (default: a free one)")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: at Ctrl-C or SIGTERM)")
     p.add_argument(
-        "--log", type=_path, help="write the box's events and received lines here (JSON) at exit (checked at start)"
+        "--log",
+        type=argtypes.nonempty_path,
+        help="write the box's events and received lines here (JSON) at exit (checked at start)",
     )
 
 
@@ -139,7 +124,7 @@ def rig_options(args: argparse.Namespace) -> Any:
         offset = FrameTransform.from_pose([x / 1000.0, y / 1000.0, z / 1000.0], [r, p, yw])
     return RigOptions(
         robot=args.robot,
-        robot_config=_parse_sets(args.robot_sets, "--robot-set"),
+        robot_config=argtypes.parse_sets(args.robot_sets, "--robot-set"),
         seed=args.seed,
         watchdog_s=args.watchdog_ms / 1000.0,
         cap=args.cap,
@@ -251,7 +236,10 @@ def _configure_frame(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", required=True, help="the hardware robot (e.g. i-support-hw)")
     p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
     p.add_argument(
-        "--out", type=_path, required=True, help="the frame file to write (TOML; checked before the arm moves)"
+        "--out",
+        type=argtypes.nonempty_path,
+        required=True,
+        help="the frame file to write (TOML; checked before the arm moves)",
     )
     p.add_argument("--level", type=float, default=0.6, help="each actuator in turn at this fraction of its range")
     p.add_argument("--settle", type=float, default=3.0, help="seconds to settle at each pose")
@@ -273,7 +261,7 @@ def _cmd_frame(args: argparse.Namespace) -> int:
         raise UserError("--level must be in (0, 1] (a fraction of each actuator's range)")
     # The calibration drives the arm for a minute or more: refuse an --out it could not write now.
     _check_out_file(args.out)
-    config = _parse_sets(args.robot_sets, "--robot-set")
+    config = argtypes.parse_sets(args.robot_sets, "--robot-set")
     if config.get("frame"):
         print(f"calibrate: measuring in the tracker's frame; {config['frame']} is not applied", file=sys.stderr)
     config["frame"] = ""
@@ -284,7 +272,10 @@ def _cmd_frame(args: argparse.Namespace) -> int:
         twin_name = args.twin or robot.spec.extra.get("twin")
         if not twin_name:
             raise UserError(f"{args.robot} names no twin in its spec; pass --twin")
-        twin_config = {"actuation_high": max(robot.spec.actuation_high), **_parse_sets(args.twin_sets, "--twin-set")}
+        twin_config = {
+            "actuation_high": max(robot.spec.actuation_high),
+            **argtypes.parse_sets(args.twin_sets, "--twin-set"),
+        }
         twin = plugins.instantiate(plugins.get_robot(twin_name), twin_config)
         try:
             cal = calibrate_frame(robot, twin, level=args.level, settle_s=args.settle, samples=args.samples)
