@@ -51,15 +51,56 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-plots", action="store_true", help="do not write PNG figures into the run directory")
 
 
-# Modules that add their own subcommands: each has ``register(subparsers) -> {name: handler}``.
+# The core's modules that add their own subcommands: each has ``register(subparsers) ->
+# {name: handler}``. Other commands come from installed distributions, through the entry
+# points of COMMANDS_GROUP (the harness's own ``rig`` among them; docs/plugins.md).
 COMMAND_MODULES = (
     "harness.report",
     "harness.compare",
     "harness.sweep",
     "harness.calibration_cli",
-    "harness.hardware_cli",
     "harness.doctor",
 )
+COMMANDS_GROUP = "harness.commands"
+
+
+def _plugin_commands(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
+    """The commands of the ``harness.commands`` entry points. One that does not import, that
+    fails to register, or that names a command there is already is skipped with one warning
+    line (every other command still works); ``HARNESS_DISABLED_PLUGINS`` skips it quietly."""
+    import os
+    from importlib import metadata
+
+    disabled = {w.strip() for w in os.environ.get("HARNESS_DISABLED_PLUGINS", "").split(",") if w.strip()}
+    handlers: dict[str, Callable[[argparse.Namespace], int]] = {}
+    seen: set[tuple[str, str]] = set()
+    for ep in metadata.entry_points(group=COMMANDS_GROUP):
+        dist = ep.dist.name if ep.dist is not None else "?"
+        if ep.name in disabled or (ep.name, ep.value) in seen:  # a distribution seen twice on sys.path
+            continue
+        seen.add((ep.name, ep.value))
+        taken = set(sub.choices)
+        try:
+            found = ep.load()(sub)
+            if not isinstance(found, dict) or not all(callable(h) for h in found.values()):
+                raise TypeError("register(subparsers) must return {command name: handler}")
+            if stray := sorted(set(found) - (set(sub.choices) - taken)):
+                raise ValueError(f"register() returned handlers for commands it did not add: {', '.join(stray)}")
+            handlers.update(found)
+            continue
+        except argparse.ArgumentError as exc:  # a name that is taken: argparse refuses it
+            why = f"{exc.message}, which the harness has already" if "conflicting" in str(exc) else str(exc)
+        except (Exception, SystemExit) as exc:
+            why = f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0]}".rstrip(": ")
+        for name in set(sub.choices) - taken:  # what it added before it failed goes again
+            del sub.choices[name]
+            sub._choices_actions[:] = [a for a in sub._choices_actions if a.dest != name]
+        print(
+            f"harness: warning: command entry point {ep.name!r} ({ep.value}, distribution {dist}) is skipped: "
+            f"{why}; fix or uninstall it (pip uninstall {dist}), or skip it with HARNESS_DISABLED_PLUGINS={ep.name}",
+            file=sys.stderr,
+        )
+    return handlers
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,6 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     extra: dict = {}
     for modname in COMMAND_MODULES:
         extra.update(importlib.import_module(modname).register(sub))
+    extra.update(_plugin_commands(sub))
     p.set_defaults(_extra_handlers=extra)
     return p
 
