@@ -49,8 +49,8 @@ from harness import stats
 from harness.argtypes import nonempty_path
 from harness.errors import UserError
 from harness.results import load_results
+from harness.stats import DEFAULT_TOLERANCE  # one default: the gate, the report, the pytest plugin
 
-DEFAULT_TOLERANCE = 0.10  # like asv compare's factor 1.1
 DEFAULT_ALPHA = 0.05
 # The suite row's tolerance with one seed a side of a trained controller. Reseeds of `id`
 # on i-support's standard suite move single cases by up to 1.5x but the suite's geometric

@@ -35,7 +35,14 @@ import pytest
 def pytest_addoption(parser: Any) -> None:
     group = parser.getgroup("harness", "soft-robot benchmark runs (harness)")
     group.addoption("--harness-baseline", metavar="DIR", help="compare harness runs with the run directories in DIR")
-    group.addoption("--harness-tolerance", default="10%", help="relative tolerance of a regression (default 10%%)")
+    from harness.stats import DEFAULT_TOLERANCE
+
+    default = f"{DEFAULT_TOLERANCE:.0%}"
+    group.addoption(
+        "--harness-tolerance",
+        default=default,
+        help=f"relative tolerance of a regression (default {default.replace('%', '%%')})",
+    )
     group.addoption("--harness-tolerance-mm", type=float, default=0.0, help="absolute tolerance in mm (default 0)")
 
 

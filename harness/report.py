@@ -30,8 +30,7 @@ from typing import Any
 
 from harness.errors import UserError
 from harness.results import Key, case_key, format_key, format_mm, load_results, safe_name
-
-DEFAULT_TOLERANCE = 0.10
+from harness.stats import DEFAULT_TOLERANCE  # the gate's default, one for every command
 
 
 def _ok(row: dict[str, Any] | None) -> bool:

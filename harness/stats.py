@@ -21,6 +21,11 @@ from dataclasses import dataclass
 
 _FLOOR_MM = 1e-9  # an error of exactly zero (a perfect, deterministic case) as a tiny positive one
 
+DEFAULT_TOLERANCE = 0.10
+"""The relative change below which the gate and the report call a ratio no change (like
+asv compare's factor 1.1): ``harness compare``, ``harness check``, ``harness report`` and
+the pytest plugin's ``--harness-tolerance`` all default to it."""
+
 
 def logs(values: Sequence[float]) -> list[float]:
     """The natural logarithms of positive errors."""
@@ -37,6 +42,18 @@ def t_quantile(q: float, df: float) -> float:
     from scipy import stats
 
     return float(stats.t.ppf(q, df))
+
+
+def mean_interval95(values: Sequence[float]) -> tuple[float, float | None]:
+    """The arithmetic mean and the half-width of its 95 % confidence interval, Student's t
+    with n - 1 degrees of freedom: ``t(0.975, n-1) * s / sqrt(n)``, ``s`` the sample
+    standard deviation; None for a single value (a sweep's ``summary.md``)."""
+    n = len(values)
+    mean = sum(values) / n
+    if n < 2:
+        return mean, None
+    s = math.sqrt(sum((x - mean) ** 2 for x in values) / (n - 1))
+    return mean, t_quantile(0.975, n - 1) * s / math.sqrt(n)
 
 
 def log_interval(values: Sequence[float], level: float = 0.95) -> tuple[float, float] | None:

@@ -1248,24 +1248,12 @@ def _csv_text(header: list[str], rows: list[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
-def interval95(values: Sequence[float]) -> tuple[float, float | None]:
-    """Mean and the half-width of its 95 % confidence interval, Student's t with n - 1
-    degrees of freedom: ``t(0.975, n-1) * s / sqrt(n)``, ``s`` the sample standard
-    deviation; None for a single value."""
-    from scipy import stats
-
-    n = len(values)
-    mean = sum(values) / n
-    if n < 2:
-        return mean, None
-    s = math.sqrt(sum((x - mean) ** 2 for x in values) / (n - 1))
-    return mean, float(stats.t.ppf(0.975, n - 1)) * s / math.sqrt(n)
-
-
 def _fmt_interval(values: Sequence[float]) -> tuple[str, str]:
     if not values:
         return "-", "-"
-    mean, half = interval95(values)
+    from harness.stats import mean_interval95
+
+    mean, half = mean_interval95(values)
     return f"{mean:.2f}", "n/a (one seed)" if half is None else f"[{mean - half:.2f}, {mean + half:.2f}]"
 
 

@@ -273,7 +273,9 @@ def test_the_summary_gives_the_mean_and_students_t_interval_across_seeds(finishe
         for seed in ("0", "1")
     ]
     assert f"| {label} | nominal | 2 | {interval(per_seed)} |" in text
-    assert sweep.interval95([3.0]) == (3.0, None)
+    from harness.stats import mean_interval95
+
+    assert mean_interval95([3.0]) == (3.0, None)
 
 
 @pytest.mark.slow

@@ -2,8 +2,10 @@
 # whose controller tracks worse than the baseline committed there.
 #
 # The harness is not on the package index: the job clones the harness's git repository at a
-# pinned tag, installs it with that tag's constraints.txt (the CPU build of torch; a looser
-# pin pulls a multi-GB CUDA build) and runs that tag's ci-gate.sh.
+# pinned tag, installs it with that tag's constraints.txt (torch==2.13.0) and runs that
+# tag's ci-gate.sh. From the public PyPI that torch brings CUDA libraries (several GB):
+# for a CPU-only job add PIP_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu to the
+# variables below (docs/reports.md, the gate in another repository's CI).
 # Set once, in this repository: Settings > Secrets and variables > Actions > Variables, a
 # variable HARNESS_REPO holding the URL `git clone` takes for the harness's repository (a
 # private one needs a read token in that URL: keep the whole URL in a secret and read it
