@@ -128,7 +128,8 @@ def test_an_interrupt_vents_at_once_keeps_finished_cases_and_exits_130_or_143(ri
 
 
 @pytest.mark.slow
-def test_collection_on_the_arm_flushes_resumes_and_vents_when_interrupted(rig, tmp_path):
+@pytest.mark.parametrize("sig, code, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
+def test_collection_on_the_arm_flushes_resumes_and_vents_when_interrupted(rig, tmp_path, sig, code, word):
     from harness import datasets
 
     out = tmp_path / "dyn.mcap"
@@ -137,15 +138,16 @@ def test_collection_on_the_arm_flushes_resumes_and_vents_when_interrupted(rig, t
     try:
         wait_for(lambda: len(rig.box.events("set")) > 60, what="sixty babbling steps")
         n_events = len(rig.box.events())
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         t_sig = time.monotonic()
         _, err = proc.communicate(timeout=20)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130 and "--resume continues it" in err
+    last = err.strip().splitlines()[-1]
+    assert proc.returncode == code and last.startswith(f"harness: {word};") and "--resume continues it" in last, err
     vent = next(e for e in rig.box.events()[n_events:] if e.kind == "vent")
-    assert vent.t - t_sig < 0.2
+    assert vent.t - t_sig < 0.2 and rig.box.logic.outputs == [0, 0, 0]
     kept = datasets.load(out, recover=True)
     assert len(kept) >= 50  # flushed every 50 steps
     resumed = subprocess.run(
@@ -322,25 +324,3 @@ def test_sigterm_to_a_sweep_on_the_arm_vents_and_exits_143(rig, tmp_path):
     assert vent.t - t_sig < 0.5 and rig.box.logic.outputs == [0, 0, 0]
     time.sleep(0.6)
     assert not [e for e in rig.box.events("trip") if e.t >= t_sig]  # vented by the harness, not its watchdog
-
-
-@pytest.mark.slow
-def test_sigterm_during_collection_on_the_arm_vents_and_exits_143(rig, tmp_path):
-    from harness import datasets
-
-    out = tmp_path / "dyn.mcap"
-    cmd = [*HARNESS, "collect", "dynamic", "--robot", "i-support-hw", "--samples", "400", "--out", str(out), "--quiet"]
-    proc = popen([*cmd, *robot_args(rig)])
-    try:
-        wait_for(lambda: len(rig.box.events("set")) > 60, what="sixty babbling steps")
-        n_events = len(rig.box.events())
-        proc.send_signal(signal.SIGTERM)
-        t_sig = time.monotonic()
-        _, err = proc.communicate(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 143 and err.strip().splitlines()[-1].startswith("harness: terminated;"), err
-    vent = next(e for e in rig.box.events()[n_events:] if e.kind == "vent")
-    assert vent.t - t_sig < 0.2 and rig.box.logic.outputs == [0, 0, 0]
-    assert len(datasets.load(out, recover=True)) >= 50  # the samples so far are readable

@@ -11,7 +11,7 @@ answer within ``ack_timeout_s`` (twice, for a set-all) is a stalled box (:class:
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -247,33 +247,28 @@ class BoxDriver:
         is idempotent, and a line can be lost to noise); a second silence is a stalled box.
         """
         full = self.check(digits)
-        t0 = time.monotonic()
-        for attempt in range(self.retries + 1):
-            seq = self._next_seq()
-            sent = time.monotonic()
-            self._write(encode("S", seq, *full))
-            try:
-                self._await_ack(seq, full, sent)
-                return time.monotonic() - t0
-            except BoxStalled:
-                if attempt == self.retries:
-                    raise
-                self.resent += 1
-        raise AssertionError("unreachable")
+        return self._send_acked(lambda seq: encode("S", seq, *full), full)
 
     def vent(self) -> float:
         """Every chamber to 0, acknowledged; return the latency. Sent once more when its
         acknowledgement does not come in time (a vent is idempotent too)."""
         n = self.info.channels if self.info else 0
+        # A watchdog trip reported before the acknowledgement (the box sat armed without a
+        # command, e.g. after a failed case) vented the arm already: not a fault of the vent.
+        return self._send_acked(
+            lambda seq: encode("X", seq), [0] * n, any_digits=self.info is None, trip_is_fault=False
+        )
+
+    def _send_acked(self, line: Callable[[int], bytes], digits: list[int], **ack: bool) -> float:
+        """Send ``line(seq)`` until it is acknowledged with ``digits``, ``self.retries`` more
+        times at most (every command the box takes is idempotent); return the latency."""
         t0 = time.monotonic()
         for attempt in range(self.retries + 1):
             seq = self._next_seq()
             sent = time.monotonic()
-            self._write(encode("X", seq))
+            self._write(line(seq))
             try:
-                # A watchdog trip reported before the acknowledgement (the box sat armed without
-                # a command, e.g. after a failed case) vented the arm already: not a fault of the vent.
-                self._await_ack(seq, [0] * n, sent, any_digits=self.info is None, trip_is_fault=False)
+                self._await_ack(seq, digits, sent, **ack)
                 return time.monotonic() - t0
             except BoxStalled:
                 if attempt == self.retries:
