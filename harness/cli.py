@@ -49,6 +49,13 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--yes", action="store_true", help="confirm training on a hardware robot without asking")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG figures into the run directory")
+    p.add_argument(
+        "--reference",
+        type=argtypes.nonempty_path,
+        metavar="DIR",
+        help="a run or sweep directory whose results (any controller's) are the reference: summary.md then shows "
+        "each case's error also as a ratio to it (× ref), matched by robot, suite, case, scenario and seed",
+    )
 
 
 # The core's modules that add their own subcommands: each has ``register(subparsers) ->
@@ -308,6 +315,7 @@ def _show_plugins(rows: list[dict[str, Any]], as_json: bool) -> int:
         for s in r["settings"]:
             allowed = ", ".join(s.get("choices", [])) or s.get("range", "")
             detail = f"{s['type']}, default {s['default']!r}" + (f"; {allowed}" if allowed else "")
+            detail += "; run time" if s.get("trained") is False else ""
             print(f"    {s['name']} ({detail}): {s['help']}")
     return 0
 
@@ -426,6 +434,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     for s in args.scenarios or []:
         Scenario.parse(s)
+    reference = None
+    if args.reference is not None:  # read before the run: a bad path is one line, exit 2, and nothing ran
+        from harness.results import load_reference
+
+        reference = load_reference(args.reference)
     request = RunRequest(
         suite=suite.load(args.suite) if args.what == "suite" else _trajectory_suite(args),
         controller=args.controller,
@@ -439,7 +452,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
         artifact=args.artifact,
     )
     run_dir, results = runner.run(request, args.out, progress=not args.quiet, confirm=argtypes.confirm(args.yes))
+    if reference is not None:
+        _summary_with_reference(run_dir, results, reference, request.robot_config)
     return argtypes.finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
+
+
+def _summary_with_reference(run_dir: Path, results: list[Any], reference: Any, robot_config: dict[str, Any]) -> None:
+    """Rewrite a finished run's ``summary.md`` with its ``× ref`` column (same title)."""
+    from harness import _atomic
+    from harness.results import markdown_summary
+
+    path = run_dir / "summary.md"
+    try:
+        first = path.read_text().splitlines()[0]
+    except (OSError, IndexError):
+        first = ""
+    title = first.removeprefix("# ") if first.startswith("# ") and first != "# Results" else ""
+    _atomic.write_text(path, markdown_summary(results, title, reference, robot_config))
 
 
 def _cmd_rerun(args: argparse.Namespace) -> int:

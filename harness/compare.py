@@ -48,7 +48,19 @@ from xml.sax.saxutils import escape, quoteattr
 from harness import stats
 from harness.argtypes import nonempty_path
 from harness.errors import UserError
-from harness.results import load_results
+from harness.results import (
+    NO_RATIO,
+    RATIO_HEADER,
+    Reference,
+    RobotSettings,
+    chained,
+    format_ratio,
+    geometric_ratio,
+    load_reference,
+    load_results,
+    run_robot_settings,
+    tagged_reference,
+)
 from harness.stats import DEFAULT_TOLERANCE  # one default: the gate, the report, the pytest plugin
 
 DEFAULT_ALPHA = 0.05
@@ -144,6 +156,8 @@ class Comparison:
     change: str = " "  # "+", "-", "?", "!", "x" or " "
     p_value: float | None = None
     suite: bool = False
+    before_ref: float | None = None  # × ref: geometric mean over seeds of the ratios (None: no reference)
+    after_ref: float | None = None
 
     @property
     def ratio(self) -> float | None:
@@ -364,6 +378,57 @@ def check_same_benchmark(
     return []
 
 
+def _side_ratio(
+    side: Side, ref: Reference | None, settings: RobotSettings | None, seeds: set[int] | None = None
+) -> list[float | None]:
+    """The ratio to ``ref`` of each seed of ``side`` (of ``seeds`` only, when given)."""
+    if ref is None:
+        return []
+    return [ref.ratio(r, settings) for s, r in sorted(side.rows.items()) if seeds is None or s in seeds]
+
+
+def set_reference_ratios(
+    comps: list[Comparison],
+    before: Reference | None,
+    after: Reference | None,
+    before_settings: RobotSettings | None = None,
+    after_settings: RobotSettings | None = None,
+) -> None:
+    """Fill each comparison's ``before_ref`` and ``after_ref``: the geometric mean over the
+    case's seeds of each seed's error over the reference's for the same robot, suite, case,
+    scenario and seed (None where no seed has one). The suite row: over the cases both runs
+    hold, at the seeds its geometric means were taken over. ``*_settings``: each run's robot
+    settings (a run's ``config.toml``; None: a sweep's rows carry them)."""
+    cases = [c for c in comps if not c.suite]
+    for c in cases:
+        c.before_ref = geometric_ratio(_side_ratio(c.before, before, before_settings))
+        c.after_ref = geometric_ratio(_side_ratio(c.after, after, after_settings))
+    suite = next((c for c in comps if c.suite), None)
+    if suite is not None:
+        both = [c for c in cases if c.before.values and c.after.values]
+        b_seeds, a_seeds = set(suite.before.rows), set(suite.after.rows)
+        suite.before_ref = geometric_ratio(
+            q for c in both for q in _side_ratio(c.before, before, before_settings, b_seeds)
+        )
+        suite.after_ref = geometric_ratio(q for c in both for q in _side_ratio(c.after, after, after_settings, a_seeds))
+
+
+def references(
+    base_dir: Path,
+    new_dir: Path,
+    base_rows: Sequence[dict[str, Any]],
+    new_rows: Sequence[dict[str, Any]],
+    reference: Reference | None = None,
+) -> tuple[Reference | None, Reference | None]:
+    """The reference of each side: ``reference`` (``--reference DIR``) for both; else the
+    results of the controllers tagged ``reference``, each side's own first, then the other's."""
+    if reference is not None:
+        return reference, reference
+    b = tagged_reference(base_rows, run_robot_settings(base_dir))
+    n = tagged_reference(new_rows, run_robot_settings(new_dir))
+    return chained(b, n), chained(n, b)
+
+
 def _md(text: str) -> str:
     return text.replace("|", "\\|")
 
@@ -424,11 +489,14 @@ def compare_markdown(
     allow_missing: bool = False,
     allow_different: bool = False,
     warn: Callable[[str], None] | None = None,
+    reference: Reference | None = None,
 ) -> tuple[str, list[Comparison]]:
     """The Markdown of ``harness compare`` and every comparison (shown or not).
 
     Runs of different benchmarks are refused unless ``allow_different``; ``warn`` is told
-    what may differ on purpose (another controller) and what the seeds cannot show."""
+    what may differ on purpose (another controller) and what the seeds cannot show. Where a
+    reference exists (``reference``, from ``--reference DIR``, else a controller tagged
+    ``reference`` in either run), the table gains ``Before × ref`` and ``After × ref``."""
     base_rows, new_rows = load_results(base_dir), load_results(new_dir)
     b_id, n_id = _identity(base_dir, base_rows), _identity(new_dir, new_rows)
     if not allow_different:
@@ -445,12 +513,20 @@ def compare_markdown(
     )
     if rule.one_seed and rule.trained and compared(comps) and warn is not None:
         warn("one seed a side of a trained controller: only the whole suite is judged; run 3 or more seeds a side")
-    lines = ["| Change | Before | After | Ratio | Case |", "|:------:|-------:|------:|------:|:-----|"]
+    b_ref, n_ref = references(base_dir, new_dir, base_rows, new_rows, reference)
+    set_reference_ratios(comps, b_ref, n_ref, run_robot_settings(base_dir), run_robot_settings(new_dir))
+    with_ref = b_ref is not None or n_ref is not None
+    if with_ref:
+        head = f"| Change | Before | After | Ratio | Before {RATIO_HEADER} | After {RATIO_HEADER} | Case |"
+        lines = [head, "|:------:|-------:|------:|------:|------:|------:|:-----|"]
+    else:
+        lines = ["| Change | Before | After | Ratio | Case |", "|:------:|-------:|------:|------:|:-----|"]
     for c in comps:
         if only_changed and c.change == " ":
             continue
         r = "n/a" if c.ratio is None else "inf" if math.isinf(c.ratio) else f"{c.ratio:.2f}"
-        lines.append(f"| {c.change} | {c.before.cell()} | {c.after.cell()} | {r} | {_md(c.name)} |")
+        refs = f" {format_ratio(c.before_ref)} | {format_ratio(c.after_ref)} |" if with_ref else ""
+        lines.append(f"| {c.change} | {c.before.cell()} | {c.after.cell()} | {r} |{refs} {_md(c.name)} |")
     cases = [c for c in comps if not c.suite]
     worse = sum(c.worse for c in cases)
     better = sum(c.change == "-" for c in cases)
@@ -469,6 +545,13 @@ def compare_markdown(
         + (f"; the whole suite {_SUITE_WORDS.get(suite.change, 'unchanged')}" if suite is not None else "")
         + "."
     )
+    if with_ref:
+        labels = "; ".join(dict.fromkeys(x for ref in (b_ref, n_ref) if ref is not None for x in ref.labels()))
+        summary += (
+            f" {RATIO_HEADER}: each seed's error over the reference's ({_md(labels)}) for the same robot, suite, "
+            f"case, scenario and seed, geometric mean over the seeds (the suite row: over its cases too); "
+            f"{NO_RATIO} where there is none."
+        )
     lost = missing and not allow_missing
     if not compared(comps):
         verdict = "NOTHING COMPARED: no case is in both runs."
@@ -518,7 +601,7 @@ def _warn(line: str) -> None:
     print(f"harness: warning: {line}", file=sys.stderr)
 
 
-def _gate(args: argparse.Namespace, base: Path, new: Path) -> int:
+def _gate(args: argparse.Namespace, base: Path, new: Path, reference: Reference | None = None) -> int:
     """Print the comparison, write the JUnit file, and the gate's exit code."""
     text, comps = compare_markdown(
         base,
@@ -530,6 +613,7 @@ def _gate(args: argparse.Namespace, base: Path, new: Path) -> int:
         allow_missing=args.allow_missing,
         allow_different=args.allow_different,
         warn=_warn,
+        reference=reference,
     )
     print(text, end="")
     if args.junit is not None:
@@ -544,7 +628,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         from harness import _atomic
 
         _atomic.check_writable(args.junit)
-    return _gate(args, args.base, args.new)
+    reference = load_reference(args.reference) if args.reference is not None else None
+    return _gate(args, args.base, args.new, reference)
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -561,6 +646,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     base_rows = load_results(baseline)
     if not base_rows:
         raise UserError(f"{baseline} holds no case (an interrupted run?): there is nothing to gate against")
+    reference = load_reference(args.reference) if args.reference is not None else None
     request = runner.RunRequest(
         suite=base.suite,
         controller=args.controller,
@@ -575,7 +661,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     run_dir, results = runner.run(request, args.out, progress=not args.quiet, confirm=argtypes.confirm(False))
     argtypes.finish(run_dir, results, plots=False, quiet=args.quiet)
     print()
-    return _gate(args, baseline, run_dir)
+    return _gate(args, baseline, run_dir, reference)
 
 
 def _gate_args(p: argparse.ArgumentParser) -> None:
@@ -600,6 +686,14 @@ def _gate_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--only-changed", action="store_true", help="list only the flagged cases")
     p.add_argument("--junit", type=Path, metavar="FILE", help="also write JUnit XML, one test case per suite case")
+    p.add_argument(
+        "--reference",
+        type=nonempty_path,
+        metavar="DIR",
+        help="a run or sweep directory whose results (any controller's) are the reference: each side's error is "
+        "also shown as a ratio to it (Before/After × ref), matched by robot, suite, case, scenario and seed "
+        "(default: a controller tagged 'reference' in either run, if any); the gate's verdict does not use it",
+    )
 
 
 def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:

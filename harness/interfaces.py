@@ -53,6 +53,9 @@ class Robot:
       actuation row (used to scale observations of the tracking environments).
     - ``real_time`` (:class:`RealTime`, contract 1.6): a robot on the wall clock (a real
       arm): extra log channels, the end of a case (vent), a timing summary, exclusive access.
+    - ``rollout`` (:class:`Rollout`, contract 1.7): from its current state, predict what
+      ``B`` candidate actuation sequences would make it read, without changing it (used by
+      the ``oracle`` reference controller, which plans on the robot itself).
 
     Free-form tags need no method: ``learned`` (a learned simulator; its spec names the
     arm it imitates, and controllers for it train on that arm).
@@ -177,11 +180,29 @@ class RealTime(Protocol):
     def exclusive(self) -> bool: ...
 
 
+@runtime_checkable
+class Rollout(Protocol):
+    """Capability ``rollout``: ``rollout(actuation (B, H, k)) -> (B, H, n_points, 3)``.
+
+    From the robot's current state (batch 1: the state a controller's ``act`` sees), each
+    of the ``B`` rows of ``actuation`` (device units, inside the bounds) is played for ``H``
+    control periods on a copy of the robot, and the points it would read after each period
+    are returned: its whole hidden state is cloned (pneumatics, delays, memory, the
+    scenario and what it has yet to do), the measurement noise and the process noise are
+    left out (their mean: what the robot would do, not one draw of it). The robot itself
+    is left exactly as it was, its random streams included: a case played with rollouts in
+    between reads the same numbers as one without.
+    """
+
+    def rollout(self, actuation: Any) -> Any: ...
+
+
 ROBOT_CAPABILITIES: dict[str, tuple[type, str]] = {
     "static_inverse": (StaticInverse, "static_inverse"),
     "sample_reachable": (SamplesReachable, "sample_reachable"),
     "steady_state": (SteadyState, "steady_state"),
     "real_time": (RealTime, "end_case"),
+    "rollout": (Rollout, "rollout"),
 }
 """Capability tag -> (the protocol a robot with it implements, its method)."""
 
@@ -203,9 +224,18 @@ class Controller:
     settings are its constructor's (``--set``), so ``fit`` takes none.
     ``requires`` lists robot capabilities the controller needs (for example
     ``("static_inverse",)``); other robots get a clear refusal.
+
+    ``attach(robot)`` (contract 1.7; optional, the default keeps nothing): called at the
+    start of every case, after the robot's reset and before ``reset``, with a
+    :class:`RobotView` of the robot the case runs on: its ``spec`` and the methods of the
+    capabilities in ``requires``, nothing else (it cannot step, reset or close the robot).
+    A controller that plans on the robot itself (``requires = ("rollout",)``) keeps it.
     """
 
     requires: tuple[str, ...] = ()
+
+    def attach(self, robot: RobotView) -> None:
+        """Keep what the controller needs of the case's robot; the default keeps nothing."""
 
     def reset(self, spec: RobotSpec, trajectory: np.ndarray, seed: int = 0, *, n_lead_in: int = 0) -> None:
         """Prepare for a new trajectory; the default keeps nothing."""
@@ -213,6 +243,28 @@ class Controller:
     def act(self, obs: torch.Tensor, target_next: torch.Tensor) -> torch.Tensor:
         """Return the next actuation ``(B, k)``."""
         raise NotImplementedError
+
+
+class RobotView:
+    """What ``Controller.attach`` gets of a robot: its ``spec`` and the methods of the
+    capabilities the controller ``requires`` (``view.rollout(...)``); anything else is
+    an ``AttributeError``."""
+
+    __slots__ = ("_robot", "_allowed", "spec")
+
+    def __init__(self, robot: Robot, capabilities: tuple[str, ...]) -> None:
+        self._robot = robot
+        self.spec = robot.spec
+        self._allowed = frozenset(ROBOT_CAPABILITIES[c][1] for c in capabilities if c in ROBOT_CAPABILITIES)
+
+    def __getattr__(self, name: str) -> Any:
+        if name in self._allowed:
+            return getattr(self._robot, name)
+        raise AttributeError(f"the controller's view of the robot has no {name!r} (it may use: {self.capabilities()})")
+
+    def capabilities(self) -> str:
+        """The methods the view offers, for messages."""
+        return ", ".join(sorted(self._allowed)) or "spec only"
 
 
 class TrainableController(Controller, abc.ABC):

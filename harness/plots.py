@@ -394,34 +394,97 @@ def _bars(ax: Any, table: dict, keys: list, pos: np.ndarray, width: float, colou
     return float(np.nanmax(means[ok] + np.nan_to_num(stds[ok]))) if ok.any() else 0.0
 
 
-def plot_error_bars(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_png: Path, title: str = "") -> Path:
-    """Mean ± std Euclidean error per case, one bar colour per run (cases matched by
-    trajectory, scenario and seed); a failed case is marked instead of a bar."""
-    plt = _pyplot()
+RATIO_KEY = "ref_ratio"
+"""The key of a results row (a copy, made by ``harness report``) that holds its error's ratio to
+the reference, for :func:`plot_error_and_ratio`."""
+
+
+def _case_axis(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]]) -> tuple[list, list[dict], list[str]]:
+    """The cases (keys, each run's rows by key) and their tick labels."""
     keys, by_run = _by_case(runs)
     scen = len({k[1] for k in keys}) > 1
     seed = len({k[2] for k in keys}) > 1
     labels = [case_label({"trajectory": k[0], "scenario": k[1], "seed": k[2]}, scenario=scen, seed=seed) for k in keys]
-    n_runs = max(len(runs), 1)
+    return keys, by_run, labels
+
+
+def _error_panel(ax: Any, keys: list, by_run: list[dict], n_runs: int, cmap: Any) -> None:
+    """Mean ± std bars of every run on ``ax``, the y axis from 0."""
     width = 0.8 / n_runs
-    fig, ax = plt.subplots(figsize=(max(5.0, 0.9 * len(keys) * max(1, n_runs * 0.6) + 2), 4.2))
     x = np.arange(len(keys))
-    cmap = plt.get_cmap("tab10")
     top = max(
         [0.0] + [_bars(ax, t, keys, x - 0.4 + width * (i + 0.5), width, cmap(i % 10)) for i, t in enumerate(by_run)]
     )
-    ax.set_xticks(x, labels, rotation=20 if len(keys) > 4 else 0, ha="right" if len(keys) > 4 else "center")
     ax.set_xlim(-0.6, len(keys) - 0.4)  # room for a case whose every run failed (no bar to autoscale on)
     ax.set_ylabel("Euclidean error ‖Δx‖ [mm], mean ± std")
     ax.set_ylim(0, top * 1.15 if top > 0 else 1.0)
     ax.grid(True, axis="y", alpha=0.3)
-    if n_runs > 1:
-        # Proxy patches: a run whose every case failed has no bar to take its colour from.
-        from matplotlib.patches import Patch
 
-        ax.legend(handles=[Patch(color=cmap(i % 10), label=label) for i, (label, _) in enumerate(runs)], fontsize=8)
+
+def _run_legend(ax: Any, runs: Sequence[tuple[str, Any]], cmap: Any) -> None:
+    # Proxy patches: a run whose every case failed has no bar to take its colour from.
+    from matplotlib.patches import Patch
+
+    ax.legend(handles=[Patch(color=cmap(i % 10), label=label) for i, (label, _) in enumerate(runs)], fontsize=8)
+
+
+def _ticks(ax: Any, keys: list, labels: list[str]) -> None:
+    x = np.arange(len(keys))
+    ax.set_xticks(x, labels, rotation=20 if len(keys) > 4 else 0, ha="right" if len(keys) > 4 else "center")
+
+
+def plot_error_bars(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_png: Path, title: str = "") -> Path:
+    """Mean ± std Euclidean error per case, one bar colour per run (cases matched by
+    trajectory, scenario and seed); a failed case is marked instead of a bar."""
+    plt = _pyplot()
+    keys, by_run, labels = _case_axis(runs)
+    n_runs = max(len(runs), 1)
+    fig, ax = plt.subplots(figsize=(max(5.0, 0.9 * len(keys) * max(1, n_runs * 0.6) + 2), 4.2))
+    cmap = plt.get_cmap("tab10")
+    _error_panel(ax, keys, by_run, n_runs, cmap)
+    _ticks(ax, keys, labels)
+    if n_runs > 1:
+        _run_legend(ax, runs, cmap)
     if title:
         ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, out_png)
+
+
+def plot_error_and_ratio(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_png: Path, title: str = "") -> Path:
+    """Two panels over the same cases, one bar colour per run: the mean ± std Euclidean error
+    (as :func:`plot_error_bars`) and, below, each case's ratio to the reference (the rows'
+    ``RATIO_KEY``), with the reference's own level (1) dashed; a case without a ratio has no
+    bar there."""
+    plt = _pyplot()
+    keys, by_run, labels = _case_axis(runs)
+    n_runs = max(len(runs), 1)
+    width = 0.8 / n_runs
+    fig, (top_ax, ax) = plt.subplots(
+        2, 1, sharex=True, figsize=(max(5.0, 0.9 * len(keys) * max(1, n_runs * 0.6) + 2), 6.8)
+    )
+    cmap = plt.get_cmap("tab10")
+    _error_panel(top_ax, keys, by_run, n_runs, cmap)
+    x = np.arange(len(keys))
+    highest = 1.0
+    for i, table in enumerate(by_run):
+        ratios = np.array([_num(table.get(k, {}).get(RATIO_KEY)) for k in keys])
+        ok = np.isfinite(ratios)
+        pos = x - 0.4 + width * (i + 0.5)
+        ax.bar(pos[ok], ratios[ok], width * 0.9, color=cmap(i % 10))
+        for p, q in zip(pos[ok], ratios[ok], strict=True):
+            ax.text(p, q, f"{q:.2f}×", ha="center", va="bottom", fontsize=7)
+        if ok.any():
+            highest = max(highest, float(ratios[ok].max()))
+    ax.axhline(1.0, color="#444444", linestyle="--", linewidth=1, label="reference")
+    ax.set_ylim(0, highest * 1.18)
+    ax.set_ylabel("× reference (error / reference's)")
+    ax.grid(True, axis="y", alpha=0.3)
+    _ticks(ax, keys, labels)
+    if n_runs > 1:
+        _run_legend(top_ax, runs, cmap)
+    if title:
+        top_ax.set_title(title, fontsize=10)
     fig.tight_layout()
     return _save(fig, out_png)
 

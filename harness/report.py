@@ -10,7 +10,9 @@ figures (drawn on the fly, outside the run directory, where a run has none), and
 Several runs in one report get a comparison table whose ratios are coloured beyond the
 tolerance, each run labelled by what tells it apart from the others (controller, robot,
 suite, seeds, settings; its folder only when those are all alike); ``harness compare``
-(``harness.compare``) is the CI gate.
+(``harness.compare``) is the CI gate. Where a reference exists (``--reference DIR``, or a
+controller tagged ``reference`` among the runs), each case's error is also given, and
+plotted, as a ratio to the reference's (``× ref``).
 """
 
 from __future__ import annotations
@@ -29,7 +31,24 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import UserError
-from harness.results import Key, case_key, format_key, format_mm, load_results, safe_name
+from harness.results import (
+    NO_RATIO,
+    RATIO_HEADER,
+    Key,
+    Reference,
+    case_key,
+    chained,
+    format_key,
+    format_mm,
+    format_ratio,
+    geometric_ratio,
+    load_reference,
+    load_results,
+    merged,
+    run_robot_settings,
+    safe_name,
+    tagged_reference,
+)
 from harness.stats import DEFAULT_TOLERANCE  # the gate's default, one for every command
 
 
@@ -71,6 +90,18 @@ class _Run:
     figures: dict[Key, list[tuple[str, bytes]]] = field(default_factory=dict)
     suite_png: bytes | None = None
     curve_png: bytes | None = None
+    reference: Reference | None = None  # what ``× ref`` divides by (None: no column)
+    ratios: dict[Key, float | None] = field(default_factory=dict)
+    ratio_png: bytes | None = None
+
+    def ratio(self, row: dict[str, Any]) -> float | None:
+        return self.ratios.get(case_key(row))
+
+    def with_ratios(self, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """Copies of ``rows`` carrying their ratio (for ``plots.plot_error_and_ratio``)."""
+        from harness.plots import RATIO_KEY
+
+        return [{**r, RATIO_KEY: self.ratio(r)} for r in rows]
 
     @property
     def title(self) -> str:
@@ -229,6 +260,14 @@ def _figures(run: _Run, tmp: Path, progress: Any) -> None:
             except Exception as exc:
                 plots._warn(f"no learning curve for {run.path}: {type(exc).__name__}: {exc}")
     run.curve_png = curve.read_bytes() if curve.is_file() else None
+    if run.reference is not None and any(q is not None for q in run.ratios.values()):
+        groups: dict[str, list[dict[str, Any]]] = {}
+        for row in run.with_ratios(run.rows):
+            groups.setdefault(str(row.get("variant") or run.title), []).append(row)
+        png = plots.plot_error_and_ratio(
+            list(groups.items()), tmp / f"{id(run)}-ratio.png", title=f"{run.title}: error and {RATIO_HEADER}"
+        )
+        run.ratio_png = png.read_bytes()
 
 
 _CSS = """
@@ -260,11 +299,13 @@ def _pm(row: dict[str, Any], stem: str) -> str:
     return format_mm(row.get(f"{stem}_mean_mm"), row.get(f"{stem}_std_mm"), unit=False)
 
 
-def _results_table(rows: list[dict[str, Any]]) -> str:
+def _results_table(rows: list[dict[str, Any]], run: _Run | None = None) -> str:
+    """The results table; with a ``run`` that has a reference, a last column ``× ref``."""
     sweep = any(r.get("variant") for r in rows)
+    ratios = run is not None and run.reference is not None
     head = ["variant"] * sweep + ["trajectory", "scenario", "seed", "status"]
     n_text = len(head)
-    head += ["x [mm]", "y [mm]", "z [mm]", "‖Δx‖ [mm]", "max", "rmse"]
+    head += ["x [mm]", "y [mm]", "z [mm]", "‖Δx‖ [mm]", "max", "rmse"] + [RATIO_HEADER] * ratios
     out = ["<table><tr>" + "".join(f'<th class="{"l" if i < n_text else ""}">{_e(h)}</th>' for i, h in enumerate(head))]
     out[0] += "</tr>"
     for r in rows:
@@ -274,6 +315,8 @@ def _results_table(rows: list[dict[str, Any]]) -> str:
         tds += "".join(f"<td>{_e(_pm(r, s))}</td>" for s in ("ex", "ey", "ez", "e"))
         for c in ("e_max_mm", "e_rmse_mm"):
             tds += f"<td>{_e(f'{r[c]:.2f}' if _finite(r.get(c)) else '-')}</td>"
+        if ratios:
+            tds += f"<td>{_e(format_ratio(run.ratio(r)))}</td>"  # type: ignore[union-attr]
         out.append(f"<tr{cls}>{tds}</tr>")
         if r.get("status") != "ok" and r.get("error"):
             out.append(f'<tr class="failed"><td class="l" colspan="{len(head)}">{_e(r["error"])}</td></tr>')
@@ -303,13 +346,19 @@ def _comparison_table(runs: list[_Run], tolerance: float) -> str:
         t = {case_key(r): r for r in run.rows}
         keys += [k for k in t if k not in keys]
         tables.append(t)
-    head = '<tr><th class="l">case</th>' + f"<th>{_e(runs[0].label)} [mm]</th>"
-    head += "".join(f"<th>{_e(r.label)} [mm]</th><th>ratio</th>" for r in runs[1:]) + "</tr>"
+    refs = any(r.reference is not None for r in runs)  # then each run's error gets its × ref beside it
+    ref_th = f"<th>{_e(RATIO_HEADER)}</th>" if refs else ""
+
+    def ref_td(run: _Run, key: Key) -> str:
+        return f"<td>{_e(format_ratio(run.ratios.get(key)))}</td>" if refs else ""
+
+    head = '<tr><th class="l">case</th>' + f"<th>{_e(runs[0].label)} [mm]</th>" + ref_th
+    head += "".join(f"<th>{_e(r.label)} [mm]</th><th>ratio</th>{ref_th}" for r in runs[1:]) + "</tr>"
     out = [f"<table>{head}"]
     for key in keys:
         base = tables[0].get(key)
-        tds = f'<td class="l">{_e(format_key(key))}</td><td>{_e(_cell(base))}</td>'
-        for t in tables[1:]:
+        tds = f'<td class="l">{_e(format_key(key))}</td><td>{_e(_cell(base))}</td>' + ref_td(runs[0], key)
+        for run, t in zip(runs[1:], tables[1:], strict=True):
             row = t.get(key)
             tds += f"<td>{_e(_cell(row))}</td>"
             if _ok(base) and _ok(row):
@@ -318,6 +367,7 @@ def _comparison_table(runs: list[_Run], tolerance: float) -> str:
                 tds += f'<td class="{cls}">{_e("inf" if math.isinf(r) else f"{r:.2f}")}</td>'
             else:
                 tds += "<td>n/a</td>"
+            tds += ref_td(run, key)
         out.append(f"<tr>{tds}</tr>")
     out.append("</table>")
     return "\n".join(out)
@@ -329,17 +379,23 @@ def _run_section(run: _Run, multi: bool) -> str:
     out = [
         f"<section><h2>{_e(run.label + ': ' if multi else '')}{_e(run.title)}</h2>",
         f'<p class="meta">{_e(run.path)} — {len(rows)} case(s), {n_ok} ok, {len(rows) - n_ok} failed</p>',
-        _results_table(rows),
+        _results_table(rows, run),
+        _reference_note([run]) if run.reference is not None else "",
         _robustness_html(rows),
     ]
     if run.suite_png:
         out.append(_img(run.suite_png, f"{run.title}: Euclidean error per case"))
+    if run.ratio_png:
+        out.append(_img(run.ratio_png, f"{run.title}: Euclidean error and ratio to the reference per case"))
     if run.curve_png:
         out.append("<h3>Learning curve</h3>" + _img(run.curve_png, f"{run.title}: learning curve"))
     for row in rows:
         key = case_key(row)
         figs = run.figures.get(key, [])
-        out.append(f"<details open><summary><b>{_e(format_key(key))}</b> — {_e(_cell(row, unit=True))}</summary>")
+        ratio = f", {format_ratio(run.ratio(row))} ref" if run.ratio(row) is not None else ""
+        out.append(
+            f"<details open><summary><b>{_e(format_key(key))}</b> — {_e(_cell(row, unit=True) + ratio)}</summary>"
+        )
         if figs:
             out.append('<div class="grid">' + "".join(_img(png, f"{format_key(key)}: {k}") for k, png in figs))
             out.append("</div>")
@@ -352,7 +408,24 @@ def _run_section(run: _Run, multi: bool) -> str:
     return "\n".join(out)
 
 
-def render_html(runs: list[_Run], tolerance: float = DEFAULT_TOLERANCE, overlay_png: bytes | None = None) -> str:
+def _reference_note(runs: Sequence[_Run]) -> str:
+    """What ``× ref`` is, under a table that has it."""
+    labels = "; ".join(dict.fromkeys(x for r in runs if r.reference is not None for x in r.reference.labels()))
+    found = [q for r in runs for q in r.ratios.values() if q is not None]
+    mean = f" Geometric mean over the {len(found)} ratios: {format_ratio(geometric_ratio(found))}." if found else ""
+    return (
+        f"<p class=\"meta\">{_e(RATIO_HEADER)}: each case's Euclidean mean error over the reference's "
+        f"({_e(labels)}) for the same robot, suite, case, scenario and seed; {_e(NO_RATIO)} where the reference "
+        f"has no result for it or either failed.{_e(mean)}</p>"
+    )
+
+
+def render_html(
+    runs: list[_Run],
+    tolerance: float = DEFAULT_TOLERANCE,
+    overlay_png: bytes | None = None,
+    ratio_png: bytes | None = None,
+) -> str:
     """The report page: everything inline (CSS, base64 PNGs), every text escaped."""
     from harness import __version__
 
@@ -375,8 +448,12 @@ def render_html(runs: list[_Run], tolerance: float = DEFAULT_TOLERANCE, overlay_
             f"coloured beyond {100 * tolerance:g} %.</p>"
         )
         parts.append(_comparison_table(runs, tolerance))
+        if any(r.reference is not None for r in runs):
+            parts.append(_reference_note(runs))
         if overlay_png:
             parts.append(_img(overlay_png, "Euclidean error per case, all runs"))
+        if ratio_png:
+            parts.append(_img(ratio_png, "Euclidean error and ratio to the reference per case, all runs"))
     parts += [_run_section(run, multi) for run in runs]
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"
@@ -388,11 +465,15 @@ def write_report(
     *,
     tolerance: float = DEFAULT_TOLERANCE,
     progress: bool = True,
+    reference: Reference | Path | None = None,
 ) -> Path:
     """Write ``report.html`` for one or more run directories; return its path.
 
     ``out`` defaults to ``RUN_DIR/report.html`` for one run and ``./report.html`` for
     several. The run directories are only read: missing figures are drawn elsewhere.
+    ``reference`` (a ``Reference`` or the run or sweep directory ``--reference`` names)
+    gives every case a ratio to it; without one, the results of controllers tagged
+    ``reference`` in the runs do (each run's own first, then the others').
     """
     from harness import _atomic, plots
     from harness.progress import Progress
@@ -402,6 +483,9 @@ def write_report(
     runs = [_load_run(Path(p)) for p in run_dirs]
     for run, label in zip(runs, _run_labels(runs), strict=True):
         run.label = label
+    if reference is not None and not isinstance(reference, Reference):
+        reference = load_reference(reference)
+    _set_references(runs, reference)
     if out is None:
         out = runs[0].path / "report.html" if len(runs) == 1 else Path("report.html")
     check_out(out)  # before the figures are drawn: they are most of the work
@@ -421,10 +505,33 @@ def write_report(
                 [(r.label, r.rows) for r in runs], tmp_dir / "overlay.png", title="Euclidean error per case"
             )
             overlay = png.read_bytes()
-        page = render_html(runs, tolerance, overlay)
+        ratio_png = None
+        if len(runs) > 1 and any(q is not None for r in runs for q in r.ratios.values()):
+            png = plots.plot_error_and_ratio(
+                [(r.label, r.with_ratios(r.rows)) for r in runs],
+                tmp_dir / "overlay-ratio.png",
+                title=f"Euclidean error and {RATIO_HEADER} per case",
+            )
+            ratio_png = png.read_bytes()
+        page = render_html(runs, tolerance, overlay, ratio_png)
     out.parent.mkdir(parents=True, exist_ok=True)
     _atomic.write_text(out, page)
     return out
+
+
+def _set_references(runs: list[_Run], reference: Reference | None) -> None:
+    """Each run's reference and every case's ratio to it (``reference`` for all, else the
+    tagged reference controllers' results: the run's own first, then those of every run)."""
+    settings = [run_robot_settings(r.path) for r in runs]
+    if reference is None:
+        own = [tagged_reference(r.rows, s) for r, s in zip(runs, settings, strict=True)]
+        pooled = merged(own)
+        refs = [chained(o, pooled) for o in own]
+    else:
+        refs = [reference] * len(runs)
+    for run, ref, s in zip(runs, refs, settings, strict=True):
+        run.reference = ref
+        run.ratios = {case_key(r): ref.ratio(r, s) for r in run.rows} if ref is not None else {}
 
 
 def check_out(out: Path) -> None:
@@ -453,7 +560,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if args.out is not None:
         check_out(args.out)
     tolerance = parse_tolerance(args.tolerance)
-    path = write_report(args.run_dirs, args.out, tolerance=tolerance, progress=not args.quiet)
+    reference = load_reference(args.reference) if args.reference is not None else None
+    path = write_report(args.run_dirs, args.out, tolerance=tolerance, progress=not args.quiet, reference=reference)
     print(f"report: {path}")
     return 0
 
@@ -464,5 +572,13 @@ def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
     rp.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR", help="run directories (the first is the base)")
     rp.add_argument("--out", type=Path, help="output file (default RUN_DIR/report.html, or ./report.html for several)")
     rp.add_argument("--tolerance", default="10%", help="ratios coloured beyond this change (default 10%%)")
+    rp.add_argument(
+        "--reference",
+        type=Path,
+        metavar="DIR",
+        help="a run or sweep directory whose results (any controller's) are the reference: every case's error "
+        "is also shown, and plotted, as a ratio to it (× ref), matched by robot, suite, case, scenario and seed "
+        "(default: the results of controllers tagged 'reference' in the runs, if any)",
+    )
     rp.add_argument("--quiet", action="store_true", help="no progress lines")
     return {"report": _cmd_report}

@@ -3,6 +3,10 @@
 ``results.csv`` is appended to and flushed after every case, and ``results.json`` and
 ``summary.md`` are rewritten atomically after every case, so an interrupted run keeps
 everything it finished.
+
+``Reference`` holds a reference controller's errors (``--reference DIR``, or the results of
+controllers tagged ``reference``), which every report divides by: ``× ref``
+(docs/reports.md).
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ import json
 import math
 import os
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -186,10 +190,28 @@ def robustness_table(rows: Iterable[dict[str, Any]]) -> tuple[list[str], list[li
     return ["trajectory", *scenarios], out
 
 
-def markdown_summary(results: list[CaseResult], title: str = "") -> str:
-    """``summary.md``: the table, robustness (a run of several scenarios) and the failures."""
+def markdown_summary(
+    results: list[CaseResult],
+    title: str = "",
+    reference: Reference | None = None,
+    robot_config: dict[str, Any] | None = None,
+) -> str:
+    """``summary.md``: the table, robustness (a run of several scenarios) and the failures.
+
+    With a ``reference`` (``harness run --reference DIR``) the table gains a column ``× ref``:
+    each case's error over the reference's for the same robot, suite, case, scenario and
+    seed (``—`` where the reference has none), and a line below says what it is;
+    ``robot_config`` (the run's robot settings) picks the reference's results on the same
+    robot settings where it holds several."""
     header, rows = table_rows(results)
-    out = [f"# {title}" if title else "# Results", "", *_md_table(header, rows)]
+    note: list[str] = []
+    if reference is not None:
+        settings = settings_key(robot_config or {})
+        ratios = [reference.ratio(r.row(), settings) for r in results]
+        header = [*header, RATIO_HEADER]
+        rows = [[*row, format_ratio(q)] for row, q in zip(rows, ratios, strict=True)]
+        note = ["", reference_note(reference, [q for q in ratios if q is not None], len(results))]
+    out = [f"# {title}" if title else "# Results", "", *_md_table(header, rows), *note]
     robust = robustness_table(r.row() for r in results)
     if robust is not None:
         out += ["", "## Robustness", "", "Mean Euclidean error (mm) and its ratio to nominal (over seeds).", ""]
@@ -301,3 +323,212 @@ def write_curve(rows: list[dict[str, Any]], path: str | Path) -> None:
     w.writeheader()
     w.writerows(rows)
     _atomic.write_text(path, buf.getvalue())
+
+
+# --------------------------------------------------------------------------- × reference
+
+REFERENCE_TAG = "reference"
+"""The capability tag (``ControllerRecord(capabilities=(...))``) of a reference controller: a
+privileged bound whose results, where a report, comparison or sweep holds them, are the
+denominators of ``× ref``."""
+RATIO_HEADER = "× ref"
+NO_RATIO = "—"
+RefKey = tuple[str, str, str, str, int]  # robot, suite, trajectory (case), scenario, seed
+RobotSettings = frozenset[tuple[str, str]]  # a robot's settings, each value as text
+
+
+def format_ratio(ratio: float | None) -> str:
+    """A ratio to the reference as every output writes it: ``2.31×``; ``—`` for none (no
+    reference result for the case, or either side failed), never a made-up 1."""
+    if ratio is None or not math.isfinite(ratio):
+        return NO_RATIO
+    return f"{ratio:.2f}×"
+
+
+def _value_text(v: Any) -> str:
+    """A setting's value as text, as a sweep's ``robot_set.<key>`` column writes it."""
+    return ("true" if v else "false") if isinstance(v, bool) else str(v)
+
+
+def settings_key(config: dict[str, Any]) -> RobotSettings:
+    """Robot settings (``--robot-set``, ``[run.robot_config]``) as what ``Reference`` matches."""
+    return frozenset((str(k), _value_text(v)) for k, v in config.items())
+
+
+def row_settings(row: dict[str, Any]) -> RobotSettings:
+    """A sweep row's robot settings: its non-empty ``robot_set.<key>`` columns."""
+    return frozenset(
+        (k.removeprefix("robot_set."), str(v))
+        for k, v in row.items()
+        if k.startswith("robot_set.") and v not in ("", None)
+    )
+
+
+def run_robot_settings(run: Path) -> RobotSettings | None:
+    """A run directory's robot settings (``[run.robot_config]`` of its ``config.toml``), or
+    None where it has no ``config.toml`` (a sweep directory: its rows carry them)."""
+    import tomllib
+
+    run = Path(run)
+    config = (run if run.is_dir() else run.parent) / "config.toml"
+    try:
+        data = tomllib.loads(config.read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None
+    table = data.get("run", {})
+    settings = table.get("robot_config", {}) if isinstance(table, dict) else {}
+    return settings_key(settings) if isinstance(settings, dict) else frozenset()
+
+
+def _finite_error(row: dict[str, Any]) -> float | None:
+    """A row's Euclidean mean error when it ran to the end, else None."""
+    v = row.get("e_mean_mm")
+    if row.get("status") != "ok" or isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    return float(v) if math.isfinite(v) else None
+
+
+def reference_key(row: dict[str, Any]) -> RefKey:
+    """What a case is matched on against the reference: robot, suite, case, scenario, seed."""
+    return (
+        str(row.get("robot") or ""),
+        str(row.get("suite") or ""),
+        str(row["trajectory"]),
+        str(row["scenario"]),
+        int(row["seed"]),
+    )
+
+
+@dataclass
+class Reference:
+    """The reference's Euclidean mean errors, by (robot, suite, case, scenario, seed).
+
+    Where several results match a case (a sweep of several reference variants or robot
+    settings), those on the same robot settings as the case are taken if there are any,
+    and of those the lowest error: the reference is the best result there is. A case the
+    reference does not hold is looked up in ``fallback`` (for a report or comparison: each
+    run's own reference results first, then those of the others)."""
+
+    errors: dict[RefKey, list[tuple[RobotSettings, float]]]
+    label: str
+    fallback: Reference | None = None
+
+    @classmethod
+    def from_rows(cls, rows: Iterable[dict[str, Any]], label: str, settings: RobotSettings | None = None) -> Reference:
+        """The finished cases of ``rows`` (results rows); ``settings`` the robot settings of
+        all of them (a run's ``config.toml``), else each row's ``robot_set.*`` columns."""
+        errors: dict[RefKey, list[tuple[RobotSettings, float]]] = {}
+        for r in rows:
+            e = _finite_error(r)
+            if e is not None:
+                own = settings if settings is not None else row_settings(r)
+                errors.setdefault(reference_key(r), []).append((own, e))
+        return cls(errors, label)
+
+    def __len__(self) -> int:
+        return len(self.errors)
+
+    def error(self, row: dict[str, Any], settings: RobotSettings | None = None) -> float | None:
+        """The reference's error for ``row``'s case (None where it has none)."""
+        found = self.errors.get(reference_key(row))
+        if not found:
+            return self.fallback.error(row, settings) if self.fallback is not None else None
+        own = settings if settings is not None else row_settings(row)
+        same = [e for s, e in found if s == own]
+        return min(same or [e for _, e in found])
+
+    def ratio(self, row: dict[str, Any], settings: RobotSettings | None = None) -> float | None:
+        """``row``'s error over the reference's; None where either is missing or failed (or
+        the reference's is 0: no ratio to a perfect score)."""
+        e = _finite_error(row)
+        if e is None:
+            return None
+        ref = self.error(row, settings)
+        return e / ref if ref is not None and ref > 0 else None
+
+    def labels(self) -> list[str]:
+        """What the reference is, this one's and its fallback's."""
+        out = [self.label] + (self.fallback.labels() if self.fallback is not None else [])
+        return list(dict.fromkeys(out))
+
+
+def merged(refs: Iterable[Reference | None]) -> Reference | None:
+    """One reference holding every result of ``refs`` (None when there is none)."""
+    found = [r for r in refs if r is not None]
+    if not found:
+        return None
+    errors: dict[RefKey, list[tuple[RobotSettings, float]]] = {}
+    for r in found:
+        for key, values in r.errors.items():
+            errors.setdefault(key, []).extend(values)
+    return Reference(errors, "; ".join(dict.fromkeys(label for r in found for label in r.labels())))
+
+
+def chained(first: Reference | None, then: Reference | None) -> Reference | None:
+    """``first``, looking up in ``then`` what it does not hold (either may be None)."""
+    if first is None or then is None:
+        return first if then is None else then
+    return Reference(first.errors, first.label, then)
+
+
+def geometric_ratio(ratios: Iterable[float | None]) -> float | None:
+    """The geometric mean of the ratios there are (how per-seed ratios are aggregated), or None."""
+    from harness.stats import geometric_mean
+
+    found = [q for q in ratios if q is not None]
+    return geometric_mean(found) if found else None
+
+
+def reference_note(reference: Reference, ratios: list[float], cases: int) -> str:
+    """The sentence under a table with a ``× ref`` column: what it is, and the geometric mean."""
+    text = (
+        f"{RATIO_HEADER}: each case's Euclidean mean error over the reference's ({'; '.join(reference.labels())}) "
+        f"for the same robot, suite, case, scenario and seed; {NO_RATIO} where the reference has no result for it "
+        "or either failed."
+    )
+    if ratios:
+        mean = format_ratio(geometric_ratio(ratios))
+        text += f" Geometric mean over the {len(ratios)} of {cases} cases with a ratio: {mean}."
+    return text
+
+
+def reference_controllers(rows: Iterable[dict[str, Any]]) -> list[str]:
+    """The controllers among ``rows`` whose registry record carries the ``reference`` tag (an
+    uninstalled controller, or a registry that does not load, tags none)."""
+    names = sorted({str(r["controller"]) for r in rows if r.get("controller")})
+    if not names:
+        return []
+    try:
+        from harness import plugins
+
+        records = plugins.registry().records("controller")
+    except Exception:  # a report of old runs must not fail on a broken plugin
+        return []
+    return [n for n in names if n in records and REFERENCE_TAG in getattr(records[n], "capabilities", ())]
+
+
+def tagged_reference(rows: Sequence[dict[str, Any]], settings: RobotSettings | None = None) -> Reference | None:
+    """The results of the tagged reference controllers among ``rows``, or None without any."""
+    names = reference_controllers(rows)
+    if not names:
+        return None
+    ref = Reference.from_rows((r for r in rows if r.get("controller") in names), ", ".join(names), settings)
+    return ref if len(ref) else None
+
+
+def load_reference(path: str | Path) -> Reference:
+    """``--reference DIR``: every finished case of a run or sweep directory (whatever its
+    controllers), labelled by its controllers and the path; a ``UserError`` for a path that
+    does not exist, is no run or sweep directory, or holds no finished case."""
+    path = Path(path)
+    try:
+        rows = load_results(path)
+    except UserError as exc:
+        raise UserError(f"--reference: {exc}") from None
+    ref = Reference.from_rows(rows, "", run_robot_settings(path))
+    if not len(ref):
+        raise UserError(f"--reference: {path} holds no finished case (no row of its results.csv is ok)")
+    finished = [r for r in rows if _finite_error(r) is not None]
+    controllers = ", ".join(dict.fromkeys(str(r.get("controller") or "?") for r in finished))
+    ref.label = f"{controllers} in {path}"
+    return ref

@@ -40,7 +40,7 @@ from harness import _atomic, metrics, plugins
 from harness import trajectories as trajs
 from harness._arrays import to_numpy
 from harness.errors import PluginError, UserError
-from harness.interfaces import Controller, RealTime, Robot, SamplesReachable
+from harness.interfaces import Controller, RealTime, Robot, RobotView, SamplesReachable
 from harness.progress import Progress
 from harness.recording import McapWriter, line_strip, pose_in_frame
 from harness.results import CaseResult, ResultsWriter, format_mm, safe_name
@@ -272,6 +272,14 @@ def _start_case(
         raise  # bad input (a scenario parameter the robot refuses): the run stops with it
     except Exception as exc:
         raise CaseFailure(f"robot reset failed: {type(exc).__name__}: {exc}") from exc
+    attach = getattr(controller, "attach", None)
+    if attach is not None:  # contract 1.7: what the controller may use of the robot (RobotView)
+        try:
+            attach(RobotView(robot, tuple(getattr(controller, "requires", ()))))
+        except UserError:
+            raise
+        except Exception as exc:
+            raise CaseFailure(f"controller attach failed: {type(exc).__name__}: {exc}") from exc
     try:
         controller.reset(robot.spec, trajectory.points.copy(), seed, n_lead_in=trajectory.n_lead_in)
     except UserError:

@@ -66,10 +66,19 @@ def setting(
     gt: float | None = None,
     le: float | None = None,
     lt: float | None = None,
+    trained: bool = True,
 ) -> Any:
-    """A settings field: its default, a one-line help text and optional numeric bounds."""
+    """A settings field: its default, a one-line help text and optional numeric bounds.
+
+    ``trained=False`` marks a trainable controller's run-time setting (a planner's sample
+    count, say): the trained artifact does not depend on it, so it is left out of the
+    artifact's cache key and changing it reuses what was trained.
+    """
     bounds = {k: v for k, v in (("ge", ge), ("gt", gt), ("le", le), ("lt", lt)) if v is not None}
-    return dataclasses.field(default=default, metadata={"help": help, "bounds": bounds})
+    metadata: dict[str, Any] = {"help": help, "bounds": bounds}
+    if not trained:
+        metadata["trained"] = False
+    return dataclasses.field(default=default, metadata=metadata)
 
 
 def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
@@ -275,8 +284,15 @@ class Settings:
             bounds = f.metadata.get("bounds", {})
             if bounds:
                 row["range"] = _bounds_text(bounds)
+            if f.metadata.get("trained", True) is False:
+                row["trained"] = False
             rows.append(row)
         return rows
+
+    @classmethod
+    def run_time_settings(cls) -> frozenset[str]:
+        """The settings declared ``trained=False``: no trained artifact depends on them."""
+        return frozenset(f.name for f in dataclasses.fields(cls) if f.metadata.get("trained", True) is False)
 
 
 def markdown_table(settings: type[Settings]) -> str:
@@ -286,5 +302,7 @@ def markdown_table(settings: type[Settings]) -> str:
         allowed = ", ".join(row.get("choices", [])) or row.get("range", "")
         default = "(none)" if row["default"] is None else f"`{row['default']}`"
         text = str(row["help"]).replace("|", "\\|")
+        if row.get("trained") is False:
+            text += " (run time: changing it keeps the trained artifact)"
         lines.append(f"| `{row['name']}` | {row['type']} | {default} | {allowed} | {text} |")
     return "\n".join(lines)

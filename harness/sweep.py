@@ -1196,8 +1196,9 @@ class Gatherer:
     """The sweep's ``results.csv``, ``results.json`` and ``summary.md``, rewritten
     atomically from the finished cells' run directories."""
 
-    def __init__(self, plan: Plan) -> None:
+    def __init__(self, plan: Plan, reference: Any = None) -> None:
         self.plan = plan
+        self.reference = reference  # harness.results.Reference (--reference), else found in the rows
         self._rows: dict[str, tuple[list[str], list[dict[str, str]], list[dict[str, Any]]]] = {}
 
     def add(self, cell_id: str) -> None:
@@ -1234,7 +1235,7 @@ class Gatherer:
         d = self.plan.dir
         _atomic.write_text(d / "results.csv", _csv_text(header, text_rows))
         _atomic.write_text(d / "results.json", json.dumps(json_rows, indent=2) + "\n")
-        _atomic.write_text(d / "summary.md", summary_markdown(self.plan, json_rows, notes))
+        _atomic.write_text(d / "summary.md", summary_markdown(self.plan, json_rows, notes, self.reference))
 
 
 def _csv_text(header: list[str], rows: list[dict[str, Any]]) -> str:
@@ -1261,10 +1262,23 @@ def _md(text: Any) -> str:
     return str(text).replace("|", "\\|")
 
 
-def summary_markdown(plan: Plan, rows: list[dict[str, Any]], notes: dict[str, str]) -> str:
+def summary_markdown(plan: Plan, rows: list[dict[str, Any]], notes: dict[str, str], reference: Any = None) -> str:
     """``summary.md``: per variant and scenario the suite's mean error across seeds, then
-    per case, each with a 95 % interval; the cells that are not finished, and why."""
+    per case, each with a 95 % interval; the cells that are not finished, and why.
+
+    Where a reference exists (``reference``, from ``--reference DIR``; else the results of
+    the sweep's controllers tagged ``reference``), both tables gain a column ``× ref``: the
+    geometric mean of the per-case, per-seed ratios of the error to the reference's for the
+    same robot, suite, case, scenario and seed (``—`` where there is none)."""
+    from harness.results import NO_RATIO, RATIO_HEADER, format_ratio, geometric_ratio, tagged_reference
+
     spec = plan.spec
+    ref = reference if reference is not None else tagged_reference(rows)
+
+    def ratio_cell(mine: list[dict[str, Any]]) -> str:
+        return f" {format_ratio(geometric_ratio(ref.ratio(r) for r in mine))} |" if ref is not None else ""
+
+    ratio_head, ratio_rule = (f" {RATIO_HEADER} |", "---:|") if ref is not None else ("", "")
     ok = [r for r in rows if r.get("status") == "ok" and isinstance(r.get("e_mean_mm"), (int, float))]
     variants = list(dict.fromkeys(c.variant.label for c in plan.cells))
     trajectories = [c.name for c in spec.suite.cases]
@@ -1277,13 +1291,23 @@ def summary_markdown(plan: Plan, rows: list[dict[str, Any]], notes: dict[str, st
         "(Eq. 6.15), in mm. Across seeds: the mean of those values and its 95 % confidence interval, Student's t "
         "with n - 1 degrees of freedom, mean ± t(0.975, n-1) · s / √n (s the sample standard deviation, n the "
         "seeds that count).",
+        *(
+            [
+                "",
+                f"{RATIO_HEADER}: the geometric mean of each case's error over the reference's "
+                f"({_md('; '.join(ref.labels()))}) for the same robot, suite, case, scenario and seed, over the "
+                f"cases and seeds where both succeeded; {NO_RATIO} where there is none.",
+            ]
+            if ref is not None
+            else []
+        ),
         "",
         "## Per variant and scenario",
         "",
         "Per seed, the mean error over the suite's cases (a seed counts when all of its cases succeeded).",
         "",
-        "| variant | scenario | seeds | mean [mm] | 95 % interval [mm] |",
-        "|---|---|---:|---:|---|",
+        "| variant | scenario | seeds | mean [mm] | 95 % interval [mm] |" + ratio_head,
+        "|---|---|---:|---:|---|" + ratio_rule,
     ]
     for v in variants:
         for sc in spec.scenarios:
@@ -1293,13 +1317,14 @@ def summary_markdown(plan: Plan, rows: list[dict[str, Any]], notes: dict[str, st
                 if mine and len(mine) == len(trajectories):
                     per_seed.append(sum(r["e_mean_mm"] for r in mine) / len(mine))
             mean, ci = _fmt_interval(per_seed)
-            out.append(f"| {_md(v)} | {_md(sc)} | {len(per_seed)} | {mean} | {ci} |")
+            mine = [r for r in ok if r["variant"] == v and r["scenario"] == sc]
+            out.append(f"| {_md(v)} | {_md(sc)} | {len(per_seed)} | {mean} | {ci} |" + ratio_cell(mine))
     out += [
         "",
         "## Per case",
         "",
-        "| variant | scenario | trajectory | seeds | mean [mm] | 95 % interval [mm] | failed |",
-        "|---|---|---|---:|---:|---|---:|",
+        "| variant | scenario | trajectory | seeds | mean [mm] | 95 % interval [mm] | failed |" + ratio_head,
+        "|---|---|---|---:|---:|---|---:|" + ratio_rule,
     ]
     for v in variants:
         for sc in spec.scenarios:
@@ -1309,6 +1334,7 @@ def summary_markdown(plan: Plan, rows: list[dict[str, Any]], notes: dict[str, st
                 mean, ci = _fmt_interval(vals)
                 out.append(
                     f"| {_md(v)} | {_md(sc)} | {_md(t)} | {len(vals)} | {mean} | {ci} | {len(mine) - len(vals)} |"
+                    + ratio_cell(mine)
                 )
     failures = [r for r in rows if r.get("status") != "ok"]
     if failures:
@@ -1341,13 +1367,16 @@ def run(
     *,
     retry_failed: bool = False,
     echo: Callable[[str], None] = print,
+    reference: Any = None,
 ) -> Outcome:
     """Run what is left of a planned sweep and gather it; return the outcome.
 
     Writes ``sweep.toml`` on the first run. Finished cells (their run directory exists)
     and trainings (their artifact is in the cache) are skipped; failed ones too, unless
     ``retry_failed``. ``KeyboardInterrupt`` stops the workers; what finished is gathered
-    and the outcome says ``interrupted``. A second driver on the same directory is refused."""
+    and the outcome says ``interrupted``. A second driver on the same directory is refused.
+    ``reference`` (a ``harness.results.Reference``, ``--reference DIR``) gives ``summary.md``
+    its ``× ref`` columns; without one, the sweep's own tagged reference controllers do."""
     d = plan.dir
     d.mkdir(parents=True, exist_ok=True)
     with _file_lock(d / ".lock", blocking=False) as mine:
@@ -1357,11 +1386,15 @@ def run(
             _atomic.write_text(d / SWEEP_FILE, sweep_toml_text(plan.spec))
         elif not load_file(d / SWEEP_FILE).same_grid(plan.spec):
             raise UserError(f"{d} holds another sweep (see its {SWEEP_FILE}); choose another directory")
-        return _run_locked(plan, executor, retry_failed, echo)
+        return _run_locked(plan, executor, retry_failed, echo, reference)
 
 
 def _run_locked(
-    plan: Plan, executor: LocalExecutor | RayExecutor, retry_failed: bool, echo: Callable[[str], None]
+    plan: Plan,
+    executor: LocalExecutor | RayExecutor,
+    retry_failed: bool,
+    echo: Callable[[str], None],
+    reference: Any = None,
 ) -> Outcome:
     import scipy.stats  # noqa: F401  # now: a Ctrl-C in the middle of this import would break the summary
 
@@ -1370,7 +1403,7 @@ def _run_locked(
         (d / sub).mkdir(parents=True, exist_ok=True)
     journal = Journal(d / JOURNAL)
     state = journal.read()
-    gather = Gatherer(plan)
+    gather = Gatherer(plan, reference)
     for c in plan.cells:
         if (d / CELLS / c.id / "results.csv").is_file():
             gather.add(c.id)
@@ -1622,6 +1655,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.address and args.executor != "ray":
         raise UserError("--address is for --executor ray")
     spec, out = spec_and_dir(args)
+    reference = None
+    if args.reference is not None:
+        from harness.results import load_reference
+
+        reference = load_reference(args.reference)  # before any work: a bad path is one line, exit 2
     workers = args.workers or default_workers()
     executor: LocalExecutor | RayExecutor
     if args.executor == "ray":
@@ -1642,7 +1680,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     try:
         # before the sweep directory is made: a cluster that does not answer leaves nothing behind
         executor.start(dict(_worker_env()))
-        outcome = run(plan, executor, retry_failed=args.retry_failed, echo=echo)
+        outcome = run(plan, executor, retry_failed=args.retry_failed, echo=echo, reference=reference)
     finally:
         executor.stop()
         signal.signal(signal.SIGTERM, previous)
@@ -1695,6 +1733,14 @@ def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
         "--no-train", action="store_true", help="fail a cell instead of training when no artifact is cached"
     )
     sw.add_argument("--plots", action="store_true", help="write each cell's figures (harness report draws them anyway)")
+    sw.add_argument(
+        "--reference",
+        type=Path,
+        metavar="DIR",
+        help="a run or sweep directory whose results (any controller's) are the reference: summary.md then shows "
+        "each error also as a ratio to it (× ref), matched by robot, suite, case, scenario and seed; give it "
+        "again when the sweep is continued (default: the sweep's own controllers tagged 'reference', if any)",
+    )
     sw.add_argument("--dry-run", action="store_true", help="list the trainings and cells and their state; run nothing")
     sw.add_argument("--quiet", action="store_true", help="no progress lines")
     return {"sweep": _cmd_sweep}

@@ -59,8 +59,22 @@ def controller_versions(name: str) -> dict[str, str]:
 def keyed_config(name: str, config: dict[str, Any], spec: RobotSpec) -> dict[str, Any]:
     """What an artifact is keyed on: the user's settings over the defaults the robot declares
     for the controller (``RobotSpec.training_defaults``), so that a robot whose defaults
-    change does not reuse what was trained with the old ones."""
-    return {**spec.training_defaults.get(name, {}), **config}
+    change does not reuse what was trained with the old ones. Run-time settings (declared
+    ``setting(..., trained=False)``) are left out: the artifact does not depend on them."""
+    merged = {**spec.training_defaults.get(name, {}), **config}
+    run_time = _run_time_settings(name)
+    return {k: v for k, v in merged.items() if k not in run_time}
+
+
+def _run_time_settings(name: str) -> frozenset[str]:
+    """The run-time settings of controller ``name``'s settings class (none without one)."""
+    from harness import plugins
+    from harness.settings import Settings
+
+    schema = plugins.get_controller(name).load_settings()
+    if isinstance(schema, type) and issubclass(schema, Settings):
+        return schema.run_time_settings()
+    return frozenset()
 
 
 def artifact_key(name: str, config: dict[str, Any], spec: RobotSpec, seed: int) -> str:

@@ -51,4 +51,27 @@ def harness_controllers() -> list[harness.ControllerRecord]:
             version="4",
             settings=f"{_S}:TRPORobustSettings",
         ),
+        harness.ControllerRecord(
+            name="oracle",
+            factory="harness_plugins.controllers.mppi:Oracle",
+            description="reference bound: MPPI planning on a clone of the robot itself (needs its rollout capability)",
+            version="1",
+            # the tag that makes its results the denominators of "x reference" (docs/reports.md)
+            capabilities=("reference",),
+            settings=f"{_S}:OracleSettings",
+        ),
+        harness.ControllerRecord(
+            name="mppi",
+            factory="harness_plugins.controllers.mppi:MPPIController",
+            description="closed loop: MPPI planning on an fm-lstm fitted on dynamic babbling; trains on first use",
+            version="1",
+            settings=f"{_S}:MPPISettings",
+        ),
+        harness.ControllerRecord(
+            name="jacobian",
+            factory="harness_plugins.controllers.jacobian:JacobianController",
+            description="closed loop, model-less: an online-estimated Jacobian (Yip & Camarillo 2014); no training",
+            version="1",
+            settings=f"{_S}:JacobianSettings",
+        ),
     ]

@@ -302,3 +302,115 @@ class TRPORobustSettings(TRPOSettings):
             Scenario.parse(self.calibration_scenario)
         except (UserError, ValueError) as exc:
             raise SettingError(f"setting calibration_scenario: {exc}") from None
+
+
+@dataclass(frozen=True)
+class PlannerSettings(Settings):
+    """Sampling model-predictive control (MPPI, Williams et al. 2017): what ``oracle`` and
+    ``mppi`` share. Each step samples ``candidates`` actuation sequences of ``plan_steps``
+    control periods around the previous plan, predicts where each takes the tracked
+    points, and averages them weighted by ``exp(-(cost - best) / lambda)``, ``lambda`` the
+    ``temperature`` times the spread of the costs (``harness_plugins.controllers.mppi``)."""
+
+    candidates: int = setting(512, "actuation sequences sampled per step (K)", ge=2, le=100_000, trained=False)
+    plan_steps: int = setting(6, "planning horizon in control periods (H)", ge=1, le=200, trained=False)
+    iterations: int = setting(
+        3, "sampling rounds per control step, each around the last round's plan", ge=1, le=50, trained=False
+    )
+    anneal: float = setting(
+        0.5, "each round's perturbations are this times the last round's", gt=0, le=1, trained=False
+    )
+    temperature: float = setting(
+        0.05,
+        "MPPI's lambda, as a fraction of the spread (median - best) of the candidates' costs",
+        gt=0,
+        le=100,
+        trained=False,
+    )
+    noise: float = setting(
+        0.05, "standard deviation of the sampled perturbations, as a fraction of the range", gt=0, le=1, trained=False
+    )
+    correlation: float = setting(
+        0.9,
+        "correlation of a perturbation from one period to the next (AR(1); 0: white in time)",
+        ge=0,
+        lt=1,
+        trained=False,
+    )
+    smoothing: float = setting(
+        0.0,
+        "weight of the squared actuation change ((fraction of range)^2) against the error (mm^2)",
+        ge=0,
+        le=1e6,
+        trained=False,
+    )
+    seed: int = setting(0, "added to the case's seed for the sampler", ge=0, le=MAX_SEED, trained=False)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.candidates * self.plan_steps > MAX_POINTS:
+            raise SettingError(
+                f"setting candidates x plan_steps ({self.candidates} x {self.plan_steps}) must be at most {MAX_POINTS}"
+            )
+
+
+@dataclass(frozen=True)
+class OracleSettings(PlannerSettings):
+    """``oracle``: MPPI on a clone of the robot itself (its ``rollout`` capability): the
+    privileged reference bound; twice the samples of ``mppi`` (convergence:
+    docs/controllers.md)."""
+
+    candidates: int = setting(1024, "actuation sequences sampled per step (K)", ge=2, le=100_000, trained=False)
+
+
+@dataclass(frozen=True)
+class MPPISettings(PlannerSettings):
+    """``mppi``: MPPI on an fm-lstm fitted on dynamic babbling (the forward model ``trpo``
+    learns), with no access to the robot beyond what it observes."""
+
+    samples: int = setting(10_000, "dynamic babbling samples (Alg. 2, §6.1)", ge=100, le=10_000_000)
+    delta: float | None = setting(
+        None, "babbling step as a fraction of the range (Alg. 2); empty: the robot's for trpo (else 0.1)", gt=0, le=1
+    )
+    horizon: int = setting(3, "T of the forward model (Tables 6.2, 6.3)", ge=0, le=FM_BLOCK - 2)
+    fm_epochs: int = setting(300, "most epochs of the forward model", ge=1, le=100_000)
+    fm_batch: int = setting(256, "minibatch of the forward model's Adam", ge=1, le=1_000_000)
+    fm_lr: float = setting(3e-3, "learning rate of the forward model's Adam", gt=0, le=1)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.samples < DYNAMIC_CHAINS * (self.horizon + 2):
+            raise SettingError(
+                f"setting samples ({self.samples}) must be at least {DYNAMIC_CHAINS} x (horizon + 2) "
+                f"({DYNAMIC_CHAINS * (self.horizon + 2)}): each babbling chain must hold a window of the forward model"
+            )
+
+
+@dataclass(frozen=True)
+class JacobianSettings(Settings):
+    """``jacobian``: model-less feedback with an online-estimated Jacobian (Yip and
+    Camarillo 2014); no training."""
+
+    gain: float = setting(0.3, "feedback: fraction of the tip error corrected per step", ge=0, le=2)
+    feedforward: float = setting(1.0, "weight of the target's own step (feed-forward)", ge=0, le=2)
+    lead: int = setting(2, "feed-forward preview: the target's step this many steps ahead", ge=0, le=50)
+    predict: bool = setting(True, "feed back the tip predicted once the commands sent have acted")
+    lag_s: float = setting(0.25, "time constant of the tip's first-order lag behind the command (s)", ge=0, le=10)
+    delay: int = setting(0, "pure delay between a command and the tip's response (control periods)", ge=0, le=20)
+    damping: float = setting(
+        0.05, "damped pseudoinverse: damping relative to the Jacobian's largest singular value", ge=0, le=10
+    )
+    max_step: float = setting(0.2, "largest change of one actuator per step, as a fraction of the range", gt=0, le=1)
+    probe: float = setting(0.1, "initial estimate: each actuator raised by this fraction of the range", gt=0, le=0.5)
+    probe_steps: int = setting(3, "control periods each probe is held", ge=1, le=50)
+    update_rate: float = setting(0.1, "Broyden update's step (0: keep the probed Jacobian)", ge=0, le=1)
+    forgetting: float = setting(0.0, "RLS forgetting factor (0: Broyden's update instead)", ge=0, le=1)
+    update_window: int = setting(1, "motions over this many steps are paired", ge=1, le=20)
+    min_step: float = setting(
+        0.01, "smallest command change (fraction of the range) that updates the Jacobian", ge=0, le=1
+    )
+    dither: float = setting(0.0, "random perturbation added to each command, fraction of the range", ge=0, le=0.2)
+    null_gain: float = setting(
+        0.0, "redundant arms: pull towards low actuation in the Jacobian's null space", ge=0, le=1
+    )
+    seed: int = setting(0, "added to the case's seed for the dither", ge=0, le=MAX_SEED)

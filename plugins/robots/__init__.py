@@ -14,7 +14,7 @@ import harness
 
 _P = "harness_plugins.robots"
 _S = f"{_P}.settings"
-_TWIN_CAPS = ("static_inverse", "sample_reachable")
+_TWIN_CAPS = ("static_inverse", "sample_reachable", "rollout")
 
 
 @harness.hookimpl

@@ -144,6 +144,9 @@ class RealisticMixin(PCCTwin):
         # Regulator outputs of the last periods, newest first (the transport delay's queue).
         self._queue = torch.zeros(_QUEUE, b, k, dtype=_F64)
 
+    def _batched_state(self) -> dict[str, int]:
+        return {**super()._batched_state(), "_y": 0, "_drift": 0, "_z": 0, "_s": 0, "_q_before": 0, "_queue": 1}
+
     def _reset(self, seed: int, scenario: harness.Scenario, batch_size: int) -> Tensor:
         obs = super()._reset(seed, scenario, batch_size)
         self._pgen = torch.Generator().manual_seed(_process_seed(seed))
@@ -162,12 +165,15 @@ class RealisticMixin(PCCTwin):
         else:
             self._y = s
         p = self._y
-        if self._sigma_d > 0:
+        if self._sigma_d > 0 and self._deterministic:  # a rollout: the drift's expected path
+            self._drift = self._drift_a * self._drift
+            p = p + self._drift
+        elif self._sigma_d > 0:
             a = self._drift_a
             xi = torch.randn(self._drift.shape, generator=self._pgen, dtype=_F64)
             self._drift = a * self._drift + self._sigma_d * math.sqrt(1.0 - a * a) * xi
             p = p + self._drift
-        if self._sigma_n > 0:
+        if self._sigma_n > 0 and not self._deterministic:
             p = p + self._sigma_n * torch.randn(p.shape, generator=self._pgen, dtype=_F64)
         return p.clamp(0.0, self.supply_pa)
 
@@ -175,7 +181,7 @@ class RealisticMixin(PCCTwin):
         """This period's transport delay per element and chamber (step 5), at least 0."""
         j = self.settings.delay_jitter_s
         base = torch.full((b, self._k), self.delay_s, dtype=_F64)
-        if j <= 0:
+        if j <= 0 or self._deterministic:  # a rollout: the mean delay
             return base
         jitter = (2.0 * torch.rand(b, self._k, generator=self._pgen, dtype=_F64) - 1.0) * j
         return (base + jitter).clamp(0.0, _MAX_DELAY_S)
@@ -247,6 +253,8 @@ class RealisticMixin(PCCTwin):
         X = self.arm.points(torch.stack([q_before, q]))[:, :, self._track_idx, :]  # (2, B, P, 3)
         x, vel = X[1], (X[1] - X[0]) / self.h
         obs = x + self._offset
+        if self._deterministic:  # a rollout: what the tracker reads without its noise
+            return obs
         b = x.shape[0]
         if e.sampling_jitter_s > 0:
             lag = e.sampling_jitter_s * torch.rand(b, 1, 1, generator=self._gen, dtype=_F64)

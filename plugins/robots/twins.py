@@ -446,6 +446,47 @@ class PCCTwin(harness.Robot):
         self._t += 1
         return self._observe(arm.points(q))
 
+    # ------------------------------------------------------------------ rollout
+    _deterministic = False  # inside ``rollout``: no measurement or process noise
+    _BATCHED = ("_q", "_v", "_dv", "_p", "_prev")  # the state, batch first
+
+    def _batched_state(self) -> dict[str, int]:
+        """The state tensors, by attribute, with the index of their batch dimension."""
+        return {name: 0 for name in self._BATCHED}
+
+    def rollout(self, actuation: Any) -> Tensor:
+        """Capability ``rollout`` (``harness.Rollout``): the points ``(B, H, n_points, 3)``
+        the robot would read after each of ``H`` periods of each candidate ``(B, H, k)``,
+        from its current state (batch 1), without noise; the robot is left as it was.
+
+        The copy steps the same equations as ``step`` (scenario events included), with the
+        read-out's noise left out and, on the realistic twins, the process noise at its
+        mean (docs/robots.md, "Rollout")."""
+        u = torch.as_tensor(actuation).to(_F64)
+        k = self.spec.n_actuators
+        if u.dim() != 3 or u.shape[2] != k or u.shape[0] < 1 or u.shape[1] < 1:
+            raise ValueError(f"rollout takes actuation sequences of shape (B, H, {k}), got {tuple(u.shape)}")
+        if self.batch_size != 1:
+            raise ValueError(f"rollout starts from one state; the robot holds a batch of {self.batch_size}")
+        if not bool(torch.isfinite(u).all()):
+            raise ValueError("rollout: the actuation holds NaN or inf")
+        b, horizon = u.shape[0], u.shape[1]
+        saved = dict(self.__dict__)
+        try:
+            for name, dim in self._batched_state().items():
+                x = getattr(self, name)
+                shape = list(x.shape)
+                shape[dim] = b
+                setattr(self, name, x.expand(*shape).clone())
+            self._deterministic, self._noise = True, 0.0
+            out = torch.empty(b, horizon, self.spec.n_points, 3, dtype=_F64)
+            for h in range(horizon):
+                out[:, h] = self._step(u[:, h])
+            return out
+        finally:
+            self.__dict__.clear()
+            self.__dict__.update(saved)
+
     def _check_finite(self, q: Tensor) -> None:
         if not bool(torch.isfinite(q).all()) or float(q.abs().max()) > 10.0:
             raise FloatingPointError(f"{self.spec.name}: the integrator diverged; lower dt (raise substeps)")
