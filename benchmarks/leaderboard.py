@@ -25,30 +25,32 @@ summed CPU seconds of its units.
 from __future__ import annotations
 
 import argparse
-import csv
 import datetime as _dt
 import json
-import math
 import subprocess
 import sys
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
-from harness import plugins
+from harness.errors import UserError
+from harness.results import (
+    Reference,
+    format_ratio,
+    geometric_ratio,
+    load_results,
+    reference_controllers,
+    tagged_reference,
+)
 from harness.stats import mean_interval95
 
 
-def read_rows(sweep: Path) -> list[dict[str, str]]:
-    path = sweep / "results.csv"
-    if not path.is_file():
-        raise SystemExit(f"{path} does not exist: run the sweep first (harness sweep examples/leaderboard.toml)")
-    with path.open(newline="") as f:
-        return list(csv.DictReader(f))
-
-
-def references() -> set[str]:
-    """The controllers tagged ``reference`` in the registry."""
-    return {r.name for r in plugins.registry().records("controller").values() if "reference" in r.capabilities}
+def read_rows(sweep: Path) -> list[dict[str, Any]]:
+    """The sweep's ``results.csv``, validated and typed (seed int, metrics float or None)."""
+    try:
+        return load_results(sweep)
+    except UserError as exc:
+        raise SystemExit(f"{exc} (run the sweep first: harness sweep examples/leaderboard.toml)") from None
 
 
 def journal_times(sweep: Path) -> tuple[float | None, float]:
@@ -71,41 +73,33 @@ def journal_times(sweep: Path) -> tuple[float | None, float]:
     return ((max(ends) - min(starts)) if starts else None), total
 
 
-def table(rows: list[dict[str, str]], robot: str, refs: set[str]) -> tuple[list[str], list[str]]:
-    """The markdown rows for ``robot`` and notes (missing references, failures)."""
-    ok = [r for r in rows if r["robot"] == robot and r["status"] == "ok" and r["e_mean_mm"]]
-    failed = defaultdict(int)
+def table(rows: list[dict[str, Any]], robot: str, ref: Reference | None, refs: set[str]) -> tuple[list[str], list[str]]:
+    """The markdown rows for ``robot`` and notes (missing references, failures); ``ref``
+    the reference's results, ``refs`` the reference controllers' names."""
+    ok = [r for r in rows if r["robot"] == robot and r["status"] == "ok" and r["e_mean_mm"] is not None]
+    failed: dict[str, int] = defaultdict(int)
     for r in rows:
         if r["robot"] == robot and r["status"] != "ok":
             failed[r["controller"]] += 1
-    ref_error = {
-        (r["trajectory"], r["scenario"], r["seed"]): float(r["e_mean_mm"]) for r in ok if r["controller"] in refs
-    }
-    by_controller: dict[str, list[dict[str, str]]] = defaultdict(list)
+    by_controller: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for r in ok:
         by_controller[r["controller"]].append(r)
-    out, notes = [], []
-    ranked = []
+    out, ranked = [], []
     for name, rs in by_controller.items():
-        per_seed: dict[str, list[float]] = defaultdict(list)
+        per_seed: dict[int, list[float]] = defaultdict(list)
         per_scenario: dict[str, list[float]] = defaultdict(list)
-        ratios = []
         for r in rs:
-            e = float(r["e_mean_mm"])
-            per_seed[r["seed"]].append(e)
-            per_scenario[r["scenario"]].append(e)
-            ref = ref_error.get((r["trajectory"], r["scenario"], r["seed"]))
-            if ref and name not in refs:
-                ratios.append(e / ref)
+            per_seed[r["seed"]].append(r["e_mean_mm"])
+            per_scenario[r["scenario"]].append(r["e_mean_mm"])
         mean, half = mean_interval95([sum(v) / len(v) for v in per_seed.values()])
         worst = max(per_scenario, key=lambda s: sum(per_scenario[s]) / len(per_scenario[s]))
         worst_e = sum(per_scenario[worst]) / len(per_scenario[worst])
         nominal = per_scenario.get("nominal")
-        ratio = math.exp(sum(math.log(x) for x in ratios) / len(ratios)) if ratios else None
+        ratio = geometric_ratio(ref.ratio(r) for r in rs) if ref is not None and name not in refs else None
         ranked.append((mean, name, half, ratio, worst, worst_e, nominal, len(per_seed)))
     for mean, name, half, ratio, worst, worst_e, nominal, n_seeds in sorted(ranked):
         interval = f"± {half:.2f}" if half is not None else "(1 seed)"
-        ref_text = "reference" if name in refs else (f"{ratio:.2f}×" if ratio is not None else "—")
+        ref_text = "reference" if name in refs else format_ratio(ratio)
         nom = f"{sum(nominal) / len(nominal):.2f}" if nominal else "—"
         fails = f" ({failed[name]} failed)" if failed.get(name) else ""
         out.append(
@@ -113,37 +107,45 @@ def table(rows: list[dict[str, str]], robot: str, refs: set[str]) -> tuple[list[
         )
     for name in sorted(set(failed) - set(by_controller)):
         out.append(f"| {name} ({failed[name]} failed) | — | — | — | — | 0 |")
-    if not ref_error:
-        notes.append(f"No reference results on {robot}: no × reference column.")
+    held = ref is not None and any(ref.error(r) is not None for r in ok)
+    notes = [] if held else [f"No reference results on {robot}: no × reference column."]
     return out, notes
 
 
-FULL = {
-    "controllers": {"oracle", "static-inverse", "ik", "id", "trpo", "trpo-robust", "mppi", "jacobian"},
-    "robots": {"i-support", "am-i-support", "i-support-r1", "am-i-support-r1"},
-    "seeds": {0, 1, 2},
-}
+SWEEP_FILE = Path(__file__).resolve().parent.parent / "examples" / "leaderboard.toml"
 
 
-def beaten(rows: list[dict[str, str]], refs: set[str]) -> list[str]:
+def full_grid() -> dict[str, set[Any]]:
+    """The controllers, robots and seeds of the leaderboard's sweep file."""
+    import tomllib
+
+    from harness.sweep import parse_seeds
+
+    grid = tomllib.loads(SWEEP_FILE.read_text())["sweep"]
+    seeds = grid["seeds"] if isinstance(grid["seeds"], list) else [grid["seeds"]]
+    return {"controllers": set(grid["controllers"]), "robots": set(grid["robots"]), "seeds": set(parse_seeds(seeds))}
+
+
+def beaten(rows: list[dict[str, Any]], ref: Reference | None, refs: set[str]) -> list[str]:
     """Markdown rows: every (robot, case, scenario, seed) where a controller's error is
     below the reference's, which a reference bound should not allow."""
-    ok = [r for r in rows if r["status"] == "ok" and r["e_mean_mm"]]
-    key = ("robot", "trajectory", "scenario", "seed")
-    ref = {tuple(r[k] for k in key): float(r["e_mean_mm"]) for r in ok if r["controller"] in refs}
+    if ref is None:
+        return []
     out = []
-    for r in ok:
-        k = tuple(r[k] for k in key)
-        if r["controller"] not in refs and k in ref and float(r["e_mean_mm"]) < ref[k]:
+    for r in rows:
+        theirs = ref.error(r) if r["controller"] not in refs and r["e_mean_mm"] is not None else None
+        if r["status"] == "ok" and theirs is not None and r["e_mean_mm"] < theirs:
             out.append(
                 f"| {r['robot']} | {r['trajectory']} | {r['scenario']} | {r['seed']} | {r['controller']} | "
-                f"{float(r['e_mean_mm']):.3f} | {ref[k]:.3f} |"
+                f"{r['e_mean_mm']:.3f} | {theirs:.3f} |"
             )
     return sorted(out)
 
 
-def page(rows: list[dict[str, str]], sweep: Path) -> str:
-    refs = references()
+def page(rows: list[dict[str, Any]], sweep: Path) -> str:
+    refs = set(reference_controllers(rows))  # tagged "reference" (oracle), as the reports use
+    ref = tagged_reference(rows)
+    names = ", ".join(sorted(refs)) or "none"
     wall, unit_s = journal_times(sweep)
     robots = list(dict.fromkeys(r["robot"] for r in rows))
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
@@ -158,7 +160,8 @@ def page(rows: list[dict[str, str]], sweep: Path) -> str:
         "do not edit by hand.",
         "",
     ]
-    missing = {k: sorted(map(str, FULL[k] - held[k])) for k in FULL if FULL[k] - held[k]}
+    full = full_grid()
+    missing = {k: sorted(map(str, full[k] - held[k])) for k in full if full[k] - held[k]}
     if missing:
         lines += [
             "**This page holds part of the leaderboard grid**: the sweep it was built from left out "
@@ -172,7 +175,7 @@ def page(rows: list[dict[str, str]], sweep: Path) -> str:
         f"{', '.join(map(str, seeds))}. Errors are Eq. 6.15's mean Euclidean tip error in mm: per seed the mean "
         "over every case and scenario, then the mean over seeds ± its 95 % interval (with one seed, no interval). "
         "× reference: the geometric mean, over every case, scenario and seed, of the error over the reference "
-        f"controller's ({', '.join(sorted(refs)) or 'none'}: MPPI planning on a noiseless clone of the robot, "
+        f"controller's ({names}: MPPI planning on a noiseless clone of the robot, "
         "docs/controllers.md). Worst scenario: the one with the largest mean error.",
         "",
     ]
@@ -183,7 +186,7 @@ def page(rows: list[dict[str, str]], sweep: Path) -> str:
             "",
         ]
     for robot in robots:
-        body, notes = table(rows, robot, refs)
+        body, notes = table(rows, robot, ref, refs)
         lines += [
             f"## {robot}",
             "",
@@ -195,7 +198,7 @@ def page(rows: list[dict[str, str]], sweep: Path) -> str:
         ]
         if notes:
             lines.append("")
-    below = beaten(rows, refs)
+    below = beaten(rows, ref, refs)
     lines += ["## Where a controller beat the reference", ""]
     if below:
         lines += [

@@ -451,24 +451,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         train_on_hardware=args.train,
         artifact=args.artifact,
     )
-    run_dir, results = runner.run(request, args.out, progress=not args.quiet, confirm=argtypes.confirm(args.yes))
-    if reference is not None:
-        _summary_with_reference(run_dir, results, reference, request.robot_config)
+    run_dir, results = runner.run(
+        request, args.out, progress=not args.quiet, confirm=argtypes.confirm(args.yes), reference=reference
+    )
     return argtypes.finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
-
-
-def _summary_with_reference(run_dir: Path, results: list[Any], reference: Any, robot_config: dict[str, Any]) -> None:
-    """Rewrite a finished run's ``summary.md`` with its ``× ref`` column (same title)."""
-    from harness import _atomic
-    from harness.results import markdown_summary
-
-    path = run_dir / "summary.md"
-    try:
-        first = path.read_text().splitlines()[0]
-    except (OSError, IndexError):
-        first = ""
-    title = first.removeprefix("# ") if first.startswith("# ") and first != "# Results" else ""
-    _atomic.write_text(path, markdown_summary(results, title, reference, robot_config))
 
 
 def _cmd_rerun(args: argparse.Namespace) -> int:

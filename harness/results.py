@@ -71,9 +71,17 @@ class CaseResult:
 class ResultsWriter:
     """Writes ``results.csv``, ``results.json`` and ``summary.md`` into a run directory."""
 
-    def __init__(self, run_dir: str | Path, title: str = "") -> None:
+    def __init__(
+        self,
+        run_dir: str | Path,
+        title: str = "",
+        reference: Reference | None = None,
+        robot_config: dict[str, Any] | None = None,
+    ) -> None:
         self.run_dir = Path(run_dir)
         self.title = title
+        self.reference = reference  # --reference DIR: summary.md's ``× ref`` column
+        self.robot_config = robot_config
         self.results: list[CaseResult] = []
         self._csv_path = self.run_dir / "results.csv"
         with open(self._csv_path, "w", newline="") as f:
@@ -95,7 +103,8 @@ class ResultsWriter:
                 if row[c] == "":
                     row[c] = None
         _atomic.write_text(self.run_dir / "results.json", json.dumps(rows, indent=2) + "\n")
-        _atomic.write_text(self.run_dir / "summary.md", markdown_summary(self.results, self.title))
+        summary = markdown_summary(self.results, self.title, self.reference, self.robot_config)
+        _atomic.write_text(self.run_dir / "summary.md", summary)
 
 
 def format_mm(mean: Any, std: Any = None, *, unit: bool = True, missing: str = "-") -> str:

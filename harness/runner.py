@@ -43,7 +43,7 @@ from harness.errors import PluginError, UserError
 from harness.interfaces import Controller, RealTime, Robot, RobotView, SamplesReachable
 from harness.progress import Progress
 from harness.recording import McapWriter, line_strip, pose_in_frame
-from harness.results import CaseResult, ResultsWriter, format_mm, safe_name
+from harness.results import CaseResult, Reference, ResultsWriter, format_mm, safe_name
 from harness.spec import MAX_SEED, MM_PER_M, RobotSpec, Scenario
 from harness.suite import Case, Suite, check_distinct
 
@@ -483,7 +483,9 @@ def release_run_dir(run_dir: Path, created: bool) -> None:
         run_dir.rmdir()
 
 
-def _open_run_dir(run_dir: Path, request: RunRequest, artifacts: dict[int, Path | None]) -> ResultsWriter:
+def _open_run_dir(
+    run_dir: Path, request: RunRequest, artifacts: dict[int, Path | None], reference: Reference | None = None
+) -> ResultsWriter:
     """``config.toml``, ``env.json``, ``cases/`` and the results writer of a claimed directory."""
     (run_dir / "cases").mkdir(exist_ok=True)
     config = request.to_config()
@@ -494,7 +496,8 @@ def _open_run_dir(run_dir: Path, request: RunRequest, artifacts: dict[int, Path 
             config["run"]["artifacts"] = used
     _atomic.write_text(run_dir / "config.toml", tomli_w.dumps(config))
     _atomic.write_text(run_dir / "env.json", json.dumps(environment(), indent=2) + "\n")
-    return ResultsWriter(run_dir, f"{request.suite.name}: {request.controller} on {request.robot}")
+    title = f"{request.suite.name}: {request.controller} on {request.robot}"
+    return ResultsWriter(run_dir, title, reference, request.robot_config)
 
 
 # --------------------------------------------------------------------------- plugins
@@ -876,10 +879,12 @@ def run(
     echo: Callable[[str], None] = print,
     progress: bool = True,
     confirm: Callable[[str], bool] | None = None,
+    reference: Reference | None = None,
 ) -> tuple[Path, list[CaseResult]]:
     """Run a suite end to end and write the run directory; return it and the results.
 
-    ``confirm`` answers the question asked before training on a real arm."""
+    ``confirm`` answers the question asked before training on a real arm; ``reference``
+    (``--reference DIR``) gives ``summary.md`` its ``× ref`` column."""
     suite = request.suite
     scenarios = [Scenario.parse(s) for s in request.resolved_scenarios()]
     robot, robot_factory = make_robot(request.robot, request.robot_config)
@@ -901,7 +906,7 @@ def run(
             artifacts = _prepare_seeds(request, controller, spec, robot_factory, echo, progress, confirm)
             if held:
                 robot = robot_factory()
-            writer = _open_run_dir(run_dir, request, artifacts)
+            writer = _open_run_dir(run_dir, request, artifacts, reference)
             loaded = artifacts[request.resolved_seeds()[-1]]  # _prepare_seeds loaded the last
             # In a log every finished case gets its own line; on a terminal the bar redraws.
             bar = Progress(len(plan), suite.name, enabled=progress, log_every_s=0.0)

@@ -10,7 +10,18 @@ from pathlib import Path
 import pytest
 
 SCRIPT = Path(__file__).resolve().parent.parent / "benchmarks" / "leaderboard.py"
-FIELDS = ["suite", "trajectory", "scenario", "seed", "controller", "robot", "status", "e_mean_mm"]
+FIELDS = [
+    "variant",
+    "suite",
+    "trajectory",
+    "scenario",
+    "seed",
+    "controller",
+    "robot",
+    "status",
+    "e_mean_mm",
+    "e_std_mm",
+]
 
 
 @pytest.fixture(scope="module")
@@ -23,6 +34,7 @@ def leaderboard():
 
 def _row(controller, scenario, seed, e, trajectory="circle-v1", status="ok"):
     return {
+        "variant": f"{controller}--i-support",  # as a sweep's results.csv names its grid's variants
         "suite": "robustness",
         "trajectory": trajectory,
         "scenario": scenario,
@@ -31,6 +43,7 @@ def _row(controller, scenario, seed, e, trajectory="circle-v1", status="ok"):
         "robot": "i-support",
         "status": status,
         "e_mean_mm": "" if e is None else str(e),
+        "e_std_mm": "" if e is None else "0.1",
     }
 
 

@@ -273,7 +273,8 @@ class MPPIController(harness.TrainableController):
             fm.fit(ds, progress=progress).save(workdir / "fm-lstm")
         test = json.loads((workdir / "fm-lstm" / "meta.json").read_text())["test"]
         self.meta = {"fm_lstm_test": test}
-        (workdir / "mppi.json").write_text(json.dumps({"mppi": s.to_dict(), **self.meta}, indent=2))
+        trained = {k: v for k, v in s.to_dict().items() if k not in s.run_time_settings()}  # the planner's are not
+        (workdir / "mppi.json").write_text(json.dumps({"mppi": trained, **self.meta}, indent=2))
         return dict(self.meta)
 
     def load(self, artifact_dir: Path) -> None:
