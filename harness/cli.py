@@ -56,6 +56,25 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
         help="a run or sweep directory whose results (any controller's) are the reference: summary.md then shows "
         "each case's error also as a ratio to it (× ref), matched by robot, suite, case, scenario and seed",
     )
+    p.add_argument(
+        "--live",
+        type=_port,
+        nargs="?",
+        const=8765,
+        metavar="PORT",
+        help="stream each case as it runs to Foxglove over its WebSocket protocol (default port 8765; the live "
+        "extra: pip install -e '.[live]'; docs/live.md)",
+    )
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0 to 65535 (0: a free one), not {text!r}")
+    return value
 
 
 # The core's modules that add their own subcommands: each has ``register(subparsers) ->
@@ -451,10 +470,35 @@ def _cmd_run(args: argparse.Namespace) -> int:
         train_on_hardware=args.train,
         artifact=args.artifact,
     )
-    run_dir, results = runner.run(
-        request, args.out, progress=not args.quiet, confirm=argtypes.confirm(args.yes), reference=reference
-    )
+    live = _live_view(args.live)  # before anything runs: a port in use is one line, exit 2
+    try:
+        run_dir, results = runner.run(
+            request,
+            args.out,
+            progress=not args.quiet,
+            confirm=argtypes.confirm(args.yes),
+            reference=reference,
+            live=live,
+        )
+    finally:
+        if live is not None:
+            live.close()
     return argtypes.finish(run_dir, results, plots=not args.no_plots, quiet=args.quiet)
+
+
+def _live_view(port: int | None) -> Any:
+    """``--live [PORT]``: the Foxglove live view, started, with where to connect said once."""
+    if port is None:
+        return None
+    from harness.live import LAYOUT_PATH, LiveView
+
+    live = LiveView(port=port)
+    print(
+        f"live view: {live.url} (Foxglove: Open connection, Foxglove WebSocket; layout: {LAYOUT_PATH})",
+        file=sys.stderr,
+        flush=True,
+    )
+    return live
 
 
 def _cmd_rerun(args: argparse.Namespace) -> int:

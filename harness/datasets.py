@@ -47,7 +47,7 @@ import numpy as np
 
 from harness._arrays import to_numpy
 from harness.errors import UserError
-from harness.interfaces import Robot
+from harness.interfaces import RealTime, Robot
 from harness.progress import Progress
 from harness.recording import McapWriter, read_messages
 from harness.settings import derived_seed
@@ -290,13 +290,32 @@ def _resume_state(out: Path, resume: bool, plan: _Plan, spec: RobotSpec, seed: i
 class _DatasetWriter:
     """The MCAP file of a collection: one message per channel and step, every chain's row."""
 
-    def __init__(self, path: Path, spec: RobotSpec, meta: dict[str, Any], chain_ids: list[int], t_ns_step: int):
+    def __init__(
+        self,
+        path: Path,
+        spec: RobotSpec,
+        meta: dict[str, Any],
+        chain_ids: list[int],
+        t_ns_step: int,
+        extra_channels: dict[str, tuple[str, dict[str, Any]]] | None = None,
+    ):
         self.spec, self.chain_ids, self.t_ns_step = spec, chain_ids, t_ns_step
         self.mid = spec.tracked_points.index("mid") if "mid" in spec.tracked_points else None
         self.writer = McapWriter(path, atomic=False, metadata={"dataset": {"json": json.dumps(meta)}})
         self._syncing: threading.Thread | None = None
         for topic in ["/actuation", "/tip", "/time"] + (["/mid"] if self.mid is not None else []):
             self.writer.add_channel(topic, f"harness.dataset{topic.replace('/', '.')}", {"type": "object"})
+        # A real arm's own channels (``RealTime.log_channels``: its ``/timing``), one message per robot step.
+        self.extra = dict(extra_channels or {})
+        for topic, (schema, json_schema) in self.extra.items():
+            self.writer.add_channel(topic, schema, json_schema)
+
+    def robot_step(self, s: int, messages: dict[str, dict[str, Any]]) -> None:
+        """After each robot step of sample ``s``: the robot's messages for its own channels."""
+        for topic, msg in messages.items():
+            if topic in self.extra:
+                # "step" is the sample's, as on every dataset channel (a resume copies by it).
+                self.writer.write(topic, s * self.t_ns_step, {**msg, "robot_step": msg.get("step"), "step": s})
 
     def step(self, s: int, act: np.ndarray, obs: np.ndarray, t_chain: float) -> None:
         """Sample ``s``: the actuations ``(B, k)`` with the positions ``(B, n_points, 3)`` they were sent at."""
@@ -318,12 +337,13 @@ class _DatasetWriter:
         self.writer.flush(sync=False)
         # One sync at a time: a flush while one runs starts none (the next flush or the close syncs).
         if self._syncing is None or not self._syncing.is_alive():
-            self._syncing = threading.Thread(target=_fsync, args=(self.writer.fileno(),), daemon=True)
-            self._syncing.start()
+            syncing = threading.Thread(target=_fsync, args=(self.writer.fileno(),), daemon=True)
+            syncing.start()
+            self._syncing = syncing  # only once started: a Ctrl-C inside start() leaves none to join
 
     def close(self) -> None:
         """Finish the file (after the fsync in flight, which holds its descriptor)."""
-        if self._syncing is not None:
+        if self._syncing is not None and self._syncing.is_alive():
             self._syncing.join()
         self.writer.close()
 
@@ -368,6 +388,7 @@ def _babble(
     import torch
 
     dt = 1.0 / robot.spec.control_rate_hz
+    rt = robot if isinstance(robot, RealTime) and writer.extra else None
     prev = _start_actuation(plan, robot.spec, state)
     obs = to_numpy(robot.reset(seed=derived_seed(seed + state.steps_done), scenario=NOMINAL, batch_size=plan.chains))
     for s in range(state.steps_done, plan.steps_total):
@@ -377,11 +398,15 @@ def _babble(
         if plan.algorithm is Babbling.STATIC:
             for _ in range(plan.settle_steps):  # the 2 s pause of Alg. 1, simulated
                 obs_t = robot.step(a_t)
+                if rt is not None:
+                    writer.robot_step(s, rt.step_log())
             obs = to_numpy(obs_t)
             writer.step(s, act, obs, t_chain)
         else:
             writer.step(s, act, obs, t_chain)  # tau_t with the x_t it is applied at
             obs = to_numpy(robot.step(a_t))
+            if rt is not None:
+                writer.robot_step(s, rt.step_log())
         prev = act
         if (s + 1) % flush_every == 0:
             writer.flush()
@@ -444,7 +469,12 @@ def collect(
     tmp = out.with_name(out.name + ".resume.tmp") if state.done is not None else out
     chain_ids = [state.segment * plan.chains + c for c in range(plan.chains)]
     t_ns_step = int(round(1e9 * plan.settle_steps / spec.control_rate_hz))
-    writer = _DatasetWriter(tmp, spec, meta, chain_ids, t_ns_step)
+    real_time = robot if isinstance(robot, RealTime) else None
+    writer = _DatasetWriter(tmp, spec, meta, chain_ids, t_ns_step, real_time.log_channels() if real_time else None)
+    if real_time is not None and callable(log_to := getattr(real_time, "log_to", None)):
+        folder = out.with_name(out.name + ".logs")  # the arm's raw logs beside the dataset (its serial line)
+        folder.mkdir(exist_ok=True)
+        log_to(folder)
     try:
         for topic, t_ns, msg in state.copied:
             writer.writer.write(topic, t_ns, msg)

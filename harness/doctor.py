@@ -44,6 +44,7 @@ EXTRA_USES = {
     "hardware": "motion capture (Vicon, OptiTrack, Qualisys, VRPN) for the real arms",
     "ray": "harness sweep --executor ray",
     "bench": "the stable-baselines3 / sb3-contrib baselines (benchmarks/) and their tests",
+    "live": "harness run --live: the running case streamed to Foxglove",
     "test": "the test suite (pytest) and the linter (ruff)",
 }
 

@@ -1,4 +1,5 @@
-"""``harness rig`` (the simulated rig) and ``harness calibrate frame`` (an action of the
+"""``harness rig`` (the simulated rig), ``harness hw check`` (a dry run of a real arm: the
+tracker read, the box never armed) and ``harness calibrate frame`` (an action of the
 ``calibrate`` command of :mod:`harness.calibration`)."""
 
 from __future__ import annotations
@@ -90,6 +91,24 @@ def _configure_rig(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tip-body", default="tip", help="tracker: the tip's rigid-body name")
     p.add_argument("--mid-body", default="mid", help="tracker: the mid-section's rigid-body name (two-module arms)")
     p.add_argument("--tracker-port", type=int, default=0, help="tracker: UDP command port (default: a free one)")
+    p.add_argument(
+        "--natnet", default="3.0", metavar="VERSION", help="tracker: the NatNet version to speak, 3.0 4.0 or 4.1"
+    )
+    p.add_argument(
+        "--multicast",
+        nargs="?",
+        const="239.255.42.99",
+        default=None,
+        metavar="GROUP",
+        help="tracker: send frames to this multicast group on the loopback interface (default group "
+        "239.255.42.99, Motive's), not unicast to each client",
+    )
+    p.add_argument(
+        "--data-port",
+        type=int,
+        default=None,
+        help="tracker: UDP port frames go to (default: 1511 with --multicast, else a free one)",
+    )
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: at Ctrl-C or SIGTERM)")
     p.add_argument(
         "--log",
@@ -100,6 +119,7 @@ def _configure_rig(p: argparse.ArgumentParser) -> None:
 
 def rig_options(args: argparse.Namespace) -> Any:
     """``RigOptions`` from the command line (validated: one line and exit 2 otherwise)."""
+    from harness.hardware import natnet
     from harness.hardware.frames import FrameTransform
     from harness.hardware.rig import RigOptions
 
@@ -114,10 +134,22 @@ def rig_options(args: argparse.Namespace) -> Any:
         (0 <= args.tracker_port <= 65535, "--tracker-port must be 0..65535"),
         (args.full_scale_bar is None or 0 < args.full_scale_bar <= 20, "--full-scale-bar must be in (0, 20]"),
         (args.duration is None or 0 < args.duration <= 1e7, "--duration must be in (0, 10000000] s"),
+        (args.data_port is None or 1 <= args.data_port <= 65535, "--data-port must be 1..65535"),
     ]
     for ok, message in checks:
         if not ok:
             raise UserError(message)
+    try:
+        version = natnet.parse_version(args.natnet)
+    except ValueError as exc:
+        raise UserError(f"--natnet: {exc}") from None
+    try:
+        group = None if args.multicast is None else natnet.check_multicast_group(args.multicast)
+    except ValueError as exc:
+        raise UserError(f"--multicast: {exc}") from None
+    data_port = args.data_port if args.data_port is not None else (natnet.DATA_PORT if group else 0)
+    if data_port and data_port == args.tracker_port:
+        raise UserError(f"the tracker's data port and command port (--tracker-port) must differ, both are {data_port}")
     offset = None
     if args.frame_offset is not None:
         x, y, z, r, p, yw = args.frame_offset
@@ -138,6 +170,9 @@ def rig_options(args: argparse.Namespace) -> Any:
         frame_offset=offset,
         body_names={"tip": args.tip_body, "mid": args.mid_body},
         tracker_port=args.tracker_port,
+        natnet_version=version,
+        multicast_group=group,
+        data_port=data_port,
     )
 
 
@@ -196,9 +231,18 @@ def _serve(rig: Any, args: argparse.Namespace) -> None:
     print(f"rig: the {args.robot} twin behind a fake pressure box and a fake tracker (Ctrl-C stops it)")
     wd_ms = b.watchdog_s * 1000
     print(f"  box:     {rig.port}  (protocol 1, {b.channels} channels, cap {b.cap}, watchdog {wd_ms:.0f} ms)")
+    tr = rig.tracker
+    version = ".".join(str(v) for v in tr.natnet_version[:2])
+    if tr.multicast_group is None:
+        streams, extra = f"unicast to each client, data port {tr.data_port}", ""
+    else:
+        # The motioncapture package joins the group on interface_ip (default 0.0.0.0: the
+        # interface the kernel routes the group to, not loopback); the rig sends on loopback.
+        streams = f"multicast to {tr.multicast_group}:{tr.data_port} on {host}"
+        extra = f" --robot-set tracker_options=interface_ip={host}"
     print(
-        f"  tracker: {host}:{port}  (NatNet 3.0 unicast, {rig.options.rate_hz:g} Hz, bodies "
-        f"{', '.join(rig.tracker.bodies)})"
+        f"  tracker: {host}:{port}  (NatNet {version}, {streams}, {rig.options.rate_hz:g} Hz, bodies "
+        f"{', '.join(tr.bodies)})"
     )
     print(
         f"  use:     --robot {hw} --robot-set port={rig.port} --robot-set tracker=loopback "
@@ -206,7 +250,7 @@ def _serve(rig: Any, args: argparse.Namespace) -> None:
     )
     print(
         "  or, through the motioncapture package: --robot-set tracker=motioncapture "
-        f"--robot-set mocap_type=optitrack --robot-set tracker_host={host} --robot-set tracker_port={port}",
+        f"--robot-set mocap_type=optitrack --robot-set tracker_host={host} --robot-set tracker_port={port}{extra}",
         flush=True,
     )
     t0 = time.monotonic()
@@ -307,8 +351,80 @@ add_calibrate_action(
 )
 
 
+# ---------------------------------------------------------------------------- hw check
+
+
+def _configure_check(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", required=True, help="the hardware robot (e.g. i-support-hw)")
+    p.add_argument(
+        "--robot-set",
+        action="append",
+        dest="robot_sets",
+        metavar="KEY=VALUE",
+        help="robot setting, as for a run (config=rig.toml reads the lab's file)",
+    )
+    p.add_argument("--duration", type=float, default=2.0, help="seconds of tracker frames to read (default 2)")
+    p.add_argument(
+        "--rate-hz", type=float, help="the tracker's expected frame rate (default: the one its frame intervals show)"
+    )
+    p.add_argument("--json", action="store_true", help="the findings as JSON (a list of {level, topic, text})")
+
+
+def _cmd_hw(args: argparse.Namespace) -> int:
+    if getattr(args, "hw_action", None) != "check":
+        raise UserError("say what to do: check (see 'harness hw --help')")
+    return _cmd_check(args)
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    """The robot's dry run (its class's ``dry_run(config, duration_s)``, found by duck typing):
+    one line per finding; 0 when none failed, 1 when one did."""
+    import json
+
+    from harness import plugins
+    from harness.errors import PluginError
+    from harness.hardware.dryrun import MAX_DURATION_S, Finding
+
+    if not (math.isfinite(args.duration) and 0 < args.duration <= MAX_DURATION_S):
+        raise UserError(f"--duration must be in (0, {MAX_DURATION_S:g}] s")
+    if args.rate_hz is not None and not (math.isfinite(args.rate_hz) and 0 < args.rate_hz <= 10_000):
+        raise UserError("--rate-hz must be in (0, 10000]")
+    config = argtypes.parse_sets(args.robot_sets, "--robot-set")
+    record = plugins.get_robot(args.robot)
+    try:
+        factory = record.load()
+    except (Exception, SystemExit) as exc:
+        raise PluginError(
+            f"robot {args.robot!r}: cannot load its factory {record.factory!r} ({plugins.one_line(exc)})"
+        ) from None
+    dry = getattr(factory, "dry_run", None)
+    if not callable(dry):
+        raise UserError(f"{args.robot} has no dry run (not a hardware robot)")
+    extra = {} if args.rate_hz is None else {"expected_rate_hz": args.rate_hz}
+    found = dry(config, args.duration, **extra)
+    try:
+        findings = [Finding(str(f.level), str(f.topic), str(f.text)) for f in found]
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise PluginError(f"robot {args.robot!r}: its dry run returned no list of findings ({exc})") from None
+    if args.json:
+        print(json.dumps([f.to_dict() for f in findings], indent=1))
+    else:
+        for f in findings:
+            print(f.line())
+    return 1 if any(f.level == "fail" for f in findings) else 0
+
+
 def register(sub: Any) -> dict[str, Callable[[argparse.Namespace], int]]:
-    """Add ``rig`` to the ``harness`` subcommands; return its handler."""
+    """Add ``rig`` and ``hw`` (``hw check``) to the ``harness`` subcommands; return their handlers."""
     rg = sub.add_parser("rig", help="simulated rig: a fake pressure box (pty) and tracker driving a twin in real time")
     _configure_rig(rg)
-    return {"rig": _cmd_rig}
+    hw = sub.add_parser("hw", help="real arms: 'hw check' is a dry run (the tracker read, the box never armed)")
+    hw_sub = hw.add_subparsers(dest="hw_action", metavar="ACTION", parser_class=type(hw))
+    _configure_check(
+        hw_sub.add_parser(
+            "check",
+            help="dry run: bodies, frame file, rest pose, frame rate, gaps, latency, the box's port; "
+            "no byte is sent to the box",
+        )
+    )
+    return {"rig": _cmd_rig, "hw": _cmd_hw}

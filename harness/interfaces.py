@@ -167,6 +167,12 @@ class RealTime(Protocol):
     - ``exclusive()``: true when one process at a time may hold the robot (a serial
       port): the runner closes it before a training, which builds its own, and builds it
       again afterwards.
+
+    Optional (contract 1.8; not part of the ``isinstance`` check, so a 1.6 robot stays one):
+
+    - ``log_to(folder)``: where the robot's own raw logs go from now on (the arm: its
+      serial line, ``serial.log``). The runner calls it with the run directory before the
+      first case, a collection with ``OUT.logs`` beside its dataset.
     """
 
     def log_channels(self) -> dict[str, tuple[str, dict[str, Any]]]: ...

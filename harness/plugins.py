@@ -30,7 +30,7 @@ from typing import Any
 import pluggy
 
 from harness import hookspecs
-from harness.errors import PluginError, UserError
+from harness.errors import HardwareError, PluginError, UserError
 from harness.hookspecs import (
     CONTRACT_VERSION,
     UNDECLARED_CONTRACT,
@@ -481,8 +481,8 @@ def instantiate(record: Record, config: dict[str, Any] | None = None) -> Any:
         args, kwargs = (), config
     try:
         obj = factory(*args, **kwargs)
-    except UserError:
-        raise
+    except (UserError, HardwareError):
+        raise  # bad settings; a real arm's device refusing (its emergency stop active): not a plugin bug
     except Exception as exc:
         raise PluginError(
             f"{record.kind} {record.name!r} (plugin {record.plugin or '?'}): its factory raised "

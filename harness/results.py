@@ -57,7 +57,8 @@ class CaseResult:
     timing: dict[str, Any] | None = None  # real arms: the step clock's summary (results.json only)
 
     def row(self) -> dict[str, Any]:
-        """The CSV row, metrics empty for a failed case."""
+        """The CSV row; a failed case's metrics are empty, unless it ran to its end and failed a
+        check after it (a real arm's timing: see ``status`` and ``error``)."""
         d: dict[str, Any] = {c: getattr(self, c) for c in ID_COLUMNS}
         for c in METRIC_COLUMNS:
             d[c] = self.metrics.get(c, "")

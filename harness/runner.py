@@ -49,7 +49,15 @@ from harness.suite import Case, Suite, check_distinct
 
 
 class CaseFailure(Exception):
-    """A plugin misbehaved during a case; the case is recorded as failed."""
+    """A plugin misbehaved during a case; the case is recorded as failed.
+
+    A case that ran to its end and failed a check afterwards (a real arm's timing) keeps its
+    scored ``steps`` and ``metrics``: results.csv then shows what the failed case measured."""
+
+    def __init__(self, message: str, *, steps: int = 0, metrics: dict[str, float] | None = None) -> None:
+        super().__init__(message)
+        self.steps = steps
+        self.metrics = metrics or {}
 
 
 # --------------------------------------------------------------------------- requests
@@ -337,35 +345,53 @@ def run_case(
     scenario: Scenario,
     log_path: Path,
     metadata: dict[str, dict[str, str]] | None = None,
+    live: Any = None,
 ) -> tuple[int, dict[str, float]]:
     """Run one case and write its MCAP log; return (scored steps, metrics in mm).
 
-    Raises ``CaseFailure`` when a plugin misbehaves (the partial log stays as ``.part``).
+    ``live`` (a ``harness.live.LiveView``) streams each step as it happens, without ever
+    waiting. Raises ``CaseFailure`` when a plugin misbehaves (the partial log stays as ``.part``).
     """
     spec, targets = robot.spec, trajectory.points
     bounds = _Bounds(spec)
     tips = np.empty((len(targets), 3))
     rt = robot if isinstance(robot, RealTime) else None
+    channels = rt.log_channels() if rt is not None else None
     ended = False
+    if live is not None:
+        live.start_case(log_path.stem, spec, targets, n_lead_in=trajectory.n_lead_in, channels=channels)
     try:
         obs = _start_case(robot, controller, trajectory, seed, scenario)
-        with CaseLog(log_path, spec, trajectory, metadata, rt.log_channels() if rt is not None else None) as log:
+        with CaseLog(log_path, spec, trajectory, metadata, channels) as log:
             for t, target in enumerate(targets):
                 a = bounds.act(controller, obs, target, t)
                 obs, o = _advance(robot, a, t)
                 tips[t] = o[0, 0]
-                log.step(t, target, o[0], to_numpy(a)[0], rt.step_log() if rt is not None else None)
+                extra = rt.step_log() if rt is not None else None
+                a_np = to_numpy(a)[0]
+                log.step(t, target, o[0], a_np, extra)
+                if live is not None:
+                    live.step(t, target, o[0], a_np, extra)
+            scored = slice(trajectory.n_lead_in, len(targets))
+            steps, measured = len(targets) - trajectory.n_lead_in, metrics.summarize(targets[scored], tips[scored])
             if rt is not None:
                 # The case is over: a real arm vents rather than hold its last command.
                 ended = True
                 if (reason := _end_case(rt, failed=False)) is not None:
-                    raise CaseFailure(f"real-time: {reason}")
-    except CaseFailure:
+                    raise CaseFailure(f"real-time: {reason}", steps=steps, metrics=measured)
+    except CaseFailure as exc:
         if rt is not None and not ended:
             _end_case(rt, failed=True)  # a failed case leaves the arm vented too
+        if live is not None:
+            live.end_case("failed", str(exc))
         raise
-    scored = slice(trajectory.n_lead_in, len(targets))
-    return len(targets) - trajectory.n_lead_in, metrics.summarize(targets[scored], tips[scored])
+    except BaseException:
+        if live is not None:
+            live.end_case("interrupted")
+        raise
+    if live is not None:
+        live.end_case("ok")
+    return steps, measured
 
 
 def _end_case(robot: RealTime, *, failed: bool) -> str | None:
@@ -783,7 +809,9 @@ def build_plan(
     return plan
 
 
-def _play(item: PlannedCase, request: RunRequest, robot: Robot, controller: Controller, run_dir: Path) -> CaseResult:
+def _play(
+    item: PlannedCase, request: RunRequest, robot: Robot, controller: Controller, run_dir: Path, live: Any = None
+) -> CaseResult:
     """Run one planned case into the run directory; its result, ok or failed."""
     spec = robot.spec
     result = CaseResult(
@@ -804,9 +832,11 @@ def _play(item: PlannedCase, request: RunRequest, robot: Robot, controller: Cont
             scenario=item.scenario,
             log_path=run_dir / "cases" / item.log_name,
             metadata=item.metadata(request.suite.name, request.controller, request.robot, spec),
+            live=live,
         )
     except CaseFailure as exc:
         result.status, result.error = "failed", str(exc)
+        result.steps, result.metrics = exc.steps, exc.metrics  # what a case failed after its end measured
         partial = run_dir / "cases" / (item.log_name + ".part")
         result.log = f"cases/{partial.name}" if partial.exists() else ""
     if isinstance(robot, RealTime):
@@ -880,11 +910,13 @@ def run(
     progress: bool = True,
     confirm: Callable[[str], bool] | None = None,
     reference: Reference | None = None,
+    live: Any = None,
 ) -> tuple[Path, list[CaseResult]]:
     """Run a suite end to end and write the run directory; return it and the results.
 
     ``confirm`` answers the question asked before training on a real arm; ``reference``
-    (``--reference DIR``) gives ``summary.md`` its ``× ref`` column."""
+    (``--reference DIR``) gives ``summary.md`` its ``× ref`` column; ``live`` (a
+    ``harness.live.LiveView``, ``--live``) streams every case as it runs."""
     suite = request.suite
     scenarios = [Scenario.parse(s) for s in request.resolved_scenarios()]
     robot, robot_factory = make_robot(request.robot, request.robot_config)
@@ -907,6 +939,8 @@ def run(
             if held:
                 robot = robot_factory()
             writer = _open_run_dir(run_dir, request, artifacts, reference)
+            if isinstance(robot, RealTime) and callable(log_to := getattr(robot, "log_to", None)):
+                log_to(run_dir)  # a real arm's raw logs (the serial line) go into the run directory
             loaded = artifacts[request.resolved_seeds()[-1]]  # _prepare_seeds loaded the last
             # In a log every finished case gets its own line; on a terminal the bar redraws.
             bar = Progress(len(plan), suite.name, enabled=progress, log_every_s=0.0)
@@ -915,7 +949,7 @@ def run(
                     controller.load(art)  # type: ignore[attr-defined]  # a trainable controller
                     loaded = art
                 t0 = time.monotonic()
-                result = _play(item, request, robot, controller, run_dir)
+                result = _play(item, request, robot, controller, run_dir, live)
                 writer.add(result)
                 notify("harness_case_finished", result=result, run_dir=run_dir)
                 bar.update(1, info=_progress_line(result, time.monotonic() - t0))

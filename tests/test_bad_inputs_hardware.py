@@ -34,7 +34,8 @@ def rig():
 
 
 def robot_args(rig: Rig, **extra: object) -> list[str]:
-    settings = {**rig.robot_settings(), "reset_settle_s": 0.2, "overrun_ms": 60.0, **extra}
+    relaxed = {"overrun_ms": 60.0, "command_jitter_ms": 60.0}
+    settings = {**rig.robot_settings(), "reset_settle_s": 0.2, **relaxed, **extra}
     return [a for k, v in settings.items() for a in ("--robot-set", f"{k}={v}")]
 
 

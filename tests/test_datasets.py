@@ -157,3 +157,23 @@ def test_a_collection_killed_before_its_first_sample_resumes_from_scratch(tmp_pa
     with pytest.raises(UserError):
         datasets.collect(LagArm(), "dynamic", 100, other, chains=2, resume=True, progress=False)
     assert other.read_text() == "my own notes"
+
+
+def test_a_ctrl_c_while_a_flush_starts_its_sync_still_finishes_the_file(tmp_path, monkeypatch):
+    """A KeyboardInterrupt inside the sync thread's start() left an unstarted thread that the
+    close then tried to join: a RuntimeError instead of exit 130 (seen once under load)."""
+    import threading
+
+    spec = LagArm().spec
+    writer = datasets._DatasetWriter(tmp_path / "d.mcap", spec, {"format": datasets.FORMAT}, [0], 100_000_000)
+    writer.step(0, np.zeros((1, spec.n_actuators)), np.zeros((1, spec.n_points, 3)), 0.0)
+
+    def interrupted(self):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(threading.Thread, "start", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        writer.flush()
+    monkeypatch.undo()
+    writer.close()  # no thread to join, and the file is finished
+    assert (tmp_path / "d.mcap").stat().st_size > 0

@@ -36,8 +36,9 @@ def rig():
 
 
 def robot_args(rig: Rig, **extra: object) -> list[str]:
-    # overrun_ms: these tests are about signals and files, not about a busy machine's timing.
-    settings = {**rig.robot_settings(), "reset_settle_s": 0.3, "overrun_ms": 60.0, **extra}
+    # overrun_ms, command_jitter_ms: these tests are about signals and files, not about a busy machine's timing.
+    relaxed = {"overrun_ms": 60.0, "command_jitter_ms": 60.0}
+    settings = {**rig.robot_settings(), "reset_settle_s": 0.3, **relaxed, **extra}
     return [a for k, v in settings.items() for a in ("--robot-set", f"{k}={v}")]
 
 
@@ -195,6 +196,8 @@ def test_the_rig_command_and_a_run_through_it_from_the_command_line(tmp_path):
                 "reset_settle_s=0.2",
                 "--robot-set",
                 "overrun_ms=60",
+                "--robot-set",
+                "command_jitter_ms=60",
                 "--out",
                 str(tmp_path / "run"),
                 "--no-plots",

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import fcntl
+import os
+import struct
+import subprocess
+import sys
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
 
 from harness import UserError
 from harness.hardware import BoxDriver, BoxFault, BoxStalled, UnsafeCommand
+from harness.hardware.driver import EmergencyStop
 from harness.hardware.protocol import BoxLogic, decode, encode
 from harness.hardware.rig import FakeBox
 
@@ -167,15 +174,148 @@ class _LosesOneVentReply(BoxLogic):
         return out
 
 
-def test_a_vent_whose_acknowledgement_is_lost_is_sent_once_more():
+@contextmanager
+def _driver_on(logic: type[BoxLogic], ack_timeout_s: float):
+    """A driver, after its hello, on a fake box whose logic is ``logic`` (a box that misbehaves so)."""
     fake = FakeBox(3, baud=None).start()
-    fake.logic.__class__ = _LosesOneVentReply
-    d = BoxDriver(fake.port, ack_timeout_s=0.05)
+    fake.logic.__class__ = logic
+    d = BoxDriver(fake.port, ack_timeout_s=ack_timeout_s)
     try:
         d.hello(3)
-        d.set_all([10, 0, 0])
-        assert d.vent() < 0.2 and d.resent == 1
-        assert fake.logic.outputs == [0, 0, 0]
+        yield fake, d
     finally:
         d.close()
         fake.close()
+
+
+def test_a_vent_whose_acknowledgement_is_lost_is_sent_once_more():
+    with _driver_on(_LosesOneVentReply, 0.05) as (fake, d):
+        d.set_all([10, 0, 0])
+        assert d.vent() < 0.2 and d.resent == 1
+        assert fake.logic.outputs == [0, 0, 0]
+
+
+# ---------------------------------------------------------------------------- the port is ours alone
+
+TIOCGEXCL = 0x80045440  # Linux: _IOR('T', 0x40, int), whether TIOCEXCL is set on a tty
+
+
+def _holder(port: str) -> subprocess.Popen:
+    """Another program holding the box's port open (a serial monitor, ModemManager)."""
+    code = f"import os, sys, time\nfd = os.open({port!r}, os.O_RDWR | os.O_NOCTTY)\nprint('open', flush=True)\n"
+    code += "time.sleep(30)"
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "open", proc.stderr.read()
+    return proc
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="TIOCEXCL and /proc are Linux's")
+def test_the_port_is_opened_exclusively_and_refused_while_another_program_holds_it(box):
+    holder = _holder(box.port)
+    try:
+        with pytest.raises(UserError, match=rf"open in python \(pid {holder.pid}\) too: it would take the box's"):
+            BoxDriver(box.port)
+    finally:
+        holder.kill()
+        holder.wait()
+    d = BoxDriver(box.port)
+    try:
+        (excl,) = struct.unpack("i", fcntl.ioctl(d._ser.fileno(), TIOCGEXCL, struct.pack("i", 0)))
+        assert excl == 1  # the kernel refuses further opens (but root's) while the driver holds it
+    finally:
+        d.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="TIOCEXCL and /proc are Linux's")
+def test_a_reader_that_opens_the_port_later_is_named_when_the_box_seems_to_stall(box):
+    d = BoxDriver(box.port, ack_timeout_s=0.05)
+    d.hello(3)
+    code = f"import os, time\nfd = os.open({box.port!r}, os.O_RDWR | os.O_NOCTTY)\nprint('open', flush=True)\n"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code + "time.sleep(30)"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        if proc.stdout.readline().strip() != "open":  # not root: TIOCEXCL keeps it out
+            assert "Device or resource busy" in proc.stderr.read()
+            return
+        box.stalled = True  # what the other reader does to the box's replies
+        with pytest.raises(BoxStalled, match=rf"python \(pid {proc.pid}\) has the port open too"):
+            d.set_all([1, 1, 1])
+    finally:
+        box.stalled = False
+        proc.kill()
+        proc.wait()
+        d.close()
+
+
+# ---------------------------------------------------------------------------- what the line brings
+
+
+def test_a_reply_already_in_the_kernel_at_the_deadline_is_read_not_called_a_stall(box):
+    d = BoxDriver(box.port)
+    try:
+        os.write(box._master, encode("A", 7, 0, 0, 0))
+        time.sleep(0.05)  # the line is in the kernel's buffer; the process looks only after its deadline
+        assert d._read_line(time.monotonic() - 1.0) == encode("A", 7, 0, 0, 0)
+        assert d._read_line(time.monotonic() - 1.0) is None  # nothing more: no wait either
+    finally:
+        d.close()
+
+
+class _Noisy(BoxLogic):
+    """Noise before every acknowledgement: a refusal without a sequence number, and a late one."""
+
+    def handle(self, line, now):
+        out = super().handle(line, now)
+        if out.startswith(b"A "):
+            return encode("E", "-", "FORMAT") + encode("E", 60000, "RANGE") + out
+        return out
+
+
+def test_noise_on_the_line_is_not_blamed_on_the_command_in_flight():
+    with _driver_on(_Noisy, 0.2) as (fake, d):
+        assert d.set_all([5, 6, 7]) < 0.2 and fake.logic.outputs == [5, 6, 7]
+        assert d.noise == 2 and d.resent == 0
+
+
+class _Stopped(BoxLogic):
+    """A box whose emergency-stop input is active: every command refused with ESTOP."""
+
+    def handle(self, line, now):
+        out = super().handle(line, now)
+        tokens = decode(line)
+        if tokens[0] == "S":
+            self.vent(now)
+            return encode("E", tokens[1], "ESTOP")
+        if tokens[0] == "H" and getattr(self, "held", False):
+            return encode("E", "-", "ESTOP")
+        return out
+
+
+def test_an_emergency_stop_is_its_own_fault_at_a_command_and_at_the_hello():
+    with _driver_on(_Stopped, 0.2) as (fake, d):
+        with pytest.raises(EmergencyStop, match="emergency-stop input is active"):
+            d.set_all([5, 0, 0])
+        assert fake.logic.outputs == [0, 0, 0] and d.estopped
+        fake.logic.held = True
+        with pytest.raises(EmergencyStop, match="refuses to arm"):
+            d.hello(3)
+
+
+def test_the_wire_log_holds_every_line_sent_and_received_with_its_time(box, tmp_path):
+    d = BoxDriver(box.port, ack_timeout_s=0.2)
+    log = open(tmp_path / "serial.log", "w", buffering=1)
+    d.wire_log = log
+    t0 = time.time()
+    try:
+        d.hello(3)
+        d.set_all([3, 2, 1])
+        d.vent()
+    finally:
+        d.close()
+        log.close()
+    rows = [line.split(" ", 2) for line in (tmp_path / "serial.log").read_text().splitlines()]
+    assert [r[1] for r in rows] == [">", "<", ">", "<", ">", "<", ">", "<"]  # hello, set-all, vent, close's vent
+    assert all(t0 <= float(r[0]) <= time.time() for r in rows)
+    assert [decode(r[2].encode())[0] for r in rows[:4]] == ["H", "H", "S", "A"]
+    assert decode(rows[3][2].encode())[2:] == ["3", "2", "1"]

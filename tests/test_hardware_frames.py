@@ -67,7 +67,8 @@ def test_calibration_on_a_rig_with_a_moved_tracker_frame_gives_back_the_twins_fr
     offset = FrameTransform.from_pose([0.35, 1.2, -0.4], [90.0, 0.0, 25.0])
     with Rig(RigOptions(frame_offset=offset, seed=3)) as rig:
         # Generous staleness and timing limits: this test is about geometry, on a busy machine too.
-        config = {**rig.robot_settings(), "reset_settle_s": 0.5, "max_pose_age_ms": 300.0, "overrun_ms": 60.0}
+        relaxed = {"overrun_ms": 60.0, "command_jitter_ms": 60.0}
+        config = {**rig.robot_settings(), "reset_settle_s": 0.5, "max_pose_age_ms": 300.0, **relaxed}
         robot = plugins.instantiate(plugins.get_robot("i-support-hw"), config)
         twin = plugins.instantiate(plugins.get_robot("i-support"), {})
         try:

@@ -20,7 +20,8 @@ from harness.hardware import FrameTransform, GateLimits, PoseGates, save_frame
 from harness.hardware.protocol import BoxState
 from harness.hardware.rig import Rig, RigOptions
 
-RELAXED = {"overrun_ms": 60.0}  # these tests are about poses, not about a busy machine's timing
+# These tests are about poses, not about a busy machine's timing.
+RELAXED = {"overrun_ms": 60.0, "command_jitter_ms": 60.0}
 
 
 def hw(rig: Rig, name: str = "i-support-hw", **settings):

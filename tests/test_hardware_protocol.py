@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-import pytest
+import time
 
-from harness.hardware.protocol import MAX_LINE, BoxLogic, BoxState, ProtocolError, crc8, decode, encode
+import pytest
+import serial
+
+from harness.hardware.protocol import ERRORS, MAX_LINE, BoxLogic, BoxState, ProtocolError, crc8, decode, encode
+from harness.hardware.rig import FakeBox, Rig, RigOptions
 
 
 def test_crc8_is_crc8_smbus():
@@ -101,3 +105,128 @@ def test_the_box_clamps_to_its_cap_where_it_stores_outputs():
     box = _box(cap=100)
     box.apply([255, 100, 5], 0.0, "set")
     assert box.outputs == [100, 100, 5]
+
+
+def test_the_emergency_stop_vents_at_once_and_latches_until_a_hello_after_its_release():
+    box = _box()
+    box.handle(encode("H"), 0.0)
+    box.handle(encode("S", 1, 50, 60, 70), 0.1)
+    assert decode(box.estop(True, 0.2)) == ["E", "-", "ESTOP"]
+    assert box.outputs == [0, 0, 0] and box.state is BoxState.STOPPED
+    assert box.events[-1].kind == "estop" and box.events[-1].digits == (0, 0, 0)
+    assert box.estop(True, 0.25) == b""  # still pressed: one line per activation
+    assert decode(box.handle(encode("S", 2, 10, 10, 10), 0.3)) == ["E", "2", "ESTOP"]
+    assert decode(box.handle(encode("X", 3), 0.35)) == ["A", "3", "0", "0", "0"]  # a vent is acknowledged
+    assert box.state is BoxState.STOPPED  # ... and leaves the box stopped
+    hellos = len([e for e in box.events if e.kind == "hello"])
+    assert decode(box.handle(encode("H"), 0.4)) == ["E", "-", "ESTOP"]  # pressed: no hello
+    assert box.state is BoxState.STOPPED and len([e for e in box.events if e.kind == "hello"]) == hellos
+    assert box.estop(False, 0.5) == b"" and box.events[-1].kind == "release"
+    assert box.state is BoxState.STOPPED  # released, but latched until a hello
+    assert decode(box.handle(encode("S", 4, 10, 10, 10), 0.55)) == ["E", "4", "ESTOP"]
+    assert box.outputs == [0, 0, 0]
+    assert decode(box.handle(encode("H"), 0.6))[:2] == ["H", "1"]
+    assert box.state is BoxState.ARMED
+    assert decode(box.handle(encode("S", 5, 10, 20, 30), 0.65)) == ["A", "5", "10", "20", "30"]
+
+
+def test_every_press_of_the_stop_is_one_line_hello_or_not():
+    box = _box()
+    lines = [box.estop(active, 0.1 * i) for i, active in enumerate([True, True, False, False, True, False, True])]
+    assert [i for i, line in enumerate(lines) if line] == [0, 4, 6]  # the presses, not the holds or releases
+    assert all(decode(lines[i]) == ["E", "-", "ESTOP"] for i in (0, 4, 6))
+    assert box.state is BoxState.STOPPED  # pressed from unarmed: stopped all the same
+    assert [e.kind for e in box.events] == ["estop", "release", "estop", "release", "estop"]
+
+
+def test_the_watchdog_does_not_trip_a_stopped_box():
+    box = _box(watchdog_s=0.5)
+    box.handle(encode("H"), 0.0)
+    box.handle(encode("S", 1, 80, 80, 80), 0.1)
+    box.estop(True, 0.2)
+    assert box.poll(5.0) == b"" and box.trips == 0 and box.state is BoxState.STOPPED
+    box.estop(False, 5.1)
+    assert box.poll(10.0) == b"" and box.state is BoxState.STOPPED  # released, still latched
+    box.handle(encode("H"), 10.0)
+    assert decode(box.poll(10.6)) == ["W", "1"]  # re-armed: the watchdog guards it again
+
+
+def test_a_stop_is_its_own_refusal_code():
+    assert "ESTOP" in ERRORS and "0" in ERRORS["ESTOP"]
+    box = _box()
+    box.handle(encode("H"), 0.0)
+    box.estop(True, 0.1)
+    # A malformed set-all is still refused for what is wrong with it, as in the other states.
+    assert decode(box.handle(encode("S", 1, 10, 10), 0.2)) == ["E", "1", "COUNT"]
+    assert decode(box.handle(encode("S", 2, 10, 10, 201), 0.2)) == ["E", "2", "RANGE"]
+
+
+def _read_line(port: serial.Serial) -> list[str]:
+    line = port.readline()
+    assert line.endswith(b"\n"), f"no line from the box: {line!r}"
+    return decode(line)
+
+
+def test_pressing_the_rigs_stop_vents_the_box_and_says_so_on_the_line():
+    seen: list[tuple[list[int], str]] = []
+    box = FakeBox(3, baud=None, on_command=lambda digits, now, kind: seen.append((digits, kind))).start()
+    port = serial.Serial(box.port, timeout=1.0)
+    try:
+        port.write(encode("H") + encode("S", 1, 40, 50, 60))
+        assert _read_line(port)[0] == "H" and _read_line(port) == ["A", "1", "40", "50", "60"]
+        assert box.logic.outputs == [40, 50, 60]
+        box.estop(True)
+        assert box.logic.outputs == [0, 0, 0] and box.logic.state is BoxState.STOPPED  # done on return
+        assert _read_line(port) == ["E", "-", "ESTOP"]
+        assert ([0, 0, 0], "estop") in seen
+        box.estop(True)  # still pressed: nothing more on the line
+        port.write(encode("S", 2, 1, 1, 1) + encode("H"))
+        assert _read_line(port) == ["E", "2", "ESTOP"] and _read_line(port) == ["E", "-", "ESTOP"]
+        box.estop(False)
+        port.write(encode("H") + encode("S", 3, 7, 8, 9))
+        assert _read_line(port)[0] == "H" and _read_line(port) == ["A", "3", "7", "8", "9"]
+        assert [e.kind for e in box.events() if e.kind in ("estop", "release")] == ["estop", "release"]
+    finally:
+        port.close()
+        box.close()
+
+
+def test_a_box_whose_thread_is_not_running_takes_the_stop_at_once():
+    box = FakeBox(3, baud=None)  # never started
+    port = serial.Serial(box.port, timeout=1.0)
+    try:
+        box.logic.handle(encode("H"), 0.0)
+        box.logic.handle(encode("S", 1, 5, 5, 5), 0.0)
+        box.estop(True, timeout_s=5.0)
+        assert box.logic.outputs == [0, 0, 0] and box.logic.state is BoxState.STOPPED
+        assert _read_line(port) == ["E", "-", "ESTOP"]
+    finally:
+        port.close()
+        box.close()
+
+
+def test_pressing_the_stop_on_the_rig_relaxes_the_arm_at_once():
+    with Rig(RigOptions(watchdog_s=0.5)) as rig:
+        kinds: list[tuple[str, list[int]]] = []
+        to_arm = rig.box.on_command
+        assert to_arm is not None
+
+        def command(digits: list[int], now: float, kind: str) -> None:
+            kinds.append((kind, digits))
+            to_arm(digits, now, kind)
+
+        rig.box.on_command = command
+        port = serial.Serial(rig.port, timeout=1.0)
+        try:
+            port.write(encode("H") + encode("S", 1, 200, 0, 0))
+            assert _read_line(port)[0] == "H" and _read_line(port)[0] == "A"
+            rig.box.estop(True)
+            assert rig.box.logic.outputs == [0, 0, 0]
+            assert _read_line(port) == ["E", "-", "ESTOP"]
+            # The arm got the empty chambers at once, as on a vent (not when its clock came round).
+            assert kinds[-1] == ("estop", [0, 0, 0])
+            time.sleep(0.7)  # past the watchdog: a stopped box does not trip
+            assert not rig.box.events("trip") and rig.failure is None
+            assert port.in_waiting == 0  # and writes nothing more
+        finally:
+            port.close()

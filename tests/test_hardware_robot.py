@@ -14,7 +14,7 @@ import torch
 from harness import NOMINAL, Controller, UserError, plugins, runner, suite
 from harness import trajectories as trajs
 from harness.artifacts import check_spec
-from harness.hardware import HardwareRobot, UnsafeCommand
+from harness.hardware import EmergencyStop, HardwareRobot, UnsafeCommand
 from harness.hardware.rig import Rig, RigOptions
 
 
@@ -27,7 +27,7 @@ def rig():
 
 # Tests that are not about timing must not fail when a shared machine is busy: their robots
 # count a step as an overrun only past 60 ms late (the overrun test sets its own limits).
-RELAXED = {"overrun_ms": 60.0}
+RELAXED = {"overrun_ms": 60.0, "command_jitter_ms": 60.0}
 
 
 def hw(rig: Rig, name: str = "i-support-hw", **settings) -> HardwareRobot:
@@ -401,5 +401,143 @@ def test_a_watchdog_trip_mid_case_fails_that_case_with_its_reason_and_the_next_c
         time.sleep(0.1)
         steps, metrics = _case(robot, Scripted({}), tmp_path, points=8)  # the report read, the next case is ok
         assert steps > 0 and np.isfinite(metrics["e_mean_mm"])
+    finally:
+        robot.close()
+
+
+def test_late_commands_fail_the_case_on_their_own_period_and_the_case_keeps_its_metrics(rig, tmp_path):
+    """A step whose work takes 30 ms sends its command 30 ms late while the loop's ticks stay on
+    time: judged on the ticks alone, such a case passed."""
+    robot = hw(rig, max_overrun_pct=5, overrun_ms=5.0, command_jitter_ms=20.0)
+    late = {i: (lambda: time.sleep(0.03)) for i in (6, 8, 10)}  # each: one command 30 ms late, the next early
+    try:
+        with pytest.raises(runner.CaseFailure, match=r"commands came more than 20 ms off the 100 ms period") as err:
+            _case(robot, Scripted(late), tmp_path)
+        s = robot.timing_summary()
+        assert s["commands_off_period"] >= 5 and s["command_period_p99_ms"] > 120 and s["overruns"] == 0
+        assert err.value.steps > 0 and err.value.metrics["e_mean_mm"] > 0  # what the case measured stays
+    finally:
+        robot.close()
+
+
+def test_timing_rows_say_what_the_arm_got_after_the_slew_limit_and_the_digits(rig):
+    robot = hw(rig, max_slew=15.0)
+    try:
+        robot.reset()
+        for _ in range(3):
+            robot.step(torch.tensor([[80.4, 0.0, 0.0]], dtype=torch.float64))
+        assert [r.applied[0] for r in robot.timing.rows] == [15.0, 30.0, 45.0]  # not the 80.4 asked for
+        log = robot.step_log()
+        assert log["/timing"]["applied"] == [45.0, 0.0, 0.0]
+        gates = log["/gates"]  # what the pose gates checked since the step before (100 Hz frames, 10 Hz steps)
+        assert 5 <= gates["frames_checked"] <= 15 and gates["speed_limit_mm_s"] == 1500.0
+        assert 0 < gates["max_speed_mm_s"] < 1500.0 and gates["step"] == 2
+    finally:
+        robot.close()
+
+
+def test_a_firmware_cap_below_the_bounds_is_refused_at_start_up_not_mid_case():
+    with Rig(RigOptions(cap=80)) as rig:
+        with pytest.raises(UserError, match=r"caps every chamber at digit 80 .* lower actuation_high to 80 or flash"):
+            hw(rig)
+        assert rig.box.logic.outputs == [0, 0, 0]
+        hw(rig, actuation_high=80).close()  # reconciled: the bounds inside what the box applies
+
+
+def test_a_run_on_the_arm_writes_the_raw_serial_log_into_its_run_directory(rig, tmp_path):
+    settings = {**rig.robot_settings(), "reset_settle_s": 0.2, **RELAXED}
+    request = runner.RunRequest(
+        suite=_suite(tmp_path, points=6), controller="test-inverse", robot="i-support-hw", robot_config=settings
+    )
+    run_dir, results = runner.run(request, tmp_path / "run", progress=False)
+    assert results[0].ok, results[0].error
+    lines = (run_dir / "serial.log").read_text().splitlines()
+    assert lines[0].startswith("# i-support-hw: the box on ")
+    sent = [line.split(" ", 2)[2] for line in lines[1:] if line.split(" ")[1] == ">"]
+    got = [line.split(" ", 2)[2] for line in lines[1:] if line.split(" ")[1] == "<"]
+    assert sum(s.startswith("S ") for s in sent) >= results[0].steps  # the lead-in's commands too
+    assert [s.encode() + b"\n" for s in sent if s.startswith("S ")] == [
+        line for _, line in rig.box.lines if line.startswith(b"S ")
+    ]  # every set-all the box received, as it received it
+    assert len(got) >= len(sent) - 1 and all(g[0] in "AHWE" for g in got)
+
+
+def test_the_loop_runs_under_sched_fifo_only_while_armed(rig):
+    import os
+
+    if not hasattr(os, "sched_getscheduler"):
+        pytest.skip("no SCHED_FIFO on this platform")
+    robot = hw(rig, realtime="auto")
+    try:
+        if not robot.priority.permitted:
+            pytest.skip("this process may not use SCHED_FIFO here")
+        robot.reset()
+        assert os.sched_getscheduler(0) != os.SCHED_FIFO  # not while vented and waiting
+        robot.step(torch.tensor([[20.0, 0.0, 0.0]], dtype=torch.float64))
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO
+        robot.vent()
+        assert os.sched_getscheduler(0) != os.SCHED_FIFO
+    finally:
+        robot.close()
+    assert os.sched_getscheduler(0) != os.SCHED_FIFO
+
+
+def test_realtime_fifo_is_refused_at_start_up_where_it_is_not_permitted(rig, monkeypatch):
+    import os
+
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse, raising=False)
+    with pytest.raises(UserError, match=r"realtime=fifo: this process may not use SCHED_FIFO; see docs/hardware.md"):
+        hw(rig, realtime="fifo")
+    assert rig.box.logic.outputs == [0, 0, 0]
+    robot = hw(rig, realtime="auto")  # auto: one line, and the loop runs at normal priority
+    try:
+        assert not robot.priority.permitted
+    finally:
+        robot.close()
+
+
+def test_a_collection_on_the_arm_keeps_each_steps_timing_and_the_serial_log(rig, tmp_path):
+    from harness import datasets
+    from harness.recording import read_messages
+
+    robot = hw(rig)
+    out = datasets.collect(robot, "dynamic", 12, tmp_path / "babble.mcap", progress=False, log=lambda _: None)
+    rows = [msg for topic, _, msg in read_messages(out) if topic == "/timing"]
+    assert [r["step"] for r in rows] == list(range(12))  # one per sample, by the sample's number
+    assert all(abs(r["command_period_s"] - 0.1) < 0.06 for r in rows[1:]) and "command_period_s" not in rows[0]
+    assert [r["applied"] for r in rows] == [[float(d) for d in r["digits"]] for r in rows]
+    data = datasets.load(out)
+    assert len(data) == 12  # the dataset reads as before
+    log = (tmp_path / "babble.mcap.logs" / "serial.log").read_text().splitlines()
+    assert sum(" > S " in line for line in log) == 12
+
+
+def test_the_boxs_emergency_stop_vents_and_ends_the_run_until_a_new_robot_after_the_release(rig):
+    robot = hw(rig)
+    try:
+        robot.reset()
+        robot.step(torch.tensor([[50.0, 0.0, 0.0]], dtype=torch.float64))
+        rig.box.estop(True)
+        assert rig.box.logic.outputs == [0, 0, 0]
+        with pytest.raises(KeyboardInterrupt):  # the run stops (finished cases kept), not a failed case
+            robot.step(torch.tensor([[50.0, 0.0, 0.0]], dtype=torch.float64))
+        rig.box.estop(False)
+        with pytest.raises(KeyboardInterrupt):  # released, but latched for this robot: no next case
+            robot.reset()
+    finally:
+        robot.close()
+    assert not [e for e in rig.box.events("set") if e.t > rig.box.events("estop")[0].t]
+    rig.box.estop(True)
+    with pytest.raises(EmergencyStop, match="refuses to arm: its emergency-stop input is active"):
+        hw(rig)
+    rig.box.estop(False)
+    robot = hw(rig)  # released: a new robot arms again
+    try:
+        robot.reset()
+        robot.step(torch.tensor([[20.0, 0.0, 0.0]], dtype=torch.float64))
+        assert rig.box.logic.outputs == [20, 0, 0]
     finally:
         robot.close()

@@ -83,3 +83,21 @@ def test_the_timing_log_counts_overruns_and_drops_and_says_why_a_case_fails():
     assert "2 of 20 steps had no fresh tracker pose" in log.failure()
     message = log.rows[0].message()
     assert "command_period_s" not in message and "tracker_latency_s" not in message  # absent, not null
+
+
+def test_commands_are_judged_on_their_own_period_both_ways_with_their_own_tolerance():
+    log = TimingLog(0.1, TimingLimits(max_overrun_fraction=0.02, command_tolerance_s=0.02))
+    for i in range(100):
+        row = _row(i, 0.1)
+        if i in (40, 41):  # a late command and the early one after it; the loop's ticks on time
+            row.command_period_s = 0.125 if i == 40 else 0.075
+        if i == 50:
+            row.command_period_s = 0.119  # within 20 ms: not off period
+        log.add(row)
+    s = log.summary()
+    assert s["overruns"] == 0 and s["commands_off_period"] == 2
+    assert log.failure() is None  # 2 of 100 is 2 %: allowed
+    late = _row(100, 0.1)
+    late.command_period_s = 0.152
+    log.add(late)
+    assert log.failure().startswith("3 of 101 commands came more than 20 ms off the 100 ms period")

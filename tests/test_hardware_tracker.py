@@ -127,6 +127,13 @@ def test_the_motioncapture_package_reads_the_rig_through_its_own_natnet_client(f
     assert tr._proc.poll() is not None  # closing ended the bridge process
 
 
+def test_a_wrong_body_name_through_the_motioncapture_package_is_refused_at_once_with_the_names_streamed(fake):
+    host, port = fake.address
+    said = r"streams no body tpi; it has: mid, tip$" if HAS_MOTIONCAPTURE else "pip install"
+    with pytest.raises(UserError, match=said):
+        MotionCaptureTracker("optitrack", host, ("tpi",), {"port_command": str(port)})
+
+
 def test_the_motioncapture_tracker_refuses_a_silent_system_after_its_timeout():
     if not HAS_MOTIONCAPTURE:
         with pytest.raises(UserError, match="pip install"):

@@ -23,7 +23,7 @@ from harness_plugins.controllers.settings import IDControllerSettings, IKControl
 
 HARNESS = [sys.executable, "-m", "harness.cli"]
 # reset_settle_s: the rig's twin comes to rest in well under a second (the reset waits for it anyway).
-ARM = {"reset_settle_s": 0.3, "overrun_ms": 60.0}
+ARM = {"reset_settle_s": 0.3, "overrun_ms": 60.0, "command_jitter_ms": 60.0}
 
 
 # The smallest settings the controllers allow take minutes of the arm's time (100 static

@@ -8,10 +8,14 @@
 //   host: "H" (vent, arm, hello) | "S <seq> d1 .. dn" (armed only) | "X <seq>" (vent, disarm)
 //   box:  "H <protocol> <channels> <cap> <watchdog_ms> <firmware>" | "A <seq> d1 .. dn"
 //         | "E <seq|-> <code>" | "W <trips>" (unsolicited: the watchdog vented)
+//         | "E - ESTOP" (unsolicited: the emergency-stop input became active)
 //
 // Safety: outputs start at 0; a set-all is applied whole or not at all; digits above the
 // cap are refused, and outputs are clamped to the cap once more where they are stored;
 // with no valid command for watchdog_ms the box vents and stays vented until a hello.
+// The optional emergency-stop input (estop()) vents at once and latches the box stopped:
+// set-all refused "ESTOP", vent acknowledged, hello refused "E - ESTOP" while the input is
+// active; a hello after its release re-arms. BoxStopInput debounces the pin for it.
 #ifndef HARNESS_BOX_PROTOCOL_H
 #define HARNESS_BOX_PROTOCOL_H
 
@@ -24,7 +28,7 @@
 #define BOX_REPLY_SIZE 128
 #define BOX_MAX_TOKENS (BOX_MAX_CHANNELS + 2)  // "S", seq, one digit per channel
 
-enum BoxState { BOX_UNARMED = 0, BOX_ARMED = 1, BOX_TRIPPED = 2 };
+enum BoxState { BOX_UNARMED = 0, BOX_ARMED = 1, BOX_TRIPPED = 2, BOX_STOPPED = 3 };
 
 static inline uint8_t box_crc8(const char *data, uint16_t n) {
   uint8_t crc = 0;
@@ -45,10 +49,11 @@ class BoxProtocol {
   uint8_t outputs[BOX_MAX_CHANNELS];
   uint32_t last_valid;
   uint32_t trips;
+  bool estop_active;  // the emergency-stop input's last level (true: pressed, or a broken wire)
 
   BoxProtocol(uint8_t n, uint8_t digit_cap, uint32_t wd_ms, const char *fw)
       : channels(n > BOX_MAX_CHANNELS ? BOX_MAX_CHANNELS : n), cap(digit_cap), watchdog_ms(wd_ms), firmware(fw),
-        state(BOX_UNARMED), last_valid(0), trips(0), len_(0), overflow_(false), out_len_(0) {
+        state(BOX_UNARMED), last_valid(0), trips(0), estop_active(false), len_(0), overflow_(false), out_len_(0) {
     memset(outputs, 0, sizeof(outputs));
   }
 
@@ -86,6 +91,22 @@ class BoxProtocol {
       put_char(' ');
       put_uint(trips);
       finish();
+    }
+    return out_;
+  }
+
+  // The emergency-stop input's (debounced) level; returns "E - ESTOP*CC\n" when it becomes
+  // active (the box vents and latches stopped), else "". A release only clears the level:
+  // the box stays stopped until a hello. now is unused: the latch needs no clock.
+  const char *estop(bool active, uint32_t /* now */) {
+    out_len_ = 0;
+    out_[0] = 0;
+    if (active == estop_active) return out_;
+    estop_active = active;
+    if (active) {
+      state = BOX_STOPPED;
+      vent();
+      reply_error_dash("ESTOP");
     }
     return out_;
   }
@@ -224,6 +245,10 @@ class BoxProtocol {
     const bool is_s = tok_len_[0] == 1 && tok_[0][0] == 'S';
     const bool is_x = tok_len_[0] == 1 && tok_[0][0] == 'X';
     if (is_h && ntok == 1) {
+      if (estop_active) {  // the stop is still pressed: stay stopped, outputs at 0
+        reply_error_dash("ESTOP");
+        return;
+      }
       vent();
       state = BOX_ARMED;
       last_valid = now;
@@ -266,13 +291,49 @@ class BoxProtocol {
       digits[i] = (uint8_t)d;
     }
     if (state != BOX_ARMED) {
-      reply_error(seq, state == BOX_UNARMED ? "UNARMED" : "TRIPPED");
+      reply_error(seq, state == BOX_UNARMED ? "UNARMED" : state == BOX_TRIPPED ? "TRIPPED" : "ESTOP");
       return;
     }
     for (uint8_t i = 0; i < channels; i++) outputs[i] = digits[i] > cap ? cap : digits[i];  // clamp once more
     last_valid = now;
     reply_ack((uint32_t)seq);
   }
+};
+
+// Debounces the emergency-stop pin, fail-safe: it is sampled once a millisecond; a stop is
+// taken when two successive samples read active (or the very first one does: a box that
+// starts with its stop active is stopped before it reads a command), a release only once
+// the input has read released for release_ms without a break (a bouncing contact does
+// not stop twice).
+// sample() returns the debounced level to pass to BoxProtocol::estop().
+class BoxStopInput {
+ public:
+  explicit BoxStopInput(uint32_t release_ms_ = 50)
+      : release_ms(release_ms_), level(false), sampled_(false), last_(false), last_ms_(0), released_since_(0) {}
+
+  bool sample(bool active, uint32_t now) {
+    if (sampled_ && now == last_ms_) return level;  // one sample a millisecond
+    const bool first = !sampled_, prev = sampled_ && last_;
+    sampled_ = true;
+    last_ = active;
+    last_ms_ = now;
+    if (active) {
+      if (prev || first) level = true;  // two in a row, or active at power-up
+    } else if (level) {
+      if (prev) released_since_ = now;  // the first released sample starts the release time
+      else if ((uint32_t)(now - released_since_) >= release_ms) level = false;
+    }
+    return level;
+  }
+
+  uint32_t release_ms;
+  bool level;
+
+ private:
+  bool sampled_;
+  bool last_;
+  uint32_t last_ms_;
+  uint32_t released_since_;
 };
 
 #endif

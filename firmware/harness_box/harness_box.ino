@@ -5,7 +5,7 @@
 // of each chamber drive its pressure regulator through writeChamber(); on the thesis's
 // box a DAC and an amplifier turn them into 0-5 V for 0-1.5 bar regulators (§2.1).
 //
-// Adapt the three settings below to the box, flash it, and check with
+// Adapt the settings below to the box, flash it, and check with
 // 'harness calibrate frame' or the serial monitor at BAUD ("H*.." asks for the hello:
 // send the line printed by python -c "from harness.hardware.protocol import encode; print(encode('H'))").
 //
@@ -14,7 +14,10 @@
 // where they are written; (3) the protocol watchdog vents when no valid command arrived
 // for WATCHDOG_MS (a killed host process, a pulled cable), and the box stays vented until
 // the next hello; (4) on AVR boards the hardware watchdog resets a hung sketch, and a
-// reset starts at (1).
+// reset starts at (1); (5) with ESTOP_PIN fitted, an active emergency-stop input vents at
+// once, says "E - ESTOP" and holds every chamber at 0 until a hello after its release.
+// None of this is a safety function: the lab's hardware emergency stop must cut the
+// regulators' supply (docs/hardware.md, "Firmware, wiring and the box's own safety").
 
 #include "box_protocol.h"
 
@@ -31,10 +34,16 @@ static const uint32_t BAUD = 250000;     // exact on a 16 MHz AVR and on the Due
 // for a DAC: the Due's DAC0/DAC1 (analogWrite(DAC0, d) with analogWriteResolution(8)),
 // or an external one such as an MCP4728 over I2C.
 static const uint8_t PINS[CHANNELS] = {3, 5, 6};
+// Optional emergency-stop input: -1 when none is fitted, else the pin of a normally-closed
+// contact to GND (a spare contact of the lab's hardware stop). The pin has INPUT_PULLUP:
+// closed (running) reads LOW, and HIGH means stop, so a pressed stop, a broken wire or an
+// unplugged connector all read as a stop (fail-safe).
+static const int8_t ESTOP_PIN = -1;
 // -----------------------------------------------------------------------------------------
 
 static BoxProtocol box(CHANNELS, CAP, WATCHDOG_MS, "harness-box-1.0");
 static uint8_t written[BOX_MAX_CHANNELS];
+static BoxStopInput stopInput;  // a stop within 2 ms of the input going active, a release after 50 ms
 
 static void writeChamber(uint8_t i, uint8_t digit) {
   if (digit > CAP) digit = CAP;  // the last clamp, where the value leaves the firmware
@@ -50,6 +59,15 @@ static void writeOutputs() {
   }
 }
 
+// The emergency-stop input, read every loop: vent and say so when it becomes active.
+static void readStop() {
+  if (ESTOP_PIN < 0) return;
+  const uint32_t now = millis();
+  const char *e = box.estop(stopInput.sample(digitalRead(ESTOP_PIN) == HIGH, now), now);
+  writeOutputs();
+  if (e[0]) Serial.print(e);
+}
+
 void setup() {
 #if defined(__AVR__)
   wdt_disable();
@@ -58,6 +76,10 @@ void setup() {
     pinMode(PINS[i], OUTPUT);
     writeChamber(i, 0);
     written[i] = 0;
+  }
+  if (ESTOP_PIN >= 0) {
+    pinMode(ESTOP_PIN, INPUT_PULLUP);
+    delay(1);  // the pull-up charges the cable; the first loop reads the stop before any command
   }
   Serial.begin(BAUD);
 #if defined(__AVR__)
@@ -69,6 +91,7 @@ void loop() {
 #if defined(__AVR__)
   wdt_reset();
 #endif
+  readStop();  // before the serial line: a command read after a stop is refused
   while (Serial.available() > 0) {
     const char *reply = box.feed((char)Serial.read(), millis());
     writeOutputs();  // apply before acknowledging: the ack says what the chambers get

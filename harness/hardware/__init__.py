@@ -6,7 +6,7 @@ when a tracker of that kind is built, and the twin only by the rig):
 
 - ``protocol``: the box's line protocol and :class:`BoxLogic`, the box's state machine;
 - :class:`BoxDriver` (pyserial), :class:`HardwareError`, :class:`BoxStalled`, :class:`BoxFault`,
-  :class:`WatchdogTripped`, :class:`UnsafeCommand`;
+  :class:`WatchdogTripped`, :class:`EmergencyStop`, :class:`UnsafeCommand`;
 - :class:`Tracker`, :class:`MotionCaptureTracker`, :class:`LoopbackTracker`, :func:`open_tracker`,
   :func:`import_motioncapture`;
 - :class:`FrameTransform`, :func:`fit_frame`, :func:`load_frame`, :func:`save_frame`;
@@ -14,6 +14,7 @@ when a tracker of that kind is built, and the twin only by the rig):
 - :class:`HardwareRobot`, :class:`ArmState`, :class:`Safety`, :class:`TrackerLost`, :class:`PoseImplausible`,
   :class:`Terminated` (``harness.errors``'s);
 - :class:`GateLimits`, :class:`PoseGates` (``gates``: is a measured pose one the arm can be in?);
+- :class:`RealTimePriority`, :class:`StopKey` (``operator``: SCHED_FIFO while armed, the stop key);
 - ``harness.hardware.rig``: :class:`~harness.hardware.rig.Rig` (imports the twin's plugin
   through the registry when built).
 """
@@ -27,6 +28,7 @@ _EXPORTS = {
     "BoxFault": "driver",
     "BoxInfo": "driver",
     "BoxStalled": "driver",
+    "EmergencyStop": "driver",
     "HardwareError": "driver",
     "UnsafeCommand": "driver",
     "WatchdogTripped": "driver",
@@ -43,6 +45,8 @@ _EXPORTS = {
     "Safety": "robot",
     "Terminated": "robot",
     "TrackerLost": "robot",
+    "RealTimePriority": "operator",
+    "StopKey": "operator",
     "Pacer": "timing",
     "TimingLimits": "timing",
     "TimingLog": "timing",
@@ -84,6 +88,7 @@ __all__ = [
     "BoxFault",
     "BoxInfo",
     "BoxStalled",
+    "EmergencyStop",
     "FrameTransform",
     "GateLimits",
     "HardwareError",
@@ -93,7 +98,9 @@ __all__ = [
     "Pacer",
     "PoseGates",
     "PoseImplausible",
+    "RealTimePriority",
     "Safety",
+    "StopKey",
     "Terminated",
     "TimingLimits",
     "TimingLog",

@@ -5,15 +5,25 @@ spec's bounds, the driver refuses anything outside ``[0, limit]`` before a byte 
 written, the firmware caps again): :meth:`BoxDriver.set_all` takes integer digits only
 and raises :class:`UnsafeCommand` without writing when one is out of range. Every
 command waits for the box's acknowledgement, which echoes the digits it applied; no
-answer within ``ack_timeout_s`` (twice, for a set-all) is a stalled box (:class:`BoxStalled`).
+answer within ``ack_timeout_s`` (sent twice) is a stalled box (:class:`BoxStalled`).
+
+The port is the driver's alone: opened with an advisory lock and ``TIOCEXCL`` (the kernel
+refuses every later open but root's), and refused when another process has it open already
+(a serial monitor, ModemManager probing a new modem), since such a reader takes the box's
+replies and every command then looks unacknowledged. With ``wire_log`` set, every line
+sent and received is written there with its time (``harness run`` puts ``serial.log`` in
+the run directory).
 """
 
 from __future__ import annotations
 
+import os
+import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import IO, Any
 
 from harness.errors import HardwareError, UserError
 from harness.hardware.protocol import (
@@ -47,6 +57,11 @@ class WatchdogTripped(BoxFault):
     no valid command reached it within its ``watchdog_ms``)."""
 
 
+class EmergencyStop(BoxFault):
+    """The box's emergency-stop input is (or was, since the last hello) active: the box vented
+    and holds every chamber at 0 until the input is released and a hello arms it again."""
+
+
 class UnsafeCommand(ValueError):
     """A command the driver refuses to write: not integers, or outside the allowed digits."""
 
@@ -60,6 +75,87 @@ class BoxInfo:
     cap: int
     watchdog_ms: int
     firmware: str
+
+
+PORT_READERS_HINT = (
+    "a serial monitor, ModemManager or another program reading the port takes the box's replies "
+    "(docs/hardware.md, 'The serial port')"
+)
+
+
+def other_openers(port: str) -> list[tuple[int, str]]:
+    """Other processes that have the serial device ``port`` open: ``(pid, name)``, read from
+    ``/proc`` (Linux; elsewhere, and for processes this user may not inspect, nothing)."""
+    try:
+        rdev = os.stat(port).st_rdev
+    except OSError:
+        return []
+    if not rdev or not os.path.isdir("/proc"):
+        return []
+    # A pseudo-terminal's other end (a simulated box) holds the master and may hold the slave
+    # too: that process is the device, not a reader.
+    pty_index = os.path.basename(port) if os.path.dirname(os.path.realpath(port)) == "/dev/pts" else None
+    found = []
+    me = os.getpid()
+    for pid in (int(p) for p in os.listdir("/proc") if p.isdigit()):
+        if pid == me:
+            continue
+        fd_dir = f"/proc/{pid}/fd"
+        try:
+            fds = os.listdir(fd_dir)
+        except OSError:
+            continue
+        holds, device_end = False, False
+        for fd in fds:
+            try:
+                st = os.stat(f"{fd_dir}/{fd}")
+            except OSError:
+                continue
+            if st.st_rdev == rdev and (st.st_mode & 0o170000) == 0o020000:  # the same character device
+                holds = True
+            elif pty_index is not None and _is_master_of(pid, fd, pty_index):
+                device_end = True
+        if holds and not device_end:
+            found.append((pid, _process_name(pid)))
+    return found
+
+
+def _is_master_of(pid: int, fd: str, index: str) -> bool:
+    """Whether ``/proc/PID/fd/FD`` is the master of the pseudo-terminal ``/dev/pts/INDEX``."""
+    try:
+        if os.path.basename(os.readlink(f"/proc/{pid}/fd/{fd}")) != "ptmx":
+            return False
+        with open(f"/proc/{pid}/fdinfo/{fd}") as f:
+            return any(line.split() == ["tty-index:", index] for line in f)
+    except OSError:
+        return False
+
+
+def _process_name(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/comm") as f:
+            return f.read().strip() or "?"
+    except OSError:
+        return "?"
+
+
+def openers_text(openers: list[tuple[int, str]]) -> str:
+    shown = ", ".join(f"{name} (pid {pid})" for pid, name in openers[:3])
+    return shown + (f" and {len(openers) - 3} more" if len(openers) > 3 else "")
+
+
+def _set_exclusive(fd: int) -> None:
+    """``TIOCEXCL``: the kernel refuses any further open of this tty (root's excepted) while
+    we hold it, flock or not; a no-op where the platform has no such call."""
+    if sys.platform == "win32":
+        return
+    import fcntl
+    import termios
+
+    try:
+        fcntl.ioctl(fd, termios.TIOCEXCL)
+    except (OSError, AttributeError):
+        pass  # not a tty (a test double) or no TIOCEXCL: the advisory lock still holds
 
 
 def require_port(port: str) -> None:
@@ -104,6 +200,11 @@ class BoxDriver:
         self.retries = int(retries)
         self.resent = 0
         self.sent = 0
+        self.noise = 0  # lines of no command in flight (a refusal without a sequence number, a late one)
+        self.estopped = False  # the box reported its emergency-stop input, at any time since this driver opened
+        self.wire_log: IO[str] | None = None  # every line sent (">") and received ("<"), with its time
+        # One exchange at a time: the stop key vents from its own thread while the loop may await an ack.
+        self._exchange = threading.RLock()
         self._seq = 0
         self._closed = False
         self._buf = b""
@@ -111,11 +212,20 @@ class BoxDriver:
             # exclusive: no second process (or second robot in this one) may drive the same box
             self._ser: Any = serial.Serial(port, baudrate=baud, timeout=_POLL_S, write_timeout=1.0, exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
-            busy = "in use" if "exclusively lock" in str(exc) else ""
+            busy = "exclusively lock" in str(exc) or "Device or resource busy" in str(exc)
             raise UserError(
                 f"cannot open the pressure box's serial port {port}: "
-                + (f"it is {busy} by another program or robot" if busy else str(exc))
+                + ("it is in use by another program or robot" if busy else str(exc))
             ) from None
+        fileno = getattr(self._ser, "fileno", None)
+        if fileno is not None:
+            _set_exclusive(fileno())
+        if openers := other_openers(port):
+            self._ser.close()
+            raise UserError(
+                f"the pressure box's serial port {port} is open in {openers_text(openers)} too: it would take "
+                "the box's replies; close it (for ModemManager, see docs/hardware.md, 'The serial port')"
+            )
 
     # ------------------------------------------------------------------ lines
     def _write(self, line: bytes) -> None:
@@ -127,21 +237,41 @@ class BoxDriver:
         except (serial.SerialException, OSError) as exc:  # a pulled cable, a port gone
             raise BoxStalled(f"cannot write to the pressure box on {self.port_name}: {exc}") from None
         self.sent += 1
+        self._log(">", line)
+
+    def _log(self, direction: str, line: bytes) -> None:
+        if self.wire_log is not None:
+            text = line.rstrip(b"\r\n").decode("ascii", "backslashreplace")
+            try:
+                self.wire_log.write(f"{time.time():.6f} {direction} {text}\n")
+            except (OSError, ValueError):
+                self.wire_log = None  # a full disk must not stop the arm's commands; the log ends there
 
     def _read_line(self, deadline: float) -> bytes | None:
-        """One line before ``deadline`` (monotonic), or None; a partial line is kept for the next call."""
+        """One line before ``deadline`` (monotonic), or None; a partial line is kept for the next call.
+
+        At the deadline, what the kernel holds already is read once more without waiting: a
+        reply that arrived while this process was not scheduled is not a stalled box."""
         import serial
 
+        last_look = False
         while True:
             nl = self._buf.find(b"\n")
             if nl >= 0:
                 line, self._buf = self._buf[: nl + 1], self._buf[nl + 1 :]
+                self._log("<", line)
                 return line
             if len(self._buf) > 4 * MAX_LINE:
                 self._buf = b""  # noise without newlines: drop it rather than grow
-            if time.monotonic() >= deadline:
+            if last_look:
                 return None
             try:
+                if time.monotonic() >= deadline:
+                    last_look = True
+                    waiting = self._ser.in_waiting
+                    if waiting:
+                        self._buf += self._ser.read(waiting)
+                    continue
                 # The port's timeout stays fixed (changing it reconfigures the tty each time).
                 self._buf += self._ser.read(max(1, self._ser.in_waiting))
             except (serial.SerialException, OSError) as exc:
@@ -155,6 +285,10 @@ class BoxDriver:
     def hello(self, channels_needed: int) -> BoxInfo:
         """Vent and arm the box; check its protocol version, channel count and every other field
         of its hello (one out of range is a ``UserError`` naming it)."""
+        with self._exchange:
+            return self._hello_locked(channels_needed)
+
+    def _hello_locked(self, channels_needed: int) -> BoxInfo:
         self._ser.reset_input_buffer()
         self._buf = b""
         deadline = time.monotonic() + self.boot_s
@@ -166,6 +300,12 @@ class BoxDriver:
                     tokens = decode(line)
                 except ProtocolError:
                     continue  # boot noise, or the tail of an old line
+                if tokens[0] == "E" and tokens[-1] == "ESTOP":
+                    self.estopped = True
+                    raise EmergencyStop(
+                        f"the box on {self.port_name} refuses to arm: its emergency-stop input is active "
+                        "(release the stop, then start again)"
+                    )
                 if tokens[0] == "H":
                     return self._accept(self._parse_hello(tokens), channels_needed)
         raise UserError(
@@ -262,6 +402,10 @@ class BoxDriver:
     def _send_acked(self, line: Callable[[int], bytes], digits: list[int], **ack: bool) -> float:
         """Send ``line(seq)`` until it is acknowledged with ``digits``, ``self.retries`` more
         times at most (every command the box takes is idempotent); return the latency."""
+        with self._exchange:
+            return self._send_acked_locked(line, digits, **ack)
+
+    def _send_acked_locked(self, line: Callable[[int], bytes], digits: list[int], **ack: bool) -> float:
         t0 = time.monotonic()
         for attempt in range(self.retries + 1):
             seq = self._next_seq()
@@ -283,9 +427,15 @@ class BoxDriver:
         while True:
             line = self._read_line(deadline)
             if line is None:
+                openers = other_openers(self.port_name)
+                cause = (
+                    f"{openers_text(openers)} has the port open too and takes the box's replies"
+                    if openers
+                    else f"stalled or disconnected; or {PORT_READERS_HINT}"
+                )
                 raise BoxStalled(
                     f"the pressure box on {self.port_name} did not acknowledge within "
-                    f"{self.ack_timeout_s * 1000:.0f} ms (stalled or disconnected)"
+                    f"{self.ack_timeout_s * 1000:.0f} ms ({cause})"
                 )
             try:
                 tokens = decode(line)
@@ -296,6 +446,20 @@ class BoxDriver:
                 raise WatchdogTripped("the box's watchdog vented the arm (no valid command reached it in time)")
             if kind == "E":
                 code = tokens[2] if len(tokens) > 2 else "?"
+                if code == "ESTOP":  # unsolicited or the answer to this command: the box holds 0 either way
+                    self.estopped = True
+                    if not trip_is_fault:
+                        continue  # a vent: the box is vented already, and this vent is still acknowledged
+                    raise EmergencyStop(
+                        "the box's emergency-stop input is active: it vented the arm and holds it at 0 until the "
+                        "stop is released and the box armed again"
+                    )
+                if len(tokens) < 2 or tokens[1] != str(seq):
+                    # A refusal of no command in flight: noise on the line (``E - FORMAT``), or the
+                    # late answer to an earlier one. This command's own answer is still awaited
+                    # (and a line of ours that the noise garbled is sent again).
+                    self.noise += 1
+                    continue
                 # Only the protocol's codes are shown as they are: anything else could hold
                 # terminal control characters.
                 shown = f"{code} ({ERRORS[code]})" if code in ERRORS else f"unknown code {code[:24]!r}"

@@ -8,7 +8,10 @@ is ending the child.
 
 Arguments: the system type, a JSON object of its configuration, the body names. The
 child writes to its original standard output (the package's own messages go to standard
-error): one line ``READY`` or ``ERROR <message>``, then one record per frame:
+error): one line ``READY`` or ``ERROR <message>``; at the first frame, one line ``BODIES
+<JSON list>`` of every rigid body the system streams (so that a wrong name is refused when
+the robot is built, with the names there are: those seen in the first ``NAMES_S``); then
+one record per frame:
 ``<d`` the monotonic time the frame arrived, then per body ``<B`` seen (0/1) and ``<3d``
 its position in metres. It exits when its parent is gone.
 """
@@ -24,6 +27,7 @@ import threading
 import time
 
 HEADER = struct.Struct("<d")
+NAMES_S = 0.3  # how long the names of the bodies streamed are gathered before the first record
 BODY = struct.Struct("<B3d")
 
 
@@ -55,6 +59,17 @@ def main(argv: list[str]) -> int:
         return 1
     out.write(b"READY\n")
     try:
+        # Every body seen in the first NAMES_S: the package lists only bodies tracked in a
+        # frame, and one occluded in the first frame is still streamed.
+        names: set[str] = set()
+        mc.waitForNextFrame()
+        until = time.monotonic() + NAMES_S
+        while True:
+            names.update(str(n) for n in mc.rigidBodies)
+            if time.monotonic() >= until:
+                break
+            mc.waitForNextFrame()
+        out.write(b"BODIES " + json.dumps(sorted(names)).encode() + b"\n")
         while True:
             mc.waitForNextFrame()
             t = time.monotonic()

@@ -19,6 +19,8 @@ Box -> host::
     A <seq> d1 .. dn  acknowledgement, with the digits now applied
     E <seq|-> <code>  refusal; nothing changed (codes in ``ERRORS``)
     W <trips>         unsolicited: the watchdog vented (no valid command for watchdog_ms)
+    E - ESTOP         unsolicited: the emergency-stop input became active; the box vented
+                      and stays stopped until a hello after the input was released
 
 :class:`BoxLogic` is the box itself, written once in Python: the simulated rig runs it
 and ``firmware/harness_box`` implements the same machine in C++ (the tests drive both).
@@ -44,6 +46,7 @@ ERRORS = {
     "RANGE": "a digit was not an integer between 0 and the box's cap",
     "UNARMED": "the box is not armed (it started, or was vented by X); a hello (H) arms it",
     "TRIPPED": "the watchdog vented the box; a hello (H) re-arms it",
+    "ESTOP": "the box's emergency-stop input is active (or was, since the last hello): outputs held at 0",
 }
 
 
@@ -111,6 +114,7 @@ class BoxState(StrEnum):
     UNARMED = "unarmed"  # after power-up or a vent (X): outputs 0, set-all refused until H
     ARMED = "armed"  # set-all commands are applied, the watchdog runs
     TRIPPED = "tripped"  # the watchdog vented: outputs 0 until the next H
+    STOPPED = "stopped"  # the emergency-stop input vented: outputs 0 until an H after its release
 
 
 @dataclass
@@ -118,7 +122,7 @@ class BoxEvent:
     """Something the box did, for logs and tests: applied digits, a vent, a refusal."""
 
     t: float
-    kind: str  # "set", "vent", "trip", "hello", "error"
+    kind: str  # "set", "vent", "trip", "hello", "estop", "release" (of the stop input), "error"
     digits: tuple[int, ...] = ()
     detail: str = ""
 
@@ -128,7 +132,9 @@ class BoxLogic:
     """The box's state machine, independent of any serial line or clock.
 
     ``feed(bytes, now)`` (or ``handle(line, now)`` for one line) returns the replies;
-    ``poll(now)`` runs the watchdog and returns an unsolicited ``W`` line when it vents.
+    ``poll(now)`` runs the watchdog and returns an unsolicited ``W`` line when it vents;
+    ``estop(active, now)`` takes the emergency-stop input's level and returns an unsolicited
+    ``E - ESTOP`` line when it becomes active.
     ``outputs`` are the digits driving the regulators; they are never above ``cap``
     (``apply`` clamps once more, as the firmware's DAC write does).
     """
@@ -142,6 +148,7 @@ class BoxLogic:
     last_valid: float = 0.0
     trips: int = 0
     events: list[BoxEvent] = field(default_factory=list)
+    estop_active: bool = False  # the emergency-stop input's last level (True: pressed, or a broken wire)
     _buf: bytearray = field(default_factory=bytearray, repr=False)
     _overflow: bool = field(default=False, repr=False)
 
@@ -168,6 +175,25 @@ class BoxLogic:
             self.vent(now, "trip")
             return encode("W", self.trips)
         return b""
+
+    def estop(self, active: bool, now: float) -> bytes:
+        """The emergency-stop input's level (the firmware reads it every loop).
+
+        Becoming active vents at once and latches the box ``STOPPED``; the reply is one
+        unsolicited ``E - ESTOP`` line per activation. Release only records it: the box
+        stays stopped (set-all refused ``ESTOP``, vent acknowledged) until a hello arrives
+        with the input released; a hello while it is active is refused ``E - ESTOP``.
+        """
+        active = bool(active)
+        if active == self.estop_active:
+            return b""
+        self.estop_active = active
+        if not active:
+            self.events.append(BoxEvent(now, "release"))
+            return b""
+        self.state = BoxState.STOPPED
+        self.vent(now, "estop")
+        return encode("E", "-", "ESTOP")
 
     def feed(self, data: bytes, now: float) -> bytes:
         """Take received bytes (any chunking); return the replies to the lines they complete.
@@ -200,6 +226,8 @@ class BoxLogic:
             return encode("E", "-", exc.code)
         cmd, args = tokens[0], tokens[1:]
         if cmd == "H" and not args:
+            if self.estop_active:  # the stop is still pressed: stay stopped, outputs at 0
+                return self._refuse(now, "-", "ESTOP")
             self.vent(now, "hello")
             self.state = BoxState.ARMED
             self.last_valid = now
@@ -225,7 +253,7 @@ class BoxLogic:
         except ValueError:
             return self._refuse(now, seq, "RANGE")
         if self.state is not BoxState.ARMED:
-            return self._refuse(now, seq, "UNARMED" if self.state is BoxState.UNARMED else "TRIPPED")
+            return self._refuse(now, seq, _REFUSAL[self.state])
         self.apply(digits, now, "set")
         self.last_valid = now
         return encode("A", seq, *self.outputs)
@@ -233,3 +261,7 @@ class BoxLogic:
     def _refuse(self, now: float, seq: int | str, code: str) -> bytes:
         self.events.append(BoxEvent(now, "error", detail=code))
         return encode("E", seq, code)
+
+
+# Why a set-all is refused in each state but armed.
+_REFUSAL = {BoxState.UNARMED: "UNARMED", BoxState.TRIPPED: "TRIPPED", BoxState.STOPPED: "ESTOP"}

@@ -8,7 +8,9 @@ the real arm (the same driver, protocol, watchdog, tracker client, frames and pa
   pseudo-terminal; the robot opens its slave side as a serial port. It records every
   byte it receives (``received``) and every event (applied digits, vents, watchdog
   trips, refusals) with its time, and can emulate the serial line's byte time (``baud``)
-  or stall (stop answering and applying: a hung or unplugged box).
+  or stall (stop answering and applying: a hung or unplugged box). ``estop(True)`` presses
+  its emergency-stop input (vented and latched, ``E - ESTOP`` on the line), ``estop(False)``
+  releases it.
 - **Arm**: the twin, obtained through the plugin registry (``harness.plugins``), steps one
   control period per set-all command, from the command's arrival: one command, one twin
   step, as on the twin itself, with the periods phase-locked to the host's (a late command
@@ -19,8 +21,11 @@ the real arm (the same driver, protocol, watchdog, tracker client, frames and pa
   the first; the same command again changes nothing. Box digits become the twin's device
   units through ``units_per_digit``.
 - **Tracker** (:class:`FakeTracker`): a NatNet server (``harness.hardware.natnet``) on
-  localhost at ``rate_hz``. Each frame shows the arm at ``now - latency`` (plus
-  uniform ``jitter``), linearly interpolated between the twin's step ends, moved into
+  localhost at ``rate_hz``, speaking NatNet ``natnet_version`` (3.0, 4.0 or 4.1) and
+  sending its frames by unicast to each client (the default) or, as Motive usually
+  streams, to a ``multicast_group`` (on the loopback interface, at ``data_port``).
+  Each frame shows the arm at ``now - latency`` (plus uniform ``jitter``), linearly
+  interpolated between the twin's step ends, moved into
   the tracker's frame by ``frame_offset`` (the base frame's pose in the tracker frame);
   a fraction ``drop_rate`` of frames is not sent (in bursts of ``drop_burst``). Faults
   for the plausibility gates: ``drop_next`` (an occlusion), ``jump_next`` (a false pose
@@ -66,8 +71,8 @@ class FakeBox:
     """:class:`BoxLogic` on a pseudo-terminal, in its own thread.
 
     ``on_command(digits, now, kind)`` is called (in the box thread, after the reply went
-    out) for every set-all applied and every vent, hello or watchdog trip (``kind`` says
-    which); ``poll(now)`` every few ms.
+    out) for every set-all applied and every vent, hello, watchdog trip or emergency stop
+    (``kind`` says which); ``poll(now)`` every few ms.
     """
 
     def __init__(
@@ -89,6 +94,12 @@ class FakeBox:
         self.stalled = False  # True: the link is cut (no byte reaches the logic, no reply leaves)
         self.max_gap_s = 0.0  # the longest the box loop went without looking at its line (a busy machine)
         self._lock = threading.Lock()
+        # The emergency-stop input, read by the box loop as the firmware reads its pin: the
+        # level, how many times it was set, and up to which of those the loop has acted.
+        self._estop = threading.Condition()
+        self._estop_input = False
+        self._estop_set = 0
+        self._estop_read = 0
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no line discipline: bytes pass as they are
         self.port = os.ttyname(self._slave)
@@ -101,6 +112,37 @@ class FakeBox:
         self._thread.start()
         return self
 
+    def estop(self, active: bool = True, timeout_s: float = 1.0) -> None:
+        """Press (``True``) or release (``False``) the box's emergency-stop input.
+
+        The box's loop reads it as the firmware reads its pin: a press vents at once,
+        latches the box stopped and writes ``E - ESTOP`` to the line; a release lets the
+        next hello re-arm it. Returns once the box has acted on it (within ``timeout_s``);
+        where the box's thread is not running (not started, or stopped), it acts here.
+        """
+        with self._estop:
+            self._estop_input = bool(active)
+            self._estop_set += 1
+            wanted = self._estop_set
+            self._estop.wait_for(lambda: self._estop_read >= wanted or not self._thread.is_alive(), timeout_s)
+            done = self._estop_read >= wanted
+        if not done and not self._thread.is_alive():
+            self._read_estop()
+
+    def _read_estop(self) -> None:
+        with self._estop:
+            level, seen = self._estop_input, self._estop_set
+        now = time.monotonic()
+        with self._lock:
+            e = self.logic.estop(level, now)
+        if e:
+            self._reply(e)
+            if self.on_command is not None:
+                self.on_command(list(self.logic.outputs), now, "estop")
+        with self._estop:
+            self._estop_read = max(self._estop_read, seen)
+            self._estop.notify_all()
+
     def _byte_time(self, n: int) -> None:
         if self.baud:
             time.sleep(n * 10.0 / self.baud)  # 8N1: ten bits per byte
@@ -112,6 +154,7 @@ class FakeBox:
             ready, _, _ = select.select([self._master], [], [], 0.002)
             t = time.monotonic()
             self.max_gap_s, last = max(self.max_gap_s, t - last), t
+            self._read_estop()  # before the line, as the firmware's loop: a command after a stop is refused
             if ready:
                 try:
                     chunk = os.read(self._master, 4096)
@@ -175,7 +218,16 @@ class FakeBox:
 
 
 class FakeTracker:
-    """A NatNet 3.0 server on localhost streaming named rigid bodies from ``pose_at(t)``."""
+    """A NatNet server on localhost streaming named rigid bodies from ``pose_at(t)``.
+
+    ``natnet_version`` (major, minor): 3.0, 4.0 or 4.1 (``natnet.VERSIONS``). Unicast (no
+    ``multicast_group``): a connect subscribes the sender's host at ``data_port`` (where the
+    ``motioncapture`` package listens), a keep-alive the socket it came from (the loopback
+    tracker's). Multicast: every frame goes to
+    ``multicast_group:data_port`` on the interface of ``host``, subscribed or not, and the
+    server info says so; connect, model definition and keep-alive are answered as in
+    unicast, and subscribe nothing. ``data_port`` 0: a free one.
+    """
 
     def __init__(
         self,
@@ -191,7 +243,17 @@ class FakeTracker:
         host: str = "127.0.0.1",
         port: int = 0,
         seed: int = 0,
+        natnet_version: tuple[int, int] = (3, 0),
+        multicast_group: str | None = None,
+        data_port: int = 0,
     ) -> None:
+        if tuple(natnet_version) not in natnet.VERSIONS:
+            raise UserError(f"the rig serves NatNet {', '.join(f'{a}.{b}' for a, b in natnet.VERSIONS)}")
+        self.natnet_version = (int(natnet_version[0]), int(natnet_version[1]), 0, 0)
+        try:
+            self.multicast_group = natnet.check_multicast_group(multicast_group) if multicast_group else None
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
         self.bodies = bodies
         self.pose_at = pose_at
         self.rate_hz = float(rate_hz)
@@ -205,7 +267,12 @@ class FakeTracker:
         self._cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._cmd.bind((host, port))
         self.address = self._cmd.getsockname()
-        self.data_port = _free_udp_port(host)
+        self.data_port = int(data_port) or _free_udp_port()
+        if self.multicast_group is not None:
+            # Out of the rig's own interface (loopback), looped back to this host's listeners.
+            self._cmd.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(self.address[0]))
+            self._cmd.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            self._cmd.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
         self.subscribers: list[tuple[str, int]] = []
         self.sent = 0
         self.dropped = 0
@@ -267,17 +334,23 @@ class FakeTracker:
             except (OSError, ValueError):
                 return
             if msg_id in (natnet.NAT_CONNECT, natnet.NAT_KEEPALIVE):
-                # A connect subscribes the data port the server info names (where the
+                # Unicast: a connect subscribes the data port the server info names (where the
                 # motioncapture package listens); a keep-alive subscribes the socket it came
                 # from (the loopback client), never before its model definition arrived.
-                sub = (addr[0], self.data_port) if msg_id == natnet.NAT_CONNECT else (addr[0], addr[1])
-                if sub not in self.subscribers:
-                    self.subscribers.append(sub)
-                del self.subscribers[:-16]
+                # Multicast: the group gets every frame, nobody is subscribed.
+                if self.multicast_group is None:
+                    sub = (addr[0], self.data_port) if msg_id == natnet.NAT_CONNECT else (addr[0], addr[1])
+                    if sub not in self.subscribers:
+                        self.subscribers.append(sub)
+                    del self.subscribers[:-16]
                 if msg_id == natnet.NAT_CONNECT:
-                    self._cmd.sendto(natnet.pack_server_info(self.data_port), addr)
+                    info = natnet.pack_server_info(
+                        self.data_port, version=self.natnet_version, multicast_group=self.multicast_group
+                    )
+                    self._cmd.sendto(info, addr)
             elif msg_id == natnet.NAT_REQUEST_MODELDEF:
-                self._cmd.sendto(natnet.pack_modeldef(list(enumerate(self.bodies, start=1))), addr)
+                bodies = list(enumerate(self.bodies, start=1))
+                self._cmd.sendto(natnet.pack_modeldef(bodies, version=self.natnet_version), addr)
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
@@ -313,11 +386,16 @@ class FakeTracker:
         points, faulty = self._faulty(np.asarray(points, dtype=np.float64))
         points = self.to_tracker.apply(points)
         bodies = [natnet.BodyPose(i, tuple(float(v) for v in p)) for i, p in enumerate(points, start=1)]
-        packet = natnet.pack_frame(self.frame_number, bodies, int(captured * 1e9), time.monotonic_ns())
+        packet = natnet.pack_frame(
+            self.frame_number, bodies, int(captured * 1e9), time.monotonic_ns(), version=self.natnet_version
+        )
+        if self.multicast_group is not None:
+            # No client to lose here: a failed send is the rig's own fault (it ends the tracker, Rig.failure).
+            self._cmd.sendto(packet, (self.multicast_group, self.data_port))
         for sub in list(self.subscribers):
             try:
                 self._cmd.sendto(packet, sub)
-            except OSError:
+            except OSError:  # a client gone (its port refused): the others still get their frames
                 pass
         self.sent += 1
         if faulty:
@@ -344,7 +422,9 @@ def _guarded(part: FakeBox | FakeTracker, run: Callable[[], None]) -> Callable[[
     return target
 
 
-def _free_udp_port(host: str) -> int:
+def _free_udp_port(host: str = "0.0.0.0") -> int:
+    """A UDP port free at ``host`` (default: on every interface, where the motioncapture
+    package binds its data port)."""
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind((host, 0))
     port = s.getsockname()[1]
@@ -384,6 +464,9 @@ class RigOptions:
     frame_offset: FrameTransform | None = None
     body_names: dict[str, str] = field(default_factory=dict)  # tracked point -> rigid-body name (default: same)
     tracker_port: int = 0
+    natnet_version: tuple[int, int] = (3, 0)  # 3.0, 4.0 or 4.1
+    multicast_group: str | None = None  # None: unicast to each client
+    data_port: int = 0  # where frames go (0: a free port)
 
 
 class Rig:
@@ -449,6 +532,9 @@ class Rig:
             frame_offset=o.frame_offset,
             port=o.tracker_port,
             seed=o.seed,
+            natnet_version=o.natnet_version,
+            multicast_group=o.multicast_group,
+            data_port=o.data_port,
         )
 
     # ------------------------------------------------------------------ life

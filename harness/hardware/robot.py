@@ -35,31 +35,56 @@ exception, a failed case), when a step or a plausibility gate fails (stalled box
 tracker, a pose the arm cannot be in: ``harness.hardware.gates``), and at once on SIGTERM,
 which is turned into an interruption (``Terminated``, a ``KeyboardInterrupt``) while the
 robot is open so that the run's cleanup and the finished cases' files happen as on Ctrl-C.
-The firmware's watchdog covers what no code can: a killed process, a pulled cable.
+The stop key (space or Esc on the terminal, while an episode runs:
+``harness.hardware.operator``) and the box's emergency-stop input end the run the same
+way, vented. While armed, the loop runs under ``SCHED_FIFO`` where permitted
+(``Safety.realtime``). The firmware's watchdog covers what no code can: a killed process,
+a pulled cable.
 """
 
 from __future__ import annotations
 
 import gc
 import signal
+import sys
 import threading
 import time
+import weakref
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from enum import StrEnum
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from harness.errors import Terminated, UserError
-from harness.hardware.driver import BoxDriver, BoxFault, HardwareError, UnsafeCommand, WatchdogTripped
+from harness.hardware.driver import (
+    BoxDriver,
+    BoxFault,
+    EmergencyStop,
+    HardwareError,
+    UnsafeCommand,
+    WatchdogTripped,
+)
 from harness.hardware.frames import FrameTransform
-from harness.hardware.gates import GateLimits, PoseGates
+from harness.hardware.gates import MIN_DT_S, GateLimits, PoseGates
+from harness.hardware.operator import RealTimePriority, StopKey
 from harness.hardware.timing import TIMING_SCHEMA, Pacer, TimingLimits, TimingLog, TimingRow
 from harness.hardware.tracker import Frame, Tracker
 from harness.interfaces import Robot
 from harness.spec import RobotSpec, Scenario
+
+GATES_SCHEMA = {
+    "type": "object",
+    "properties": {
+        "step": {"type": "integer"},
+        "frames_checked": {"type": "integer", "description": "tracker frames the gates passed since the last step"},
+        "max_speed_mm_s": {"type": "number", "description": "fastest tracked point between two of them, mm/s"},
+        "speed_limit_mm_s": {"type": "number", "description": "the speed gate's limit (max_speed_mm_s), mm/s"},
+    },
+}
 
 
 class TrackerLost(HardwareError):
@@ -102,6 +127,10 @@ class Safety:
     # average to what was asked); "round": round each command on its own.
     quantise: str = "diffuse"
     gates: GateLimits = field(default_factory=GateLimits)
+    # The control loop under SCHED_FIFO while armed: "auto" when permitted, "fifo" required, "off".
+    realtime: str = "auto"
+    # Space or Esc on the terminal vents at once and interrupts the run (while an episode runs).
+    stop_key: bool = True
 
 
 def whole_digits(
@@ -176,9 +205,54 @@ class HardwareRobot(Robot):
         self._old_sigterm: Any = None
         self.state = ArmState.OPEN
         self.tripped: tuple[float, str] | None = None  # when (monotonic) and why a gate last vented the arm
+        self._serial_log: Any = None
+        self._gate_state: dict[str, float] = {"frames": 0, "max_speed_mm_s": 0.0}  # the last step's
+        self._stop_requested = False
+        self.priority = RealTimePriority(safety.realtime)
+        self.stop_key = StopKey(_weak(self._stop_pressed), enabled=safety.stop_key)
         box.hello(k)  # is it a box of this protocol, with enough channels? (one line if not)
         self._vent_quietly()  # disarmed until the first command (see _arm): no watchdog trip while idle
+        self._check_cap()
         self._install_sigterm()
+
+    def _check_cap(self) -> None:
+        """Refuse, now rather than at the first large command mid-case, a box whose firmware caps
+        the chambers below the spec's upper bounds (the firmware's ``CAP``)."""
+        info = self.box.info
+        if info is None:
+            return
+        top = np.floor(self._high * self.digits_per_unit + 1e-6)
+        over = np.flatnonzero(top > info.cap)
+        if over.size:
+            i = int(over[0])
+            fits = info.cap / self.digits_per_unit[i]
+            raise UserError(
+                f"{self.spec.name}: the box's firmware caps every chamber at digit {info.cap} ({fits:g} device "
+                f"units), below actuation_high {self._high[i]:g} ({top[i]:.0f} digits): lower actuation_high to "
+                f"{np.floor(fits * 1000) / 1000:g} or flash the firmware with CAP {top[i]:.0f}"
+            )
+
+    def open_serial_log(self, path: Path) -> None:
+        """From now on, write every line sent to and received from the box, with its time
+        (seconds since the epoch), to ``path`` (appended; line-buffered, so a crash keeps all
+        but the line being written)."""
+        self._close_serial_log()
+        self._serial_log = open(path, "a", buffering=1, encoding="ascii", errors="backslashreplace")  # noqa: SIM115
+        self._serial_log.write(f"# {self.spec.name}: the box on {self.box.port_name}; '>' sent, '<' received\n")
+        self.box.wire_log = self._serial_log
+
+    def log_to(self, folder: Path) -> None:
+        """The runner's call with its run directory: the raw serial log goes to ``serial.log`` there."""
+        self.open_serial_log(Path(folder) / "serial.log")
+
+    def _close_serial_log(self) -> None:
+        if self._serial_log is not None:
+            self.box.wire_log = None
+            try:
+                self._serial_log.close()
+            except OSError:
+                pass
+            self._serial_log = None
 
     # ------------------------------------------------------------------ signals
     def _install_sigterm(self) -> None:
@@ -189,6 +263,19 @@ class HardwareRobot(Robot):
             raise Terminated("SIGTERM")
 
         self._old_sigterm = signal.signal(signal.SIGTERM, handler)
+
+    def _stop_pressed(self) -> None:
+        """The stop key (in its thread): no further command, the run interrupted as by Ctrl-C,
+        and the arm vented now (the box driver serialises this vent with the loop's command)."""
+        self._stop_requested = True
+        print("harness: stop key pressed: venting the arm", file=sys.stderr, flush=True)
+        main = threading.main_thread().ident
+        if main is not None:
+            signal.pthread_kill(main, signal.SIGINT)  # the loop's thread, so that a sleep there ends too
+        try:
+            self.box.vent()
+        except (HardwareError, OSError, ValueError):
+            pass  # the loop's own vent on its way out (and the firmware's watchdog) remain
 
     # ------------------------------------------------------------------ conversions
     def to_digits(self, units: np.ndarray) -> list[int]:
@@ -237,7 +324,11 @@ class HardwareRobot(Robot):
             pts = self._observe(frame)
             why = self.gates.pose_reason(pts)
             if why is None and last is not None:
-                why = self.gates.move_reason(last[1], pts, _stamp(frame) - _stamp(last[0]))
+                dt = _stamp(frame) - _stamp(last[0])
+                why = self.gates.move_reason(last[1], pts, dt)
+                speed = float(np.linalg.norm(pts - last[1], axis=1).max()) / max(dt, MIN_DT_S)
+                self._gate_state["max_speed_mm_s"] = max(self._gate_state["max_speed_mm_s"], speed * 1000.0)
+            self._gate_state["frames"] += 1
             if why is not None:
                 self._trip(why)
             last = self._checked = (frame, pts)
@@ -306,6 +397,9 @@ class HardwareRobot(Robot):
         gc.freeze()
         self.box.vent()  # a box that does not answer fails the reset, and so the case
         self.state = ArmState.INACTIVE
+        if self.box.estopped:
+            self._emergency_stop()  # pressed since the last episode: the run ends, not just this case
+        self.stop_key.start()  # from now until the episode's vent: space or Esc vents at once
         if self.safety.reset_settle_s > 0:
             time.sleep(self.safety.reset_settle_s)  # vented: the arm comes to rest
         # The box stays disarmed until the first command (see _arm): what comes between, the
@@ -344,6 +438,11 @@ class HardwareRobot(Robot):
         if self.safety.max_slew is not None:
             units = self._prev_units + np.clip(units - self._prev_units, -self.safety.max_slew, self.safety.max_slew)
         digits = self.to_digits(units)
+        if self._stop_requested:  # the stop key: not one command more
+            self._vent_quietly()
+            raise KeyboardInterrupt
+        if self.box.estopped:
+            self._emergency_stop()
         first = self.state is not ArmState.ARMED  # the episode's first command, or the first after a vent
         if first:
             self._arm()
@@ -352,6 +451,8 @@ class HardwareRobot(Robot):
             self.pacer.start()  # the schedule starts with the first command, not at the reset
         try:
             ack = self.box.set_all(digits)
+        except EmergencyStop:
+            self._emergency_stop()
         except WatchdogTripped as exc:
             self._vent_quietly()
             gap = f"{(t_send - self._t_send) * 1000:.0f} ms after the previous command" if not first else "at arming"
@@ -372,6 +473,7 @@ class HardwareRobot(Robot):
                 self.pacer.nudge(synced.received - self.pacer.last - self.safety.frame_margin_s)
             frame = synced or frame
         now = self._t_end = time.monotonic()
+        self._gate_state = {"frames": 0, "max_speed_mm_s": 0.0}  # this step's (for /gates)
         self._gate()  # every frame since the last step, before the controller sees any of them
         fresh = self._fresh(frame, now)
         if fresh:
@@ -385,7 +487,17 @@ class HardwareRobot(Robot):
         latency = now - frame.captured if frame is not None and frame.captured is not None else None
         self.timing.add(
             TimingRow(
-                self._step_i, period, command_period, compute, late, min(age, 1e6), latency, not fresh, ack, digits
+                self._step_i,
+                period,
+                command_period,
+                compute,
+                late,
+                min(age, 1e6),
+                latency,
+                not fresh,
+                ack,
+                digits,
+                [float(d) for d in np.asarray(digits) / self.digits_per_unit],
             )
         )
         self._step_i += 1
@@ -404,10 +516,25 @@ class HardwareRobot(Robot):
         episode's first command, so that its watchdog guards the commands, not the wait for them."""
         try:
             self.box.hello(self.spec.n_actuators)
+        except EmergencyStop:
+            self._emergency_stop()
         except (HardwareError, UserError) as exc:
             self._vent_quietly()
             raise BoxFault(f"the box did not arm for the first command: {exc}") from None
         self.state = ArmState.ARMED
+        self.priority.enter()  # the loop under SCHED_FIFO while armed, when permitted
+
+    def _emergency_stop(self) -> None:
+        """The box's emergency-stop input was active: vented, and the run interrupted as by
+        Ctrl-C (its finished cases kept), rather than one case after another failing. The box
+        re-arms only for a robot built anew, once the stop is released."""
+        self._vent_quietly()
+        print(
+            "harness: the box's emergency stop was pressed: the arm is vented and the run stops",
+            file=sys.stderr,
+            flush=True,
+        )
+        raise KeyboardInterrupt
 
     def _vent_quietly(self) -> None:
         if self.state not in (ArmState.OPEN, ArmState.CLOSED):
@@ -416,11 +543,15 @@ class HardwareRobot(Robot):
             self.box.vent()
         except (HardwareError, OSError, ValueError):
             pass  # the firmware watchdog vents a box we cannot reach
+        finally:
+            self.priority.leave()
 
     def vent(self) -> None:
         """Vent and disarm at once (best effort): the runner calls it when a case ends, ok or
-        failed, so that the arm never holds a case's last command while nothing commands it."""
+        failed, so that the arm never holds a case's last command while nothing commands it.
+        The stop key listens again from the next reset."""
         self._vent_quietly()
+        self.stop_key.stop()
 
     def timing_summary(self) -> dict[str, Any]:
         """This episode's timing (see ``TimingLog.summary``)."""
@@ -433,13 +564,23 @@ class HardwareRobot(Robot):
     # The real_time capability (harness.RealTime): what the runner asks of a real arm.
 
     def log_channels(self) -> dict[str, tuple[str, dict[str, Any]]]:
-        """Each step's period, tracker age and overruns go to ``/timing``."""
-        return {"/timing": ("harness.Timing", TIMING_SCHEMA)}
+        """Each step's period, tracker age and overruns go to ``/timing``; what the pose gates
+        checked since the previous step to ``/gates``."""
+        return {"/timing": ("harness.Timing", TIMING_SCHEMA), "/gates": ("harness.Gates", GATES_SCHEMA)}
 
     def step_log(self) -> dict[str, dict[str, Any]]:
-        """The last step's timing row."""
+        """The last step's timing row and what the gates checked in it (the frames since the step before)."""
         last = self.timing.last
-        return {} if last is None else {"/timing": last.message()}
+        if last is None:
+            return {}
+        limit = self.gates.limits.max_speed_m_s
+        gates = {
+            "step": last.step,
+            "frames_checked": int(self._gate_state["frames"]),
+            "max_speed_mm_s": self._gate_state["max_speed_mm_s"],
+            **({"speed_limit_mm_s": limit * 1000.0} if limit is not None else {}),
+        }
+        return {"/timing": last.message(), "/gates": gates}
 
     def end_case(self, failed: bool) -> str | None:
         """Vent (a real arm never holds a case's last command while nothing commands it);
@@ -469,13 +610,29 @@ class HardwareRobot(Robot):
             else None
         )
         try:
+            self.stop_key.stop()
             self.box.close()
+            self.priority.leave()
             self.tracker.close()
+            self._close_serial_log()
         finally:
             if old is not None:
                 signal.signal(signal.SIGINT, old[0])
                 signal.signal(signal.SIGTERM, self._old_sigterm if self._old_sigterm is not None else old[1])
                 self._old_sigterm = None
+
+
+def _weak(method: Any) -> Any:
+    """``method`` called through a weak reference: a robot that its user drops unclosed is
+    freed (and its port released) at once, not kept alive by its own stop key."""
+    ref = weakref.WeakMethod(method)
+
+    def call() -> None:
+        bound = ref()
+        if bound is not None:
+            bound()
+
+    return call
 
 
 def _stamp(frame: Frame) -> float:

@@ -11,7 +11,10 @@ controller trained at 10 Hz expects.
 step's end to the next, the command-to-command period, the controller's share, lateness,
 tracker age, dropped frames, acknowledgement latency) and its summary, which the runner writes
 to the case's MCAP (``/timing``) and ``results.json``; :class:`TimingLimits` says when
-a case has too many overruns or dropped frames to count.
+a case has too many overruns, off-period commands or dropped frames to count. Both
+periods are judged: the loop's (an overrun: a tick after its deadline) and the commands'
+(what the arm feels: a step that waited long for a late frame sends its command late and the
+next one early, while the loop's ticks stay on time).
 """
 
 from __future__ import annotations
@@ -75,8 +78,12 @@ class Pacer:
 class TimingLimits:
     """When a case's timing is too poor to score (each a fraction of its steps)."""
 
-    overrun_tolerance_s: float = 0.005  # a period longer than 1/rate + this is an overrun
-    max_overrun_fraction: float = 0.02
+    overrun_tolerance_s: float = 0.005  # a loop period longer than 1/rate + this is an overrun
+    max_overrun_fraction: float = 0.02  # of the steps, for overruns and for off-period commands alike
+    # A command period further than this from 1/rate, either way, is off period. Looser than
+    # the loop's: a command carries the controller's and the frame's jitter, a few ms under
+    # load, which the arm's pneumatics (a lag of a period and more) do not feel.
+    command_tolerance_s: float = 0.02
     max_dropped_fraction: float = 0.05
 
 
@@ -94,6 +101,7 @@ class TimingRow:
     dropped: bool  # no fresh pose this step: the last one was held
     ack_s: float  # the box's acknowledgement latency
     digits: list[int] = field(default_factory=list)
+    applied: list[float] = field(default_factory=list)  # the digits in device units: what the arm got
 
     def message(self) -> dict[str, Any]:
         """The ``/timing`` MCAP message (fields that do not apply are left out)."""
@@ -113,6 +121,11 @@ TIMING_SCHEMA = {
         "dropped": {"type": "boolean", "description": "no fresh pose: the last one was held"},
         "ack_s": {"type": "number", "description": "box acknowledgement latency, s"},
         "digits": {"type": "array", "items": {"type": "integer"}, "description": "box digits sent"},
+        "applied": {
+            "type": "array",
+            "items": {"type": "number"},
+            "description": "the digits sent, in device units: the actuation after the slew limit and whole digits",
+        },
     },
 }
 
@@ -139,6 +152,11 @@ class TimingLog:
         """Whether a step's period exceeded the rate's by more than the tolerance."""
         return row.period_s > self.period + self.limits.overrun_tolerance_s
 
+    def off_period(self, row: TimingRow) -> bool:
+        """Whether a step's command came further than the tolerance from one period after the last."""
+        cp = row.command_period_s
+        return cp is not None and abs(cp - self.period) > self.limits.command_tolerance_s
+
     def summary(self) -> dict[str, Any]:
         """Period percentiles (ms), overruns, drops and tracker ages of the episode."""
         n = len(self.rows)
@@ -164,6 +182,7 @@ class TimingLog:
             "command_period_p99_ms": float(np.percentile(commands, 99)),
             "compute_p99_ms": float(np.percentile(compute, 99)),
             "overruns": sum(self.overrun(r) for r in self.rows),
+            "commands_off_period": sum(self.off_period(r) for r in self.rows),
             "dropped": sum(r.dropped for r in self.rows),
             "tracker_age_p99_ms": float(np.percentile(ages, 99)),
             "tracker_age_max_ms": float(ages.max()),
@@ -185,6 +204,12 @@ class TimingLog:
                 f"{s['overruns']} of {n} steps overran the {self.period * 1000:.0f} ms period by more than "
                 f"{lim.overrun_tolerance_s * 1000:.0f} ms (at most {lim.max_overrun_fraction:.0%} allowed; "
                 f"p99 period {s['period_p99_ms']:.1f} ms)"
+            )
+        if s["commands_off_period"] > math.floor(lim.max_overrun_fraction * n):
+            return (
+                f"{s['commands_off_period']} of {n} commands came more than {lim.command_tolerance_s * 1000:.0f} ms "
+                f"off the {self.period * 1000:.0f} ms period (at most {lim.max_overrun_fraction:.0%} allowed; "
+                f"command period p1 {s['command_period_p1_ms']:.1f} ms, p99 {s['command_period_p99_ms']:.1f} ms)"
             )
         if s["dropped"] > math.floor(lim.max_dropped_fraction * n):
             return (

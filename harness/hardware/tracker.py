@@ -15,8 +15,10 @@ base frame). Two kinds:
   (``harness.hardware.mocap_bridge``).
 - :class:`LoopbackTracker`: a small client of the NatNet subset that the simulated rig
   serves (``harness.hardware.natnet``), for rehearsals and tests without that package.
-  The rig stamps each frame with its capture time on the shared monotonic clock, so
-  this tracker also reports the latency since capture.
+  It follows the server info: the NatNet version (3.0, 4.0, 4.1) and, when the server
+  multicasts, its group (joined on the interface that reaches the server). The rig stamps
+  each frame with its capture time on the shared monotonic clock, so this tracker also
+  reports the latency since capture.
 """
 
 from __future__ import annotations
@@ -179,18 +181,44 @@ class MotionCaptureTracker(Tracker):
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
         )
-        ready: dict[str, bytes] = {}
-        reader = threading.Thread(target=lambda: ready.update(line=self._proc.stdout.readline()), daemon=True)
-        reader.start()
-        reader.join(connect_timeout_s)
-        line = ready.get("line", b"")
+        line = self._line(connect_timeout_s)
         if line != b"READY\n":
             self._kill()
             why = line.decode(errors="replace").strip().removeprefix("ERROR ") or (
                 f"no answer within {connect_timeout_s:g} s"
             )
             raise UserError(f"cannot connect to the {mocap_type} motion-capture system at {host}: {why}")
+        # The bodies streamed (seen in the first frames): a wrong name is refused now, with those names.
+        line = self._line(connect_timeout_s)
+        streamed: list[str] | None = None
+        if line.startswith(b"BODIES "):
+            try:
+                streamed = [str(n) for n in json.loads(line.removeprefix(b"BODIES "))]
+            except ValueError:
+                streamed = None
+        if streamed is None:
+            self._kill()
+            raise UserError(
+                f"the {mocap_type} motion-capture system at {host} sent no frame within {connect_timeout_s:g} s "
+                "(is it streaming? for OptiTrack: Motive's streaming on, to this host)"
+            )
+        self.names = {i: name for i, name in enumerate(streamed)}
+        missing = [b for b in self.bodies if b not in streamed]
+        if missing:
+            self._kill()
+            raise UserError(
+                f"the {mocap_type} motion-capture system at {host} streams no body {', '.join(missing)}; it has: "
+                f"{', '.join(streamed) or 'none'}"
+            )
         self.start()
+
+    def _line(self, timeout_s: float) -> bytes:
+        """One line of the bridge's, or b"" when none came within ``timeout_s``."""
+        got: dict[str, bytes] = {}
+        reader = threading.Thread(target=lambda: got.update(line=self._proc.stdout.readline()), daemon=True)
+        reader.start()
+        reader.join(timeout_s)
+        return got.get("line", b"")
 
     def _read_frame(self) -> tuple[dict[str, np.ndarray], float | None] | None:
         from harness.hardware import mocap_bridge
@@ -222,13 +250,26 @@ class MotionCaptureTracker(Tracker):
 class LoopbackTracker(Tracker):
     """A client of the simulated rig's tracker (the NatNet subset of ``harness.hardware.natnet``).
 
+    Unicast: frames come to the socket that asked (its keep-alives, every second,
+    subscribe it). Multicast (the server info says so): a second socket at the server's
+    data port joins its group on ``interface``; no keep-alive is sent.
+
     Args:
         host, port: the rig's command port (``harness rig`` prints it).
         bodies: rigid-body names to read.
         connect_timeout_s: how long to wait for the rig's answers.
+        interface: the local IPv4 address to join a multicast group on (default: the one
+            this host reaches ``host`` from: 127.0.0.1 for a rig on localhost).
     """
 
-    def __init__(self, host: str, port: int, bodies: tuple[str, ...], connect_timeout_s: float = 2.0) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        bodies: tuple[str, ...],
+        connect_timeout_s: float = 2.0,
+        interface: str | None = None,
+    ) -> None:
         super().__init__(bodies)
         self.address = (host, int(port))
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -237,12 +278,21 @@ class LoopbackTracker(Tracker):
         try:
             info = self._request(natnet.NAT_CONNECT, natnet.NAT_SERVERINFO)
             self.server = natnet.unpack_server_info(info)
-            self.names = natnet.unpack_modeldef(self._request(natnet.NAT_REQUEST_MODELDEF, natnet.NAT_MODELDEF))
+            self.version = self.server.natnet_version[:2]
+            if self.version in natnet.VERSIONS:
+                payload = self._request(natnet.NAT_REQUEST_MODELDEF, natnet.NAT_MODELDEF)
+                self.names = natnet.unpack_modeldef(payload, self.version)
         except (TimeoutError, OSError, ValueError) as exc:
             self._sock.close()
             raise UserError(
                 f"no tracker answers at {host}:{port} ({exc or 'timeout'}); is 'harness rig' running?"
             ) from None
+        if self.version not in natnet.VERSIONS:
+            self._sock.close()
+            raise UserError(
+                f"the tracker at {host}:{port} speaks NatNet {'.'.join(map(str, self.version))}; the loopback "
+                f"tracker reads {', '.join(f'{a}.{b}' for a, b in natnet.VERSIONS)}"
+            )
         missing = [b for b in self.bodies if b not in self.names.values()]
         if missing:
             self._sock.close()
@@ -251,10 +301,37 @@ class LoopbackTracker(Tracker):
                 f"{', '.join(self.names.values()) or 'none'}"
             )
         self._sock.settimeout(0.2)
-        # The keep-alive subscribes this socket to the frames (and keeps it subscribed).
-        self._sock.sendto(natnet.message(natnet.NAT_KEEPALIVE), self.address)
+        self._data = self._sock
+        self.interface: str | None = None
+        if self.server.multicast:
+            self.interface = interface or _local_address(host, int(port))
+            self._data = self._join(self.server.multicast_group, self.server.data_port, self.interface)
+        else:
+            # The keep-alive subscribes this socket to the frames (and keeps it subscribed).
+            self._sock.sendto(natnet.message(natnet.NAT_KEEPALIVE), self.address)
         self._last_keepalive = time.monotonic()
         self.start()
+
+    def _join(self, group: str, port: int, interface: str) -> socket.socket:
+        """A socket at ``port`` that joined ``group`` on ``interface``; a one-line UserError otherwise."""
+        data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            data.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # other listeners of the group may share it
+            try:
+                data.bind((group, port))  # only this group's datagrams (Linux, macOS)
+            except OSError:
+                data.bind(("0.0.0.0", port))
+            mreq = socket.inet_aton(group) + socket.inet_aton(interface)
+            data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+        except OSError as exc:
+            data.close()
+            self._sock.close()
+            raise UserError(
+                f"cannot join the tracker's multicast group {group} (data port {port}) on interface {interface}: "
+                f"{exc.strerror or exc}"
+            ) from None
+        data.settimeout(0.2)
+        return data
 
     def _request(self, msg_id: int, reply_id: int) -> bytes:
         self._sock.sendto(natnet.message(msg_id), self.address)
@@ -268,26 +345,27 @@ class LoopbackTracker(Tracker):
 
     def _read_frame(self) -> tuple[dict[str, np.ndarray], float | None] | None:
         now = time.monotonic()
-        if now - self._last_keepalive > 1.0:
+        if not self.server.multicast and now - self._last_keepalive > 1.0:
             self._sock.sendto(natnet.message(natnet.NAT_KEEPALIVE), self.address)
             self._last_keepalive = now
+        sock = self._data
         try:
-            packet, _ = self._sock.recvfrom(natnet.MAX_PACKET)
+            packet, _ = sock.recvfrom(natnet.MAX_PACKET)
         except TimeoutError:
             return None
         # Drain to the newest frame: an old one is worth nothing once a newer one is here.
-        self._sock.setblocking(False)
+        sock.setblocking(False)
         try:
             while True:
-                packet, _ = self._sock.recvfrom(natnet.MAX_PACKET)
+                packet, _ = sock.recvfrom(natnet.MAX_PACKET)
         except (BlockingIOError, InterruptedError):
             pass
         finally:
-            self._sock.settimeout(0.2)
+            sock.settimeout(0.2)
         msg_id, payload = natnet.split(packet)
         if msg_id != natnet.NAT_FRAMEOFDATA:
             return None
-        data = natnet.unpack_frame(payload)
+        data = natnet.unpack_frame(payload, self.version)
         bodies = {}
         for b in data.bodies:
             name = self.names.get(b.body_id)
@@ -299,10 +377,23 @@ class LoopbackTracker(Tracker):
 
     def close(self) -> None:
         super().close()
-        try:
-            self._sock.close()
-        except OSError:
-            pass
+        for sock in {self._sock, self._data}:
+            try:
+                sock.close()
+            except OSError:
+                pass
+
+
+def _local_address(host: str, port: int) -> str:
+    """The local IPv4 address this host reaches ``host`` from (no datagram is sent)."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.connect((host, port))
+        return str(probe.getsockname()[0])
+    except OSError:
+        return "0.0.0.0"  # let the kernel choose
+    finally:
+        probe.close()
 
 
 def open_tracker(

@@ -38,6 +38,14 @@ class MocapType(StrEnum):
     MOCK = "mock"  # the package's static test source
 
 
+class RealTimeMode(StrEnum):
+    """Whether the control loop runs under SCHED_FIFO while the arm is armed."""
+
+    AUTO = "auto"  # when this process may (else one line says so, and it runs at normal priority)
+    FIFO = "fifo"  # required: refused at start-up when not permitted
+    OFF = "off"
+
+
 class Quantise(StrEnum):
     """How device units become the box's whole digits."""
 
@@ -82,9 +90,15 @@ class ArmSettings(Settings):
     sync_to_frame: bool = setting(
         True, "read the first frame after each period's end (false: the newest frame at the period's end)"
     )
-    overrun_ms: float = setting(5.0, "a step period longer than 1/rate + this is an overrun (ms)", gt=0, le=1000)
+    overrun_ms: float = setting(5.0, "a loop period longer than 1/rate + this is an overrun (ms)", gt=0, le=1000)
+    command_jitter_ms: float = setting(
+        20.0, "a command period further than this from 1/rate, either way, is off period (ms)", gt=0, le=1000
+    )
     max_overrun_pct: float = setting(
-        2.0, "a case with more overruns than this percentage of its steps fails", ge=0, le=100
+        2.0,
+        "a case with more overruns, or more off-period commands, than this percentage of its steps fails",
+        ge=0,
+        le=100,
     )
     max_dropped_pct: float = setting(
         5.0, "a case with more steps without a fresh pose than this percentage fails", ge=0, le=100
@@ -115,6 +129,10 @@ class ArmSettings(Settings):
         ge=0,
         le=1000,
     )
+    realtime: RealTimeMode = setting(
+        RealTimeMode.AUTO, "the control loop under SCHED_FIFO while armed: auto (when permitted), fifo, off"
+    )
+    stop_key: bool = setting(True, "space or Esc on the terminal vents the arm at once and stops the run")
 
     @classmethod
     def from_config(cls: type[S], config: Mapping[str, Any] | None, owner: str = "") -> S:
