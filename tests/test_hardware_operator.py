@@ -110,3 +110,18 @@ def test_the_stop_key_vents_the_arm_at_once_and_stops_the_run_keeping_finished_c
         assert not [e for e in rig.box.events("set") if e.t > vent.t]  # not one command after it
         assert len((tmp_path / "run" / "results.csv").read_text().splitlines()) == 2  # the first case kept
 
+
+
+def test_a_background_job_has_no_stop_key(monkeypatch):
+    master, slave = os.openpty()
+    stream = os.fdopen(slave, "rb", buffering=0)
+    before = termios.tcgetattr(slave)
+    monkeypatch.setattr(os, "tcgetpgrp", lambda fd: os.getpgrp() + 1)  # another group holds the terminal
+    key = StopKey(lambda: None, stream=stream)
+    try:
+        key.start()
+        assert not key.listening and termios.tcgetattr(slave) == before  # the terminal untouched: no SIGTTOU
+    finally:
+        key.stop()
+        stream.close()
+        os.close(master)

@@ -12,7 +12,8 @@ says once, in one line, when it is not; ``"fifo"`` refuses to start without it; 
 vent): space or Esc calls ``on_press`` in the key's thread (the robot vents the arm there
 and interrupts the run, as Ctrl-C does). The terminal is in cbreak mode meanwhile (keys are
 read one by one and not echoed; Ctrl-C still interrupts) and restored afterwards; without a
-terminal on stdin (a script, a CI job) there is no stop key.
+terminal on stdin (a script, a CI job), and in a job in the background of its terminal,
+there is no stop key.
 """
 
 from __future__ import annotations
@@ -118,6 +119,8 @@ class StopKey:
         import tty
 
         fd = self.stream.fileno()
+        if _in_background(fd):
+            return  # setting or reading the terminal would stop the process (SIGTTOU, SIGTTIN)
         try:
             self._saved = termios.tcgetattr(fd)
             tty.setcbreak(fd, termios.TCSANOW)
@@ -157,6 +160,15 @@ class StopKey:
             except (termios.error, OSError, ValueError):
                 pass
             self._saved = None
+
+
+def _in_background(fd: int) -> bool:
+    """Whether this process is a background job of its controlling terminal ``fd`` (a terminal
+    that is not its controlling one has no job control over it: False)."""
+    try:
+        return os.tcgetpgrp(fd) != os.getpgrp()
+    except OSError:
+        return False
 
 
 def _is_terminal(stream: Any) -> bool:
