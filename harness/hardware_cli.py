@@ -109,6 +109,11 @@ def _configure_rig(p: argparse.ArgumentParser) -> None:
         default=None,
         help="tracker: UDP port frames go to (default: 1511 with --multicast, else a free one)",
     )
+    p.add_argument(
+        "--readback",
+        action="store_true",
+        help="box: fit a pressure readback (P answered with the twin's chamber pressures; default: an old box)",
+    )
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: at Ctrl-C or SIGTERM)")
     p.add_argument(
         "--log",
@@ -173,6 +178,7 @@ def rig_options(args: argparse.Namespace) -> Any:
         natnet_version=version,
         multicast_group=group,
         data_port=data_port,
+        readback=args.readback,
     )
 
 

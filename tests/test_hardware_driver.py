@@ -319,3 +319,47 @@ def test_the_wire_log_holds_every_line_sent_and_received_with_its_time(box, tmp_
     assert all(t0 <= float(r[0]) <= time.time() for r in rows)
     assert [decode(r[2].encode())[0] for r in rows[:4]] == ["H", "H", "S", "A"]
     assert decode(rows[3][2].encode())[2:] == ["3", "2", "1"]
+
+
+class _OldFirmware(BoxLogic):
+    """A box from before the pressure read: it refuses an unknown command ``E <seq> FORMAT``."""
+
+    def handle(self, line, now):
+        if line.startswith(b"P "):
+            return self._refuse(now, decode(line)[1], "FORMAT")
+        return super().handle(line, now)
+
+
+def test_read_pressures_on_a_fitted_an_unfitted_and_an_old_box():
+    fake = FakeBox(3, baud=None, readback=lambda now: [7, 80, 255]).start()
+    d = BoxDriver(fake.port, ack_timeout_s=0.2)
+    try:
+        with pytest.raises(UnsafeCommand):
+            d.read_pressures()  # before the hello: nothing is written
+        d.hello(3)
+        d.set_all([1, 2, 3])
+        assert d.read_pressures() == [7, 80, 255]
+        assert fake.logic.outputs == [1, 2, 3]  # the read changed nothing
+        assert _sent_lines(fake)[-1][0] == "P"
+        d.set_all([4, 5, 6])  # the exchanges stay in step: the read left no reply behind
+    finally:
+        d.close()
+        fake.close()
+    for logic, code in ((BoxLogic, "NOREAD"), (_OldFirmware, "FORMAT")):
+        with _driver_on(logic, 0.1) as (fake, d):
+            assert d.read_pressures() is None
+            assert [e.detail for e in fake.events("error")] == [code]  # answered, not timed out
+            assert d.set_all([9, 9, 9]) > 0 and d.resent == 0 and fake.logic.outputs == [9, 9, 9]
+
+
+def test_an_unanswered_read_is_sent_once_more_then_a_stalled_box(box):
+    box.logic.readback = lambda now: [1, 1, 1]
+    d = BoxDriver(box.port, ack_timeout_s=0.2)
+    d.hello(3)
+    box.stalled = True
+    t0 = time.monotonic()
+    with pytest.raises(BoxStalled, match="pressure read"):
+        d.read_pressures(timeout_s=0.03)
+    assert time.monotonic() - t0 < 0.15 and d.resent == 1  # its own timeout, not the ack's
+    box.stalled = False
+    d.close()

@@ -14,12 +14,15 @@ from harness.hardware.protocol import BoxLogic, BoxState, crc8, decode, encode
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware" / "harness_box"
 
-# Reads "F <ms> <hex bytes>" (feed), "P <ms>" (poll) and "K <ms> <0|1>" (the emergency-stop
-# input's level); prints the reply in hex, the state and the outputs.
+# Reads "F <ms> <hex bytes>" (feed), "P <ms>" (poll), "K <ms> <0|1>" (the emergency-stop
+# input's level) and "V <ms> <r1,r2,..|->" (the pressure readback's values from now on, or "-":
+# not fitted); prints the reply in hex, the state and the outputs.
 DRIVER = r"""
 #include <stdio.h>
 #include <stdlib.h>
 #include "box_protocol.h"
+static uint8_t readings[BOX_MAX_CHANNELS];
+static void read_back(uint8_t *out, uint8_t n) { memcpy(out, readings, n); }
 int main(int, char **argv) {
   BoxProtocol box((uint8_t)atoi(argv[1]), (uint8_t)atoi(argv[2]), (uint32_t)atoi(argv[3]), "harness-box-1.0");
   char op; unsigned long ms; char hex[4096];
@@ -31,6 +34,15 @@ int main(int, char **argv) {
         unsigned int b; sscanf(hex + i, "%2x", &b);
         const char *r = box.feed((char)b, (uint32_t)ms);
         for (; *r; r++) n += (size_t)sprintf(reply + n, "%02x", (unsigned char)*r);
+      }
+    } else if (op == 'V') {
+      if (scanf(" %4095s", hex) != 1) return 2;
+      box.readback = hex[0] == '-' ? 0 : read_back;
+      memset(readings, 0, sizeof(readings));
+      char *p = hex;
+      for (int i = 0; hex[0] != '-' && i < BOX_MAX_CHANNELS && *p; i++) {
+        readings[i] = (uint8_t)strtoul(p, &p, 10);
+        if (*p == ',') p++;
       }
     } else if (op == 'K') {
       int level;
@@ -73,10 +85,14 @@ def firmware_core(tmp_path_factory):
     return d / "box"
 
 
-def _script(seed: int, channels: int, cap: int, estop: bool = False) -> list[tuple[str, int, bytes]]:
+def _script(
+    seed: int, channels: int, cap: int, estop: bool = False, readback: bool = False
+) -> list[tuple[str, int, bytes]]:
     """Valid, invalid, garbled and split traffic with polls in between, in time order; with
     ``estop``, presses and releases of the emergency-stop input among it (``K`` ops, the
-    level as the data: ``b"1"`` pressed, ``b"0"`` released, repeats included)."""
+    level as the data: ``b"1"`` pressed, ``b"0"`` released, repeats included); with
+    ``readback``, reads (``P <seq>``, valid and not) and the readback fitted with new values
+    or removed (``V`` ops: ``b"r1,r2,.."`` or ``b"-"``)."""
     rng = random.Random(seed)
     ms, seq, ops = 0, 0, []
 
@@ -92,6 +108,16 @@ def _script(seed: int, channels: int, cap: int, estop: bool = False) -> list[tup
             continue
         if estop and rng.random() < 0.1:
             ops.append(("K", ms, rng.choice([b"0", b"1"])))
+            continue
+        if readback and rng.random() < 0.1:
+            fitted = rng.random() < 0.8
+            values = ",".join(str(rng.randint(0, 255)) for _ in range(channels))
+            ops.append(("V", ms, values.encode() if fitted else b"-"))
+            continue
+        if readback and rng.random() < 0.25:
+            seq = (seq + 1) % 65536
+            payload = rng.choice([f"P {seq}", f"P {seq}", f"P {seq}", "P", f"P {seq} 1", "P -1", "P 70000"]).encode()
+            ops.append(("F", ms, payload + b"*" + f"{crc8(payload):02X}".encode() + b"\n"))
             continue
         seq = (seq + 1) % 65536
         kind = rng.random()
@@ -133,7 +159,7 @@ def _compare(firmware_core, channels: int, cap: int, watchdog_ms: int, ops) -> l
     """Run ``ops`` through the compiled core and through BoxLogic; assert every reply, state and
     output is the same; return the replies."""
     text = "".join(
-        f"F {ms} {data.hex() or '00'}\n" if op == "F" else f"K {ms} {data.decode()}\n" if op == "K" else f"P {ms}\n"
+        f"F {ms} {data.hex() or '00'}\n" if op == "F" else f"{op} {ms} {data.decode()}\n" if op in "KV" else f"P {ms}\n"
         for op, ms, data in ops
     )
     out = subprocess.run(
@@ -148,6 +174,10 @@ def _compare(firmware_core, channels: int, cap: int, watchdog_ms: int, ops) -> l
             reply = ref.feed(data or b"\0", now)
         elif op == "K":
             reply = ref.estop(data == b"1", now)
+        elif op == "V":
+            values = [int(v) for v in data.decode().split(",")] if data != b"-" else None
+            ref.readback = None if values is None else (lambda _now, v=values: v)
+            reply = b""
         else:
             reply = ref.poll(now)
         want = f"R {reply.hex() or '-'}|{STATE_CODE[ref.state]}|" + "".join(f" {d}" for d in ref.outputs)
@@ -167,6 +197,37 @@ def test_firmware_answers_as_the_reference(firmware_core, channels, cap, watchdo
     lines = _lines(_compare(firmware_core, channels, cap, watchdog_ms, _script(seed, channels, cap)))
     # The script exercised every kind of reply, the watchdog included.
     assert {tokens[0] for tokens in lines} >= {"H", "A", "E", "W"}
+
+
+@pytest.mark.parametrize(("channels", "cap", "watchdog_ms", "seed"), [(3, 255, 500, 20), (6, 150, 250, 21)])
+def test_firmware_answers_pressure_reads_as_the_reference(firmware_core, channels, cap, watchdog_ms, seed):
+    """P answered R (the readback's values, whatever the state) or E <seq> NOREAD when none is
+    fitted, a malformed read refused FORMAT, byte for byte; a read changes no state or output."""
+    ops = _script(seed, channels, cap, estop=True, readback=True)
+    replies = _compare(firmware_core, channels, cap, watchdog_ms, ops)
+    lines = _lines(replies)
+    reads = [t for t in lines if t[0] == "R"]
+    assert len(reads) >= 10 and all(len(t) == channels + 2 for t in reads)
+    assert any(t[0] == "E" and t[-1] == "NOREAD" for t in lines)
+    # Reads were answered in more than one state of the box (armed, and vented or stopped).
+    states = set()
+    ref = BoxLogic(channels=channels, cap=cap, watchdog_s=watchdog_ms / 1000.0)
+    for op, ms, data in ops:
+        before = (ref.state, list(ref.outputs))
+        if op == "F":
+            reply = ref.feed(data or b"\0", ms / 1000.0)
+        elif op == "K":
+            reply = ref.estop(data == b"1", ms / 1000.0)
+        elif op == "V":
+            values = [int(x) for x in data.split(b",")] if data != b"-" else None
+            ref.readback = None if values is None else (lambda _now, v=values: v)
+            continue
+        else:
+            reply = ref.poll(ms / 1000.0)
+        if op == "F" and data.startswith(b"P ") and reply.startswith((b"R ", b"E ")):
+            states.add(before[0])
+            assert (ref.state, ref.outputs) == before  # a read changes nothing
+    assert len(states) >= 2
 
 
 @pytest.mark.parametrize(("channels", "cap", "watchdog_ms", "seed"), [(3, 255, 500, 10), (6, 150, 250, 11)])
@@ -233,6 +294,7 @@ static uint32_t fake_ms = 0;
 static int pwm[64];
 static int pin_mode[64];
 static int pin_level[64];
+static int adc[64];
 static const char *rx = ""; static size_t rx_pos = 0;
 static char tx[8192]; static size_t tx_len = 0;
 static inline uint32_t millis() { return fake_ms; }
@@ -240,6 +302,7 @@ static inline void delay(uint32_t ms) { fake_ms += ms; }
 static inline void pinMode(uint8_t pin, uint8_t mode) { pin_mode[pin] = mode; }
 static inline int digitalRead(uint8_t pin) { return pin_level[pin]; }
 static inline void analogWrite(uint8_t pin, int v) { pwm[pin] = v; }
+static inline int analogRead(uint8_t pin) { return adc[pin]; }
 struct FakeSerial {
   void begin(uint32_t) {}
   int available() { return (int)(strlen(rx) - rx_pos); }
@@ -280,6 +343,46 @@ def test_the_sketch_builds_and_drives_its_outputs(firmware_core, tmp_path):
     assert armed[0] == "10 20 30"  # the set-all reached the outputs
     assert armed[1].startswith("H 1 3 255 500 harness-box-1.0*") and armed[2].startswith("A 1 10 20 30*")
     assert tripped[0] == "0 0 0" and tripped[1].startswith("W 1*")  # the watchdog vented
+
+
+READBACK_MAIN = r"""
+void setup(); void loop();
+int main() {
+  adc[14] = 0; adc[15] = 1023; adc[16] = 512;
+  setup();
+  rx = INPUT_LINES; rx_pos = 0;
+  fake_ms = 10; loop();
+  printf("%d %d %d\n%s", pwm[PINS[0]], pwm[PINS[1]], pwm[PINS[2]], tx);
+  return 0;
+}
+"""
+
+
+@pytest.mark.parametrize("fitted", [False, True])
+def test_the_sketch_reads_its_pressures_when_fitted(firmware_core, tmp_path, fitted):
+    """READBACK_PINS -1 (the default): P answered NOREAD; with a pin per chamber: each 10-bit
+    reading scaled to 0-255, in any state, the outputs untouched."""
+    (tmp_path / "shim.h").write_text(SHIM)
+    sketch = (FIRMWARE / "harness_box.ino").read_text()
+    default = "static const int8_t READBACK_PINS[CHANNELS] = {-1, -1, -1};"
+    assert sketch.count(default) == 1  # not fitted unless a lab sets it
+    if fitted:
+        sketch = sketch.replace(default, "static const int8_t READBACK_PINS[CHANNELS] = {14, 15, 16};")
+    (tmp_path / "harness_box.ino").write_text(sketch)
+    lines = (encode("P", 1) + encode("H") + encode("S", 2, 10, 20, 30) + encode("P", 3)).decode()
+    escaped = lines.encode("unicode_escape").decode()
+    main = f'#include "shim.h"\n#include "harness_box.ino"\n#define INPUT_LINES "{escaped}"\n' + READBACK_MAIN
+    (tmp_path / "main.cpp").write_text(main)
+    exe = tmp_path / "sketch"
+    _compile(tmp_path / "main.cpp", exe, f"-I{tmp_path}")
+    out = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.splitlines()
+    assert out[0] == "10 20 30"  # the reads changed no output
+    got = [decode(line.encode() + b"\n") for line in out[1:]]
+    assert [t[0] for t in got] == (["R", "H", "A", "R"] if fitted else ["E", "H", "A", "E"])
+    if fitted:
+        assert got[0] == ["R", "1", "0", "255", "128"] and got[3] == ["R", "3", "0", "255", "128"]
+    else:
+        assert got[0] == ["E", "1", "NOREAD"] and got[3] == ["E", "3", "NOREAD"]
 
 
 # Runs the sketch (with its stop input fitted) one loop() per stdin line "<ms> <level> <hex|->":

@@ -230,3 +230,36 @@ def test_pressing_the_stop_on_the_rig_relaxes_the_arm_at_once():
             assert port.in_waiting == 0  # and writes nothing more
         finally:
             port.close()
+
+
+def test_a_pressure_read_is_answered_in_any_state_and_changes_nothing():
+    readings = [12.4, 300.0, float("nan")]  # rounded, clamped to 0..255, a non-number reads 0
+    box = _box(readback=lambda now: readings)
+    for now, setup in [(0.0, None), (0.1, encode("H")), (0.2, encode("S", 1, 50, 60, 70)), (0.3, encode("X", 2))]:
+        if setup is not None:
+            box.handle(setup, now)
+        before = (box.state, list(box.outputs), box.last_valid, box.trips)
+        assert decode(box.handle(encode("P", 9), now + 0.01)) == ["R", "9", "12", "255", "0"]
+        assert (box.state, box.outputs, box.last_valid, box.trips) == before
+    box.handle(encode("H"), 1.0)
+    box.handle(encode("S", 3, 5, 5, 5), 1.0)
+    for i in range(10):  # reads feed no watchdog: only commands do
+        box.handle(encode("P", 10 + i), 1.1 + 0.1 * i)
+    assert box.poll(2.1) != b"" and box.state is BoxState.TRIPPED
+    assert decode(box.handle(encode("P", 30), 2.2))[0] == "R"  # tripped: still read
+    box.estop(True, 2.3)
+    assert decode(box.handle(encode("P", 31), 2.4))[:2] == ["R", "31"]  # stopped: still read
+
+
+def test_a_box_without_readback_refuses_a_read_noread_and_a_malformed_one_format():
+    box = _box()
+    box.handle(encode("H"), 0.0)
+    box.handle(encode("S", 1, 5, 6, 7), 0.1)
+    assert decode(box.handle(encode("P", 2), 0.2)) == ["E", "2", "NOREAD"]
+    assert box.outputs == [5, 6, 7] and box.state is BoxState.ARMED
+    fitted = _box(readback=lambda now: [1, 2, 3])
+    assert decode(fitted.handle(encode("P"), 0.0)) == ["E", "-", "FORMAT"]
+    assert decode(fitted.handle(encode("P", 3, 4), 0.0)) == ["E", "3", "FORMAT"]
+    assert decode(fitted.handle(encode("P", 4), 0.0)) == ["R", "4", "1", "2", "3"]
+    # The hello is the same with or without readback: five fields, as an old host expects.
+    assert len(decode(fitted.handle(encode("H"), 0.1))) == 6

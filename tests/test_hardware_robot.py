@@ -541,3 +541,42 @@ def test_the_boxs_emergency_stop_vents_and_ends_the_run_until_a_new_robot_after_
         assert rig.box.logic.outputs == [20, 0, 0]
     finally:
         robot.close()
+
+
+def test_pressure_readback_follows_the_command_with_the_twins_lag_beside_each_command():
+    with Rig(RigOptions(watchdog_s=0.3, readback=True)) as rig:
+        robot = hw(rig, pressure_readback=True)
+        try:
+            robot.reset()
+            for _ in range(15):
+                robot.step(torch.tensor([[80.0, 0.0, 0.0]], dtype=torch.float64))
+            rows = robot.timing.rows
+            first = [r.pressure_digits[0] for r in rows]
+            assert first[0] < 10  # read right after the first command: the chamber has not filled yet
+            assert first[2] < 70  # still rising a few periods later: the twin's delay and lag
+            assert all(b >= a - 1 for a, b in zip(first, first[1:], strict=False))  # rising, not jumping
+            assert abs(first[-1] - 80) <= 4  # and close to the command after 1.5 s (tau 0.2 s)
+            assert all(r.pressure_digits[1:] == [0, 0] for r in rows)  # the other chambers stay empty
+            log = robot.step_log()["/timing"]
+            assert log["pressure_digits"] == rows[-1].pressure_digits
+            assert log["pressure"] == [float(d) for d in rows[-1].pressure_digits]  # i-support: 1 digit a unit
+            assert 0 < log["readback_s"] < 0.05
+            assert sum(1 for _, line in rig.box.lines if line.startswith(b"P ")) == 15 + 1  # each step, and built
+        finally:
+            robot.close()
+
+
+def test_pressure_readback_on_a_box_without_it_is_refused_at_start_up(rig):
+    with pytest.raises(UserError, match=r"pressure_readback is on but the box .* has no pressure readback"):
+        hw(rig, pressure_readback=True)
+    assert rig.box.logic.outputs == [0, 0, 0]
+    reads = sum(1 for _, line in rig.box.lines if line.startswith(b"P "))
+    assert reads == 1  # asked once, when the robot was built
+    robot = hw(rig)  # off (the default): no read at all, and no field in /timing
+    try:
+        robot.reset()
+        robot.step(torch.tensor([[20.0, 0.0, 0.0]], dtype=torch.float64))
+        assert "pressure_digits" not in robot.step_log()["/timing"]
+        assert sum(1 for _, line in rig.box.lines if line.startswith(b"P ")) == reads
+    finally:
+        robot.close()

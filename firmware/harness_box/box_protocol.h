@@ -6,7 +6,10 @@
 // Framing: "<payload>*<CC>\n", CC = CRC-8 (poly 0x07, init 0) of the payload in two
 // upper-case hex digits; at most BOX_MAX_LINE bytes with the newline.
 //   host: "H" (vent, arm, hello) | "S <seq> d1 .. dn" (armed only) | "X <seq>" (vent, disarm)
+//         | "P <seq>" (read the pressures: any state, changes nothing)
 //   box:  "H <protocol> <channels> <cap> <watchdog_ms> <firmware>" | "A <seq> d1 .. dn"
+//         | "R <seq> r1 .. rn" (the pressures read back, digits 0-255; "E <seq> NOREAD" when
+//           no readback is fitted, i.e. readback is null)
 //         | "E <seq|-> <code>" | "W <trips>" (unsolicited: the watchdog vented)
 //         | "E - ESTOP" (unsolicited: the emergency-stop input became active)
 //
@@ -27,6 +30,9 @@
 #define BOX_MAX_CHANNELS 16
 #define BOX_REPLY_SIZE 128
 #define BOX_MAX_TOKENS (BOX_MAX_CHANNELS + 2)  // "S", seq, one digit per channel
+
+// Fills out[0..n-1] with one pressure reading per channel, in digits 0-255 (the command's scale).
+typedef void (*BoxReadback)(uint8_t *out, uint8_t n);
 
 enum BoxState { BOX_UNARMED = 0, BOX_ARMED = 1, BOX_TRIPPED = 2, BOX_STOPPED = 3 };
 
@@ -50,10 +56,12 @@ class BoxProtocol {
   uint32_t last_valid;
   uint32_t trips;
   bool estop_active;  // the emergency-stop input's last level (true: pressed, or a broken wire)
+  BoxReadback readback;  // the pressure readback, or null when none is fitted
 
   BoxProtocol(uint8_t n, uint8_t digit_cap, uint32_t wd_ms, const char *fw)
       : channels(n > BOX_MAX_CHANNELS ? BOX_MAX_CHANNELS : n), cap(digit_cap), watchdog_ms(wd_ms), firmware(fw),
-        state(BOX_UNARMED), last_valid(0), trips(0), estop_active(false), len_(0), overflow_(false), out_len_(0) {
+        state(BOX_UNARMED), last_valid(0), trips(0), estop_active(false), readback(0), len_(0), overflow_(false),
+        out_len_(0) {
     memset(outputs, 0, sizeof(outputs));
   }
 
@@ -167,16 +175,18 @@ class BoxProtocol {
     put_str(code);
     finish();
   }
-  void reply_ack(uint32_t seq) {
+  void reply_digits(char kind, uint32_t seq, const uint8_t *digits) {
     begin();
-    put_str("A ");
+    put_char(kind);
+    put_char(' ');
     put_uint(seq);
     for (uint8_t i = 0; i < channels; i++) {
       put_char(' ');
-      put_uint(outputs[i]);
+      put_uint(digits[i]);
     }
     finish();
   }
+  void reply_ack(uint32_t seq) { reply_digits('A', seq, outputs); }
 
   // ---- parsing
   static int hexval(char c) {
@@ -244,6 +254,7 @@ class BoxProtocol {
     const bool is_h = tok_len_[0] == 1 && tok_[0][0] == 'H';
     const bool is_s = tok_len_[0] == 1 && tok_[0][0] == 'S';
     const bool is_x = tok_len_[0] == 1 && tok_[0][0] == 'X';
+    const bool is_p = tok_len_[0] == 1 && tok_[0][0] == 'P';
     if (is_h && ntok == 1) {
       if (estop_active) {  // the stop is still pressed: stay stopped, outputs at 0
         reply_error_dash("ESTOP");
@@ -267,8 +278,19 @@ class BoxProtocol {
       return;
     }
     int32_t seq = ntok > 1 ? parse_uint(tok_[1], tok_len_[1], 65535) : -1;
-    if (seq < 0 || !(is_s || is_x) || (is_x && ntok != 2)) {
+    if (seq < 0 || !(is_s || is_x || is_p) || ((is_x || is_p) && ntok != 2)) {
       reply_error(seq, "FORMAT");
+      return;
+    }
+    if (is_p) {  // a read: any state, nothing changes (not even the watchdog's clock)
+      if (!readback) {
+        reply_error(seq, "NOREAD");
+        return;
+      }
+      uint8_t r[BOX_MAX_CHANNELS];
+      memset(r, 0, sizeof(r));
+      readback(r, channels);
+      reply_digits('R', (uint32_t)seq, r);
       return;
     }
     if (is_x) {  // vented by the host: disarmed until the next hello

@@ -16,6 +16,7 @@
 // the next hello; (4) on AVR boards the hardware watchdog resets a hung sketch, and a
 // reset starts at (1); (5) with ESTOP_PIN fitted, an active emergency-stop input vents at
 // once, says "E - ESTOP" and holds every chamber at 0 until a hello after its release.
+// The pressure readback (READBACK_PINS) only reads: it changes no output.
 // None of this is a safety function: the lab's hardware emergency stop must cut the
 // regulators' supply (docs/hardware.md, "Firmware, wiring and the box's own safety").
 
@@ -39,6 +40,13 @@ static const uint8_t PINS[CHANNELS] = {3, 5, 6};
 // closed (running) reads LOW, and HIGH means stop, so a pressed stop, a broken wire or an
 // unplugged connector all read as a stop (fail-safe).
 static const int8_t ESTOP_PIN = -1;
+// Optional pressure readback ("P" answered "R"): one analog pin per chamber, in chamber
+// order, each wired to its regulator's analog monitor output (through a divider where that
+// exceeds the board's ADC range), e.g. {A0, A1, A2}; -1 (the default): not fitted, and "P"
+// is answered NOREAD unless every chamber has a pin. The 10-bit reading is scaled to digits
+// 0-255, the command's scale: a monitor that spans what its command input spans reads back
+// the digit it was sent once the chamber holds it.
+static const int8_t READBACK_PINS[CHANNELS] = {-1, -1, -1};
 // -----------------------------------------------------------------------------------------
 
 static BoxProtocol box(CHANNELS, CAP, WATCHDOG_MS, "harness-box-1.0");
@@ -56,6 +64,14 @@ static void writeOutputs() {
       writeChamber(i, box.outputs[i]);
       written[i] = box.outputs[i];
     }
+  }
+}
+
+// The pressures, read when the host asks ("P"): 0-1023 scaled to 0-255, rounded.
+static void readPressures(uint8_t *out, uint8_t n) {
+  for (uint8_t i = 0; i < n && i < CHANNELS; i++) {
+    const uint32_t raw = (uint32_t)analogRead((uint8_t)READBACK_PINS[i]);
+    out[i] = (uint8_t)(((raw > 1023 ? 1023 : raw) * 255 + 511) / 1023);
   }
 }
 
@@ -81,6 +97,9 @@ void setup() {
     pinMode(ESTOP_PIN, INPUT_PULLUP);
     delay(1);  // the pull-up charges the cable; the first loop reads the stop before any command
   }
+  bool readback = true;
+  for (uint8_t i = 0; i < CHANNELS; i++) readback = readback && READBACK_PINS[i] >= 0;
+  if (readback) box.readback = readPressures;
   Serial.begin(BAUD);
 #if defined(__AVR__)
   wdt_enable(WDTO_250MS);  // a sketch that hangs is reset, and a reset vents

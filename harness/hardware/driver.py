@@ -399,6 +399,73 @@ class BoxDriver:
             lambda seq: encode("X", seq), [0] * n, any_digits=self.info is None, trip_is_fault=False
         )
 
+    def read_pressures(self, timeout_s: float | None = None) -> list[int] | None:
+        """The chambers' pressures read back by the box, in digits (0-255, the command's scale),
+        or None when the box has no readback (it answers ``NOREAD``, or ``FORMAT``: a firmware
+        older than the read). One exchange, under the same lock as every command, waiting
+        ``timeout_s`` (default ``ack_timeout_s``) for the answer and asking once more after a
+        silence (a read is idempotent); a second silence is a stalled box. A read changes
+        nothing on the box and feeds no watchdog."""
+        if self.info is None:
+            raise UnsafeCommand("the box has not answered a hello yet")
+        wait = self.ack_timeout_s if timeout_s is None else float(timeout_s)
+        with self._exchange:
+            for attempt in range(self.retries + 1):
+                seq = self._next_seq()
+                sent = time.monotonic()
+                self._write(encode("P", seq))
+                try:
+                    return self._await_reading(seq, sent + wait)
+                except BoxStalled:
+                    if attempt == self.retries:
+                        raise
+                    self.resent += 1
+        raise AssertionError("unreachable")
+
+    def _await_reading(self, seq: int, deadline: float) -> list[int] | None:
+        assert self.info is not None
+        while True:
+            line = self._read_line(deadline)
+            if line is None:
+                raise BoxStalled(
+                    f"the pressure box on {self.port_name} did not answer a pressure read in time "
+                    f"(stalled or disconnected; or {PORT_READERS_HINT})"
+                )
+            try:
+                tokens = decode(line)
+            except ProtocolError as exc:
+                raise BoxFault(f"garbled reply from the box: {exc}") from None
+            kind = tokens[0]
+            if kind == "W":
+                raise WatchdogTripped("the box's watchdog vented the arm (no valid command reached it in time)")
+            if kind == "E":
+                code = tokens[2] if len(tokens) > 2 else "?"
+                if code == "ESTOP":
+                    self.estopped = True
+                    raise EmergencyStop(
+                        "the box's emergency-stop input is active: it vented the arm and holds it at 0 until the "
+                        "stop is released and the box armed again"
+                    )
+                if len(tokens) < 2 or tokens[1] != str(seq):
+                    self.noise += 1  # noise, or the late answer to an earlier command
+                    continue
+                if code in ("NOREAD", "FORMAT"):  # no readback fitted, or a firmware older than the read
+                    return None
+                shown = f"{code} ({ERRORS[code]})" if code in ERRORS else f"unknown code {code[:24]!r}"
+                raise BoxFault(f"the box refused pressure read {seq}: {shown}")
+            if kind != "R":
+                continue  # the late acknowledgement of an earlier command
+            try:
+                got_seq = parse_uint(tokens[1], SEQ_MOD - 1)
+                got = [parse_uint(t, MAX_DIGIT) for t in tokens[2:]]
+            except (IndexError, ValueError):
+                raise BoxFault(f"malformed pressure reading {line!r}") from None
+            if got_seq != seq:
+                continue
+            if len(got) != self.info.channels:
+                raise BoxFault(f"the box read back {len(got)} pressures for its {self.info.channels} channels")
+            return got
+
     def _send_acked(self, line: Callable[[int], bytes], digits: list[int], **ack: bool) -> float:
         """Send ``line(seq)`` until it is acknowledged with ``digits``, ``self.retries`` more
         times at most (every command the box takes is idempotent); return the latency."""

@@ -12,11 +12,14 @@ Host -> box::
     H                 hello: the box vents, arms itself and answers with what it is
     S <seq> d1 .. dn  set every chamber at once (n = the box's channel count; armed only)
     X <seq>           vent: every chamber to 0 and disarm (accepted in any state)
+    P <seq>           read the chambers' pressures (any state; changes nothing, feeds no watchdog)
 
 Box -> host::
 
     H <protocol> <channels> <cap> <watchdog_ms> <firmware>
     A <seq> d1 .. dn  acknowledgement, with the digits now applied
+    R <seq> r1 .. rn  the pressures read back, in digits (0-255, the command's scale); a box
+                      without readback answers ``E <seq> NOREAD``, one older than it ``E <seq> FORMAT``
     E <seq|-> <code>  refusal; nothing changed (codes in ``ERRORS``)
     W <trips>         unsolicited: the watchdog vented (no valid command for watchdog_ms)
     E - ESTOP         unsolicited: the emergency-stop input became active; the box vented
@@ -28,7 +31,8 @@ and ``firmware/harness_box`` implements the same machine in C++ (the tests drive
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -47,6 +51,7 @@ ERRORS = {
     "UNARMED": "the box is not armed (it started, or was vented by X); a hello (H) arms it",
     "TRIPPED": "the watchdog vented the box; a hello (H) re-arms it",
     "ESTOP": "the box's emergency-stop input is active (or was, since the last hello): outputs held at 0",
+    "NOREAD": "the box has no pressure readback fitted",
 }
 
 
@@ -135,6 +140,9 @@ class BoxLogic:
     ``poll(now)`` runs the watchdog and returns an unsolicited ``W`` line when it vents;
     ``estop(active, now)`` takes the emergency-stop input's level and returns an unsolicited
     ``E - ESTOP`` line when it becomes active.
+    ``readback(now)`` is the pressure readback (one reading per channel, in digits), or None
+    when none is fitted: a read (``P``) is then refused ``NOREAD``; readings are clamped to
+    0..255 and a missing one reads 0, as the firmware's scaled ADC count can be nothing else.
     ``outputs`` are the digits driving the regulators; they are never above ``cap``
     (``apply`` clamps once more, as the firmware's DAC write does).
     """
@@ -149,6 +157,7 @@ class BoxLogic:
     trips: int = 0
     events: list[BoxEvent] = field(default_factory=list)
     estop_active: bool = False  # the emergency-stop input's last level (True: pressed, or a broken wire)
+    readback: Callable[[float], Sequence[float]] | None = None  # None: no pressure readback fitted
     _buf: bytearray = field(default_factory=bytearray, repr=False)
     _overflow: bool = field(default=False, repr=False)
 
@@ -238,8 +247,12 @@ class BoxLogic:
             seq = parse_uint(args[0], SEQ_MOD - 1) if args else None
         except ValueError:
             seq = None
-        if seq is None or cmd not in ("S", "X") or (cmd == "X" and len(args) != 1):
+        if seq is None or cmd not in ("S", "X", "P") or (cmd in ("X", "P") and len(args) != 1):
             return self._refuse(now, "-" if seq is None else seq, "FORMAT")
+        if cmd == "P":  # a read: any state, nothing changes (not even the watchdog's clock)
+            if self.readback is None:
+                return self._refuse(now, seq, "NOREAD")
+            return encode("R", seq, *self.read_pressures(now))
         if cmd == "X":
             # Vented by the host: disarmed, so the watchdog has nothing left to guard.
             self.vent(now)
@@ -257,6 +270,14 @@ class BoxLogic:
         self.apply(digits, now, "set")
         self.last_valid = now
         return encode("A", seq, *self.outputs)
+
+    def read_pressures(self, now: float) -> list[int]:
+        """One reading per channel in whole digits 0..255 (``readback`` must be set)."""
+        assert self.readback is not None
+        raw = list(self.readback(now))[: self.channels]
+        raw += [0] * (self.channels - len(raw))
+        # A reading that is not a finite number reads 0: the line carries digits only.
+        return [min(max(round(float(r)), 0), MAX_DIGIT) if math.isfinite(r) else 0 for r in raw]
 
     def _refuse(self, now: float, seq: int | str, code: str) -> bytes:
         self.events.append(BoxEvent(now, "error", detail=code))

@@ -10,7 +10,10 @@ the real arm (the same driver, protocol, watchdog, tracker client, frames and pa
   trips, refusals) with its time, and can emulate the serial line's byte time (``baud``)
   or stall (stop answering and applying: a hung or unplugged box). ``estop(True)`` presses
   its emergency-stop input (vented and latched, ``E - ESTOP`` on the line), ``estop(False)``
-  releases it.
+  releases it. With ``RigOptions.readback`` (``harness rig --readback``) it has a pressure
+  readback: a read (``P``) answers the twin's chamber pressures in box digits (the twin's
+  own pneumatic state, delay and lag included, not the digits commanded); without it (the
+  default, as an old box) a read is refused ``NOREAD``.
 - **Arm**: the twin, obtained through the plugin registry (``harness.plugins``), steps one
   control period per set-all command, from the command's arrival: one command, one twin
   step, as on the twin itself, with the periods phase-locked to the host's (a late command
@@ -72,7 +75,8 @@ class FakeBox:
 
     ``on_command(digits, now, kind)`` is called (in the box thread, after the reply went
     out) for every set-all applied and every vent, hello, watchdog trip or emergency stop
-    (``kind`` says which); ``poll(now)`` every few ms.
+    (``kind`` says which); ``poll(now)`` every few ms; ``readback(now)``, when given, for
+    every pressure read (one reading per channel, in digits; None: no readback fitted).
     """
 
     def __init__(
@@ -84,8 +88,11 @@ class FakeBox:
         baud: int | None = 250000,
         on_command: Callable[[list[int], float, str], None] | None = None,
         poll: Callable[[float], None] | None = None,
+        readback: Callable[[float], list[float]] | None = None,
     ) -> None:
-        self.logic = BoxLogic(channels=channels, cap=cap, watchdog_s=watchdog_s, firmware="harness-rig-1")
+        self.logic = BoxLogic(
+            channels=channels, cap=cap, watchdog_s=watchdog_s, firmware="harness-rig-1", readback=readback
+        )
         self.baud = baud
         self.on_command = on_command
         self.on_poll = poll
@@ -467,6 +474,7 @@ class RigOptions:
     natnet_version: tuple[int, int] = (3, 0)  # 3.0, 4.0 or 4.1
     multicast_group: str | None = None  # None: unicast to each client
     data_port: int = 0  # where frames go (0: a free port)
+    readback: bool = False  # the box has a pressure readback (P answered R); False: refused NOREAD
 
 
 class Rig:
@@ -517,8 +525,15 @@ class Rig:
         self.ticks = 0
         self.self_ticks = 0
         self.max_tick_s = 0.0  # the slowest twin step
+        self._pressure: tuple[float, np.ndarray, np.ndarray] | None = None  # the last tick's (start, from, to)
         self.box = FakeBox(
-            self._k, cap=o.cap, watchdog_s=o.watchdog_s, baud=o.baud, on_command=self._command, poll=self._poll
+            self._k,
+            cap=o.cap,
+            watchdog_s=o.watchdog_s,
+            baud=o.baud,
+            on_command=self._command,
+            poll=self._poll,
+            readback=self.pressure_digits if o.readback else None,
         )
         bodies = tuple(o.body_names.get(p, p) for p in self.spec.tracked_points)
         self.tracker = FakeTracker(
@@ -623,9 +638,13 @@ class Rig:
         with self._lock:
             u = torch.tensor([self._held], dtype=torch.float64) * self.units_per_digit
         t0 = time.monotonic()
+        p_from = self._chamber_pa()
         obs = self.twin.step(u)[0].detach().cpu().numpy().astype(np.float64)
         self.max_tick_s = max(self.max_tick_s, time.monotonic() - t0)
+        p_to = self._chamber_pa()
         with self._lock:
+            if p_from is not None and p_to is not None:
+                self._pressure = (now, p_from, p_to)
             start = self.pose_at_locked(now)
             # The segment from now to now + dt replaces whatever the last one planned beyond now.
             self._knots = [k for k in self._knots if k[0] < now][-4:] + [(now, start), (now + self.spec.dt, obs)]
@@ -635,6 +654,31 @@ class Rig:
             if hard:
                 self._free = False
             self.ticks += 1
+
+    def _chamber_pa(self) -> np.ndarray | None:
+        """The twin's chamber pressures (Pa), one per actuator, or None for a twin that keeps none."""
+        p = getattr(self.twin, "_p", None)
+        if p is None or tuple(p.shape[-1:]) != (self._k,):
+            return None
+        return p[0].detach().cpu().numpy().astype(np.float64)
+
+    def pressure_digits(self, t: float) -> list[float]:
+        """What the box's readback shows at monotonic time ``t``: the twin's chamber pressures
+        in box digits (digit = pressure / (full scale / 255)), linear between the pressure at the
+        start and the end of the period being stepped (the twin steps a period at once). A twin
+        without a pneumatic state reads back the digits it holds."""
+        with self._lock:
+            held, pressure = list(self._held), self._pressure
+        if pressure is not None:
+            t0, p_from, p_to = pressure
+            w = min(max((t - t0) / self.spec.dt, 0.0), 1.0)
+            pa = p_from + w * (p_to - p_from)
+        elif (now := self._chamber_pa()) is not None:
+            pa = now  # no period stepped yet: the twin's state since its reset
+        else:
+            return [float(d) for d in held]
+        pa_per_digit = self.units_per_digit * float(self.spec.extra["pa_per_unit"])
+        return [float(v) for v in pa / pa_per_digit]
 
     def pose_at(self, t: float) -> np.ndarray | None:
         """The arm's tracked points ``(n_points, 3)`` at monotonic time ``t``, base frame."""

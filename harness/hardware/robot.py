@@ -5,6 +5,7 @@ build, and what a lab with another box-and-mocap arm can build too. One step::
 
     digits = quantise(actuation * digits_per_unit)  # after an optional slew-rate limit
     box.set_all(digits)                           # checked, acknowledged (or BoxStalled)
+    box.read_pressures()                          # with Safety.pressure_readback: beside the command
     pacer.wait()                                  # until the period's end, wall clock
     pose = the next tracker frame                 # fresh? else hold the last one and count
     pacer.nudge(...)                              # keep that frame just after the period's end
@@ -131,6 +132,9 @@ class Safety:
     realtime: str = "auto"
     # Space or Esc on the terminal vents at once and interrupts the run (while an episode runs).
     stop_key: bool = True
+    # Read the chambers' pressures back after each acknowledged command (the box must have a
+    # readback fitted: one without is refused when the robot is built) and record them in /timing.
+    pressure_readback: bool = False
 
 
 def whole_digits(
@@ -213,6 +217,7 @@ class HardwareRobot(Robot):
         box.hello(k)  # is it a box of this protocol, with enough channels? (one line if not)
         self._vent_quietly()  # disarmed until the first command (see _arm): no watchdog trip while idle
         self._check_cap()
+        self._check_readback()
         self._install_sigterm()
 
     def _check_cap(self) -> None:
@@ -231,6 +236,30 @@ class HardwareRobot(Robot):
                 f"units), below actuation_high {self._high[i]:g} ({top[i]:.0f} digits): lower actuation_high to "
                 f"{np.floor(fits * 1000) / 1000:g} or flash the firmware with CAP {top[i]:.0f}"
             )
+
+    def _check_readback(self) -> None:
+        """With ``pressure_readback`` on, ask the box once now: one without a readback (its
+        firmware has no READBACK_PINS, or predates the read) is refused in one line."""
+        if not self.safety.pressure_readback:
+            return
+        try:
+            reading = self.box.read_pressures()
+        except HardwareError as exc:
+            raise UserError(f"{self.spec.name}: the box did not answer a pressure read: {exc}") from None
+        if reading is None:
+            raise UserError(
+                f"{self.spec.name}: pressure_readback is on but the box on {self.box.port_name} has no pressure "
+                "readback (set READBACK_PINS in firmware/harness_box and flash it, or set pressure_readback=false)"
+            )
+
+    def _read_back(self) -> tuple[list[int] | None, float | None]:
+        """The pressures read right after the command (the first ``n_actuators`` channels) and
+        how long the read took; ``(None, None)`` when the robot does not read them."""
+        if not self.safety.pressure_readback:
+            return None, None
+        t0 = time.monotonic()
+        reading = self.box.read_pressures()
+        return (None if reading is None else reading[: self.spec.n_actuators]), time.monotonic() - t0
 
     def open_serial_log(self, path: Path) -> None:
         """From now on, write every line sent to and received from the box, with its time
@@ -451,6 +480,7 @@ class HardwareRobot(Robot):
             self.pacer.start()  # the schedule starts with the first command, not at the reset
         try:
             ack = self.box.set_all(digits)
+            pressures, readback_s = self._read_back()
         except EmergencyStop:
             self._emergency_stop()
         except WatchdogTripped as exc:
@@ -498,6 +528,9 @@ class HardwareRobot(Robot):
                 ack,
                 digits,
                 [float(d) for d in np.asarray(digits) / self.digits_per_unit],
+                readback_s=readback_s,
+                pressure_digits=pressures,
+                pressure=None if pressures is None else [float(v) for v in np.divide(pressures, self.digits_per_unit)],
             )
         )
         self._step_i += 1

@@ -102,6 +102,9 @@ class TimingRow:
     ack_s: float  # the box's acknowledgement latency
     digits: list[int] = field(default_factory=list)
     applied: list[float] = field(default_factory=list)  # the digits in device units: what the arm got
+    readback_s: float | None = None  # the pressure read's latency, right after the acknowledgement
+    pressure_digits: list[int] | None = None  # the pressures read back then, in box digits
+    pressure: list[float] | None = None  # the same in device units (digits / digits_per_unit)
 
     def message(self) -> dict[str, Any]:
         """The ``/timing`` MCAP message (fields that do not apply are left out)."""
@@ -125,6 +128,20 @@ TIMING_SCHEMA = {
             "type": "array",
             "items": {"type": "number"},
             "description": "the digits sent, in device units: the actuation after the slew limit and whole digits",
+        },
+        "readback_s": {
+            "type": "number",
+            "description": "latency of the pressure read right after the acknowledgement (pressure_readback), s",
+        },
+        "pressure_digits": {
+            "type": "array",
+            "items": {"type": "integer"},
+            "description": "the chambers' pressures the box read back right after the command, box digits 0-255",
+        },
+        "pressure": {
+            "type": "array",
+            "items": {"type": "number"},
+            "description": "pressure_digits in device units (digits / digits_per_unit), beside applied",
         },
     },
 }

@@ -88,6 +88,7 @@ class HardwareArm(HardwareRobot):
                     quantise=str(s.quantise),
                     realtime=str(s.realtime),
                     stop_key=s.stop_key,
+                    pressure_readback=s.pressure_readback,
                     gates=self._gate_limits(s),
                 ),
             )

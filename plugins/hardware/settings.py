@@ -133,6 +133,11 @@ class ArmSettings(Settings):
         RealTimeMode.AUTO, "the control loop under SCHED_FIFO while armed: auto (when permitted), fifo, off"
     )
     stop_key: bool = setting(True, "space or Esc on the terminal vents the arm at once and stops the run")
+    pressure_readback: bool = setting(
+        False,
+        "read the chambers' pressures back from the box after each command and record them in /timing "
+        "(the firmware needs READBACK_PINS; a box without them is refused at start-up)",
+    )
 
     @classmethod
     def from_config(cls: type[S], config: Mapping[str, Any] | None, owner: str = "") -> S:
