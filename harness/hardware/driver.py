@@ -21,9 +21,9 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import IO, Any
+from typing import IO, Any, TypeVar
 
 from harness.errors import HardwareError, UserError
 from harness.hardware.protocol import (
@@ -39,9 +39,17 @@ from harness.hardware.protocol import (
     parse_uint,
 )
 
+T = TypeVar("T")
+
 _POLL_S = 0.002  # the serial read timeout: how often a wait for a reply looks at the clock
 MAX_WATCHDOG_MS = 60_000  # a box whose watchdog waits longer than a minute is no safety net
 MAX_FIRMWARE_NAME = 32
+
+
+def _shown(code: str) -> str:
+    """A refusal's code as it may be shown: only the protocol's codes as they are (anything
+    else could hold terminal control characters)."""
+    return f"{code} ({ERRORS[code]})" if code in ERRORS else f"unknown code {code[:24]!r}"
 
 
 class BoxStalled(HardwareError):
@@ -409,90 +417,77 @@ class BoxDriver:
         if self.info is None:
             raise UnsafeCommand("the box has not answered a hello yet")
         wait = self.ack_timeout_s if timeout_s is None else float(timeout_s)
+        return self._exchange_line(lambda seq: encode("P", seq), lambda seq, sent: self._await_reading(seq, sent, wait))
+
+    def _await_reading(self, seq: int, sent: float, wait: float) -> list[int] | None:
+        assert self.info is not None
+        for tokens in self._replies(seq, sent, wait, "answer a pressure read"):
+            if tokens[0] == "E":
+                code = tokens[2] if len(tokens) > 2 else "?"
+                if code in ("NOREAD", "FORMAT"):  # no readback fitted, or a firmware older than the read
+                    return None
+                raise BoxFault(f"the box refused pressure read {seq}: {_shown(code)}")
+            if tokens[0] != "R":
+                continue
+            try:
+                got = [parse_uint(t, MAX_DIGIT) for t in tokens[2:]]
+            except ValueError:
+                raise BoxFault(f"malformed pressure reading {' '.join(tokens)[:80]!r}") from None
+            if len(got) != self.info.channels:
+                raise BoxFault(f"the box read back {len(got)} pressures for its {self.info.channels} channels")
+            return got
+        raise AssertionError("unreachable")  # _replies ends only by raising
+
+    def _send_acked(self, line: Callable[[int], bytes], digits: list[int], **ack: bool) -> float:
+        """Send ``line(seq)`` until it is acknowledged with ``digits``, ``self.retries`` more
+        times at most (every command the box takes is idempotent); return the latency."""
+        t0 = time.monotonic()
+        self._exchange_line(line, lambda seq, sent: self._await_ack(seq, digits, sent, **ack))
+        return time.monotonic() - t0
+
+    def _exchange_line(self, line: Callable[[int], bytes], answer: Callable[[int, float], T]) -> T:
+        """Send ``line(seq)`` and return ``answer(seq, sent)`` (which reads the box's reply), under
+        the exchange lock; after a silence (``BoxStalled``) sent again, ``self.retries`` times at
+        most, with a new sequence number (every line the box takes is idempotent)."""
         with self._exchange:
             for attempt in range(self.retries + 1):
                 seq = self._next_seq()
                 sent = time.monotonic()
-                self._write(encode("P", seq))
+                self._write(line(seq))
                 try:
-                    return self._await_reading(seq, sent + wait)
+                    return answer(seq, sent)
                 except BoxStalled:
                     if attempt == self.retries:
                         raise
                     self.resent += 1
         raise AssertionError("unreachable")
 
-    def _await_reading(self, seq: int, deadline: float) -> list[int] | None:
-        assert self.info is not None
-        while True:
-            line = self._read_line(deadline)
-            if line is None:
-                raise BoxStalled(
-                    f"the pressure box on {self.port_name} did not answer a pressure read in time "
-                    f"(stalled or disconnected; or {PORT_READERS_HINT})"
-                )
-            try:
-                tokens = decode(line)
-            except ProtocolError as exc:
-                raise BoxFault(f"garbled reply from the box: {exc}") from None
-            kind = tokens[0]
-            if kind == "W":
-                raise WatchdogTripped("the box's watchdog vented the arm (no valid command reached it in time)")
-            if kind == "E":
-                code = tokens[2] if len(tokens) > 2 else "?"
-                if code == "ESTOP":
-                    self.estopped = True
-                    raise EmergencyStop(
-                        "the box's emergency-stop input is active: it vented the arm and holds it at 0 until the "
-                        "stop is released and the box armed again"
-                    )
-                if len(tokens) < 2 or tokens[1] != str(seq):
-                    self.noise += 1  # noise, or the late answer to an earlier command
-                    continue
-                if code in ("NOREAD", "FORMAT"):  # no readback fitted, or a firmware older than the read
-                    return None
-                shown = f"{code} ({ERRORS[code]})" if code in ERRORS else f"unknown code {code[:24]!r}"
-                raise BoxFault(f"the box refused pressure read {seq}: {shown}")
-            if kind != "R":
-                continue  # the late acknowledgement of an earlier command
-            try:
-                got_seq = parse_uint(tokens[1], SEQ_MOD - 1)
-                got = [parse_uint(t, MAX_DIGIT) for t in tokens[2:]]
-            except (IndexError, ValueError):
-                raise BoxFault(f"malformed pressure reading {line!r}") from None
-            if got_seq != seq:
-                continue
-            if len(got) != self.info.channels:
-                raise BoxFault(f"the box read back {len(got)} pressures for its {self.info.channels} channels")
-            return got
-
-    def _send_acked(self, line: Callable[[int], bytes], digits: list[int], **ack: bool) -> float:
-        """Send ``line(seq)`` until it is acknowledged with ``digits``, ``self.retries`` more
-        times at most (every command the box takes is idempotent); return the latency."""
-        with self._exchange:
-            return self._send_acked_locked(line, digits, **ack)
-
-    def _send_acked_locked(self, line: Callable[[int], bytes], digits: list[int], **ack: bool) -> float:
-        t0 = time.monotonic()
-        for attempt in range(self.retries + 1):
-            seq = self._next_seq()
-            sent = time.monotonic()
-            self._write(line(seq))
-            try:
-                self._await_ack(seq, digits, sent, **ack)
-                return time.monotonic() - t0
-            except BoxStalled:
-                if attempt == self.retries:
-                    raise
-                self.resent += 1
-        raise AssertionError("unreachable")
-
     def _await_ack(
         self, seq: int, digits: list[int], t0: float, any_digits: bool = False, trip_is_fault: bool = True
     ) -> None:
-        deadline = t0 + self.ack_timeout_s
+        for tokens in self._replies(seq, t0, self.ack_timeout_s, "acknowledge", trip_is_fault):
+            if tokens[0] == "E":
+                raise BoxFault(f"the box refused command {seq}: {_shown(tokens[2] if len(tokens) > 2 else '?')}")
+            if tokens[0] != "A":
+                continue
+            try:
+                got = [parse_uint(t, MAX_DIGIT) for t in tokens[2:]]
+            except ValueError:
+                raise BoxFault(f"malformed acknowledgement {' '.join(tokens)[:80]!r}") from None
+            if not any_digits and got != digits:
+                raise BoxFault(f"the box applied {got} instead of {digits}")
+            return
+
+    def _replies(
+        self, seq: int, sent: float, wait: float, what: str, trip_is_fault: bool = True
+    ) -> Iterator[list[str]]:
+        """The tokens of each line that answers line ``seq`` (an ``A`` or ``R`` with its number, or
+        its refusal ``E seq CODE``), read for ``wait`` s from ``sent``; a silence is ``BoxStalled`` (``what``
+        the box did not do), a watchdog report ``WatchdogTripped`` and the emergency stop
+        ``EmergencyStop`` (with ``trip_is_fault`` false, a vent's, both are passed over: the box
+        is vented either way). Other lines (noise, late answers to earlier lines) are skipped."""
         while True:
-            line = self._read_line(deadline)
+            line = self._read_line(sent + wait)
             if line is None:
                 openers = other_openers(self.port_name)
                 cause = (
@@ -501,8 +496,7 @@ class BoxDriver:
                     else f"stalled or disconnected; or {PORT_READERS_HINT}"
                 )
                 raise BoxStalled(
-                    f"the pressure box on {self.port_name} did not acknowledge within "
-                    f"{self.ack_timeout_s * 1000:.0f} ms ({cause})"
+                    f"the pressure box on {self.port_name} did not {what} within {wait * 1000:.0f} ms ({cause})"
                 )
             try:
                 tokens = decode(line)
@@ -513,7 +507,7 @@ class BoxDriver:
                 raise WatchdogTripped("the box's watchdog vented the arm (no valid command reached it in time)")
             if kind == "E":
                 code = tokens[2] if len(tokens) > 2 else "?"
-                if code == "ESTOP":  # unsolicited or the answer to this command: the box holds 0 either way
+                if code == "ESTOP":  # unsolicited or the answer to this line: the box holds 0 either way
                     self.estopped = True
                     if not trip_is_fault:
                         continue  # a vent: the box is vented already, and this vent is still acknowledged
@@ -522,27 +516,22 @@ class BoxDriver:
                         "stop is released and the box armed again"
                     )
                 if len(tokens) < 2 or tokens[1] != str(seq):
-                    # A refusal of no command in flight: noise on the line (``E - FORMAT``), or the
-                    # late answer to an earlier one. This command's own answer is still awaited
+                    # A refusal of no line in flight: noise on the line (``E - FORMAT``), or the
+                    # late answer to an earlier one. This line's own answer is still awaited
                     # (and a line of ours that the noise garbled is sent again).
                     self.noise += 1
                     continue
-                # Only the protocol's codes are shown as they are: anything else could hold
-                # terminal control characters.
-                shown = f"{code} ({ERRORS[code]})" if code in ERRORS else f"unknown code {code[:24]!r}"
-                raise BoxFault(f"the box refused command {seq}: {shown}")
-            if kind != "A":
+                yield tokens
+                continue
+            if kind not in ("A", "R"):
                 continue  # a trip while venting, or a line of no command of ours
             try:
                 got_seq = parse_uint(tokens[1], SEQ_MOD - 1)
-                got = [parse_uint(t, MAX_DIGIT) for t in tokens[2:]]
             except (IndexError, ValueError):
-                raise BoxFault(f"malformed acknowledgement {line!r}") from None
-            if got_seq != seq:
-                continue  # a late answer to an earlier command
-            if not any_digits and got != digits:
-                raise BoxFault(f"the box applied {got} instead of {digits}")
-            return
+                raise BoxFault(f"malformed reply {line!r}") from None
+            if got_seq == seq:
+                yield tokens
+            # else: a late answer to an earlier line
 
     def close(self) -> None:
         """Vent (best effort) and release the port; safe to call twice."""
