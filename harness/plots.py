@@ -439,7 +439,7 @@ def plot_error_bars(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_pn
     plt = _pyplot()
     keys, by_run, labels = _case_axis(runs)
     n_runs = max(len(runs), 1)
-    fig, ax = plt.subplots(figsize=(max(5.0, 0.9 * len(keys) * max(1, n_runs * 0.6) + 2), 4.2))
+    fig, ax = plt.subplots(figsize=(_bars_width(len(keys), n_runs), 4.2))
     cmap = plt.get_cmap("tab10")
     _error_panel(ax, keys, by_run, n_runs, cmap)
     _ticks(ax, keys, labels)
@@ -451,6 +451,11 @@ def plot_error_bars(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_pn
     return _save(fig, out_png)
 
 
+def _bars_width(n_cases: int, n_runs: int) -> float:
+    """A bar figure's width (inches): room for each case's group of one bar per run."""
+    return max(5.0, 0.9 * n_cases * max(1, n_runs * 0.6) + 2)
+
+
 def plot_error_and_ratio(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], out_png: Path, title: str = "") -> Path:
     """Two panels over the same cases, one bar colour per run: the mean ± std Euclidean error
     (as :func:`plot_error_bars`) and, below, each case's ratio to the reference (the rows'
@@ -460,9 +465,7 @@ def plot_error_and_ratio(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]], o
     keys, by_run, labels = _case_axis(runs)
     n_runs = max(len(runs), 1)
     width = 0.8 / n_runs
-    fig, (top_ax, ax) = plt.subplots(
-        2, 1, sharex=True, figsize=(max(5.0, 0.9 * len(keys) * max(1, n_runs * 0.6) + 2), 6.8)
-    )
+    fig, (top_ax, ax) = plt.subplots(2, 1, sharex=True, figsize=(_bars_width(len(keys), n_runs), 6.8))
     cmap = plt.get_cmap("tab10")
     _error_panel(top_ax, keys, by_run, n_runs, cmap)
     x = np.arange(len(keys))

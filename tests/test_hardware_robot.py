@@ -467,14 +467,15 @@ def test_the_loop_runs_under_sched_fifo_only_while_armed(rig):
 
     if not hasattr(os, "sched_getscheduler"):
         pytest.skip("no SCHED_FIFO on this platform")
+    normal = os.sched_getscheduler(0)
     robot = hw(rig, realtime="auto")
     try:
-        if not robot.priority.permitted:
-            pytest.skip("this process may not use SCHED_FIFO here")
+        # Where this process may not use SCHED_FIFO, auto runs the armed loop at normal priority.
+        armed = os.SCHED_FIFO if robot.priority.permitted else normal
         robot.reset()
         assert os.sched_getscheduler(0) != os.SCHED_FIFO  # not while vented and waiting
         robot.step(torch.tensor([[20.0, 0.0, 0.0]], dtype=torch.float64))
-        assert os.sched_getscheduler(0) == os.SCHED_FIFO
+        assert os.sched_getscheduler(0) == armed and rig.box.logic.outputs == [20, 0, 0]
         robot.vent()
         assert os.sched_getscheduler(0) != os.SCHED_FIFO
     finally:

@@ -102,7 +102,6 @@ class StopKey:
         self.on_press = on_press
         self.stream = stream if stream is not None else sys.stdin
         self.enabled = bool(enabled) and _is_terminal(self.stream) and sys.platform != "win32"
-        self.pressed = False
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._saved: Any = None
@@ -141,7 +140,6 @@ class StopKey:
             if ready and not data:
                 return  # end of input
             if any(k in data for k in STOP_KEYS) and not self._stop.is_set():
-                self.pressed = True
                 self.on_press()
 
     def stop(self) -> None:
