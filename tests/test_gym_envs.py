@@ -1,5 +1,6 @@
 """The registered gymnasium environments as gymnasium, stable-baselines3 and torchrl expect them."""
 
+import re
 import warnings
 
 import gymnasium
@@ -9,7 +10,7 @@ import pytest
 import torch
 
 import harness_plugins.gym_envs  # noqa: F401  (registers the environments)
-from harness import SettingError, UserError, datasets
+from harness import SettingError, UserError, datasets, plugins
 from harness_plugins.models.nets import FMANN, FMLSTM
 from harness_testplugin import LagArm
 
@@ -256,3 +257,284 @@ def test_our_trpo_trains_through_torchrl_s_gym_env(sim_dir):
     pnet, curve = train(env, TRPOSettings(steps=512, n_envs=1, steps_per_batch=256, seed=0), progress=False)
     assert len(curve) == 2 and all(np.isfinite(c["mean_reward"]) for c in curve)
     assert any(c["accepted"] for c in curve)
+
+
+# ---------------------------------------------------------------------------- vector env
+
+MODES = gymnasium.vector.AutoresetMode
+# float32 rounding: the twins' batched float64 arm gives the single envs' numbers to the
+# bit; the LSTM simulator's float32 batch differs from its batch of one by a few ulps
+F32 = {"rtol": 1e-6, "atol": 1e-6}
+
+
+@pytest.fixture
+def quiet_twins(monkeypatch):
+    """The twins built with their measurement noise off (the robot setting ``noise_mm=0``,
+    which the envs' keywords do not reach: the envs build their robot with its defaults)."""
+    real = plugins.instantiate
+
+    def instantiate(record, config=None):
+        if record.kind == "robot":
+            config = {"noise_mm": 0.0, **(config or {})}
+        return real(record, config)
+
+    monkeypatch.setattr(plugins, "instantiate", instantiate)
+
+
+def make_native(env_id, n, sim_dir, mode=MODES.NEXT_STEP, **extra):
+    kwargs = {**env_kwargs(env_id, sim_dir), **extra}
+    return gymnasium.make_vec(
+        env_id, num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode=mode, **kwargs
+    )
+
+
+def make_sync(env_id, n, sim_dir, mode=MODES.NEXT_STEP):
+    """gymnasium's SyncVectorEnv of ``n`` single envs (``reset(seed=s)`` seeds env i with s + i)."""
+    kwargs = env_kwargs(env_id, sim_dir)
+    return gymnasium.make_vec(
+        env_id, num_envs=n, vectorization_mode="sync", vector_kwargs={"autoreset_mode": mode}, **kwargs
+    )
+
+
+def assert_same_infos(native, sync):
+    """The same info keys, masks and values (``final_obs`` and ``final_info`` included)."""
+    assert sorted(native) == sorted(sync)
+    for key, want in sync.items():
+        got = native[key]
+        if key == "final_obs":
+            for a, b in zip(got, want, strict=True):
+                assert (a is None) == (b is None)
+                if b is not None:
+                    np.testing.assert_allclose(a, b, **F32)
+        elif key == "final_info":
+            assert_same_infos(got, want)
+        else:
+            assert got.dtype == want.dtype, key
+            np.testing.assert_allclose(got, want, **F32, err_msg=key)
+
+
+def test_make_vec_gives_the_native_vector_env_with_the_single_env_s_spaces():
+    from harness_plugins.gym_envs import TrackingVectorEnv
+
+    env_id = "harness/ISupportTracking-v0"
+    venv = gymnasium.make_vec(env_id, num_envs=4, vectorization_mode="vector_entry_point", **SMALL)
+    single = gymnasium.make(env_id, **SMALL)
+    assert type(venv) is TrackingVectorEnv and venv.num_envs == 4
+    assert venv.single_observation_space == single.observation_space
+    assert venv.single_action_space == single.action_space
+    assert venv.observation_space == gymnasium.spaces.Box(-np.inf, np.inf, (4, 9), np.float32)
+    assert venv.action_space == gymnasium.spaces.Box(-1.0, 1.0, (4, 3), np.float32)
+    assert venv.metadata["autoreset_mode"] is MODES.NEXT_STEP
+    assert venv.metadata["render_fps"] == single.metadata["render_fps"]
+    assert venv.spec.id == env_id and venv.spec.kwargs["vectorization_mode"] == "vector_entry_point"
+    obs, info = venv.reset(seed=0)
+    assert obs.shape == (4, 9) and obs.dtype == np.float32 and info == {}
+    assert venv.observation_space.contains(obs)
+    obs, rewards, terminated, truncated, _ = venv.step(venv.action_space.sample())
+    assert venv.observation_space.contains(obs)
+    assert rewards.shape == terminated.shape == truncated.shape == (4,) and rewards.dtype == np.float64
+    # without a mode, make_vec prefers the vector entry point; the copies are one robot
+    again = gymnasium.make_vec(env_id, num_envs=np.int64(2), **SMALL)
+    assert type(again) is TrackingVectorEnv and again.core.B == 2 and again.core.backend.batch_size == 2
+
+
+def _compare(native, sync, n, seed, steps_after=3, limit=120):
+    """Step both with the same random actions until every copy has started a new episode
+    and ``steps_after`` more steps; every result must agree. The steps on which only some
+    copies ended (the others went on) are returned."""
+    obs_n, info_n = native.reset(seed=seed)
+    obs_s, info_s = sync.reset(seed=seed)
+    np.testing.assert_allclose(obs_n, obs_s, **F32)
+    assert info_n == info_s == {}
+    rng = np.random.default_rng(seed)
+    ended, partial, left = np.zeros(n, dtype=bool), [], steps_after
+    for t in range(limit):
+        actions = rng.uniform(-1.2, 1.2, (n, *native.single_action_space.shape)).astype(np.float32)
+        got, want = native.step(actions), sync.step(actions)
+        for a, b in zip(got[:4], want[:4], strict=True):
+            assert a.dtype == b.dtype
+            np.testing.assert_allclose(a, b, **F32, err_msg=f"step {t}")
+        assert_same_infos(got[4], want[4])
+        done = want[2] | want[3]
+        if done.any() and not done.all():
+            partial.append(t)
+        ended |= done
+        if ended.all():
+            left -= 1
+            if left < 0:
+                return partial
+    raise AssertionError(f"some copies never ended an episode in {limit} steps: {ended}")
+
+
+@pytest.mark.parametrize("mode", [MODES.NEXT_STEP, MODES.SAME_STEP], ids=lambda m: m.value)
+@pytest.mark.parametrize("env_id", [ENV_IDS[0], ENV_IDS[2]])
+def test_the_copies_play_what_single_envs_reset_with_the_same_seeds_play(env_id, mode, sim_dir, quiet_twins):
+    """N copies reset with seed s give, step by step, what N single envs reset with s + i
+    give (gymnasium's SyncVectorEnv of them), across the autoreset boundary: observations,
+    rewards, the flags and the infos (``final_obs``/``final_info`` in SAME_STEP)."""
+    native, sync = make_native(env_id, 3, sim_dir, mode), make_sync(env_id, 3, sim_dir, mode)
+    if env_id != ENV_IDS[2]:
+        assert native.core.backend.noise_mm == 0.0 and sync.envs[0].unwrapped.core.backend.noise_mm == 0.0
+    partial = _compare(native, sync, 3, seed=7)
+    assert partial  # some copies restarted while the others went on: the partial restarts were checked
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", [MODES.NEXT_STEP, MODES.SAME_STEP], ids=lambda m: m.value)
+def test_the_am_i_support_copies_play_what_single_envs_play(mode, quiet_twins):
+    env_id = ENV_IDS[1]
+    assert _compare(make_native(env_id, 3, None, mode), make_sync(env_id, 3, None, mode), 3, seed=7)
+
+
+def test_with_the_twin_s_noise_on_the_copies_still_start_as_the_single_envs_do():
+    """The noise of the batched arm is its own, but each episode's path, length and first
+    reading are the copy's (its seed's), as the single env's: the same resets, the same ends."""
+    env_id = ENV_IDS[0]
+    native, sync = make_native(env_id, 2, None), make_sync(env_id, 2, None)
+    assert native.core.backend.noise_mm > 0
+    obs_n, _ = native.reset(seed=3)
+    obs_s, _ = sync.reset(seed=3)
+    np.testing.assert_allclose(obs_n, obs_s, **F32)
+    action = np.full((2, 3), 0.3, dtype=np.float32)
+    restarts, differed, played = 0, False, []
+    for _ in range(60):
+        restart = native.unwrapped._autoreset.copy()
+        obs_n, _, _, trunc_n, _ = native.step(action)
+        obs_s, _, _, trunc_s, _ = sync.step(action)
+        np.testing.assert_array_equal(trunc_n, trunc_s)
+        # a restarting copy's first reading is the single env's reset
+        np.testing.assert_allclose(obs_n[restart], obs_s[restart], **F32)
+        restarts += int(restart.sum())
+        differed |= not np.allclose(obs_n[~restart], obs_s[~restart], **F32)
+        played.append(obs_n)
+    assert restarts >= 2 and differed  # the noise was on: mid-episode readings differ
+    # the batched arm's noise is seeded by the reset too: the same seed plays the same numbers
+    native.reset(seed=3)
+    for want in played:
+        np.testing.assert_array_equal(native.step(action)[0], want)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_an_action_that_is_not_finite_is_a_value_error_and_no_copy_moves(bad):
+    venv = make_native(ENV_IDS[0], 3, None)
+    venv.reset(seed=0)
+    core = venv.unwrapped.core
+    before = (core.t.clone(), core.hist.clone())
+    stepped = []
+    core.backend.step = lambda u: stepped.append(u)
+    actions = np.zeros((3, 3), dtype=np.float32)
+    actions[1, 2] = bad
+    with pytest.raises(ValueError, match=r"each action must be 3 finite numbers; copy 1 got") as err:
+        venv.step(actions)
+    assert "\n" not in str(err.value)
+    assert stepped == [] and torch.equal(core.t, before[0]) and torch.equal(core.hist, before[1])
+    with pytest.raises(ValueError, match=r"the actions must be 3 rows of 3 numbers, got shape \(3, 2\)"):
+        venv.step(np.zeros((3, 2), dtype=np.float32))
+    assert stepped == []
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [
+        ({"num_envs": 0}, "num_envs must be a whole number of at least 1, got 0"),
+        ({"num_envs": 2.5}, "num_envs must be a whole number of at least 1, got 2.5"),
+        ({"num_envs": True}, "num_envs must be a whole number of at least 1, got True"),
+        ({"num_envs": 2, "autoreset_mode": "sometimes"}, "autoreset_mode 'sometimes' is not one of 'NextStep'"),
+        ({"num_envs": 2, "render_mode": "rgb_array"}, "render_mode 'rgb_array': the vector env does not draw"),
+    ],
+)
+def test_a_bad_num_envs_autoreset_mode_or_render_mode_is_one_user_error(kwargs, needle):
+    with pytest.raises(UserError, match=needle) as err:
+        gymnasium.make_vec("harness/ISupportTracking-v0", vectorization_mode="vector_entry_point", **kwargs, **SMALL)
+    assert "\n" not in str(err.value)
+
+
+def test_with_autoreset_disabled_reset_mask_restarts_only_the_ended_copies(quiet_twins):
+    env_id = ENV_IDS[0]
+    native, sync = make_native(env_id, 3, None, MODES.DISABLED), make_sync(env_id, 3, None, MODES.DISABLED)
+    assert native.metadata["autoreset_mode"] is MODES.DISABLED
+    np.testing.assert_allclose(native.reset(seed=11)[0], sync.reset(seed=11)[0], **F32)
+    rng = np.random.default_rng(0)
+    masked = 0
+    for _ in range(70):
+        actions = rng.uniform(-1, 1, (3, 3)).astype(np.float32)
+        got, want = native.step(actions), sync.step(actions)
+        for a, b in zip(got[:4], want[:4], strict=True):
+            np.testing.assert_allclose(a, b, **F32)
+        ended = got[3]
+        if not ended.any():
+            continue
+        # an ended copy is not restarted by step: stepping again is refused, and nothing moves
+        t = native.unwrapped.core.t.clone()
+        copies = np.flatnonzero(ended).tolist()
+        with pytest.raises(ValueError, match=re.escape(f"copies {copies} ended their episodes; with autoreset_mode")):
+            native.step(actions)
+        assert torch.equal(native.unwrapped.core.t, t)
+        seed = [100, 101, 102] if masked % 2 else None  # a seed reaches the masked copies only
+        obs, info = native.reset(seed=seed, options={"reset_mask": ended.copy()})
+        want_obs, _ = sync.reset(seed=seed, options={"reset_mask": ended.copy()})
+        assert info == {}
+        np.testing.assert_allclose(obs, want_obs, **F32)
+        # the copies that went on kept their state: the same observation as before the reset
+        np.testing.assert_array_equal(obs[~ended], got[0][~ended])
+        masked += 1
+    assert masked >= 2
+    for bad in (np.zeros(3, dtype=bool), np.ones(2, dtype=bool), np.array([1, 0, 0])):
+        with pytest.raises(ValueError, match=r"options\['reset_mask'\] must be 3 booleans, at least one True"):
+            native.reset(options={"reset_mask": bad})
+
+
+def test_sb3_vec_env_steps_as_sb3_s_dummy_vec_env_and_trains_under_vec_monitor(quiet_twins):
+    _need_sb3()
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
+
+    from harness_plugins.gym_envs import sb3_vec_env
+
+    env_id = ENV_IDS[0]
+    with pytest.raises(UserError, match="build the vector env with autoreset_mode=.*SAME_STEP"):
+        sb3_vec_env(make_native(env_id, 2, None))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ours = sb3_vec_env(make_native(env_id, 2, None, MODES.SAME_STEP))
+    assert [str(w.message) for w in caught] == [] and ours.render_mode is None
+    theirs = DummyVecEnv([lambda: gymnasium.make(env_id, **SMALL) for _ in range(2)])
+    assert ours.observation_space == theirs.observation_space and ours.action_space == theirs.action_space
+    ours.seed(5)
+    theirs.seed(5)
+    np.testing.assert_allclose(ours.reset(), theirs.reset(), **F32)
+    rng = np.random.default_rng(5)
+    ends = 0
+    for _ in range(45):
+        actions = rng.uniform(-1, 1, (2, 3)).astype(np.float32)
+        obs, rewards, dones, infos = ours.step(actions)
+        want_obs, want_rewards, want_dones, want_infos = theirs.step(actions)
+        np.testing.assert_allclose(obs, want_obs, **F32)
+        assert rewards.dtype == want_rewards.dtype == np.float32
+        np.testing.assert_allclose(rewards, want_rewards, **F32)
+        np.testing.assert_array_equal(dones, want_dones)
+        for got, want in zip(infos, want_infos, strict=True):
+            assert sorted(got) == sorted(want)
+            for key, value in want.items():
+                np.testing.assert_allclose(got[key], value, **F32, err_msg=key)
+        ends += int(dones.sum())
+        for i in np.flatnonzero(dones):
+            assert infos[i]["TimeLimit.truncated"] and infos[i]["terminal_observation"].shape == (9,)
+    assert ends >= 2
+    # a method runs once on the one batched env, its result given to each copy
+    calls = []
+    ours.env.ping = lambda: calls.append(1) or "pong"
+    assert ours.env_method("ping") == ["pong", "pong"] and calls == [1]
+    # sb3 trains on it; VecMonitor records whole episodes through the same-step resets
+    model, changed = _train_sb3_small(VecMonitor(ours))
+    assert changed and model.num_timesteps >= 512
+    lengths = [ep["l"] for ep in model.ep_info_buffer]
+    assert len(lengths) >= 8 and all(SMALL["n_min"] - 1 <= n <= SMALL["n_max"] - 1 for n in lengths)
+
+
+def _train_sb3_small(venv):
+    from sb3_contrib import TRPO
+
+    model = TRPO("MlpPolicy", venv, n_steps=128, batch_size=128, seed=0, device="cpu")
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(total_timesteps=512)
+    return model, any(not torch.equal(a, b) for a, b in zip(before, model.policy.parameters(), strict=True))
