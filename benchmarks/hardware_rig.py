@@ -78,7 +78,7 @@ def twin_with_whole_digits(artifact: str, suite_name: str, mode: str) -> dict[st
 
     from harness import NOMINAL, Controller, plugins, runner, suite
     from harness import trajectories as trajs
-    from harness.hardware.robot import whole_digits
+    from harness_plugins.hardware.robot import whole_digits
 
     torch.set_num_threads(1)
 

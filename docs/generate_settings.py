@@ -1,7 +1,7 @@
 """Write docs/settings.md from the settings dataclasses of the shipped plugins.
 
-    python docs/generate_settings.py          # rewrite docs/settings.md
-    python docs/generate_settings.py --check  # exit 1 if it is out of date (the tests run this)
+python docs/generate_settings.py          # rewrite docs/settings.md
+python docs/generate_settings.py --check  # exit 1 if it is out of date (the tests run this)
 """
 
 from __future__ import annotations

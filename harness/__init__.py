@@ -7,8 +7,11 @@ from harness.errors import PluginError, UserError
 from harness.hookspecs import (
     CONTRACT_VERSION,
     ControllerRecord,
+    ExecutorRecord,
+    MetricRecord,
     ModelRecord,
     RobotRecord,
+    ScenarioFamilyRecord,
     SuiteRecord,
     TrajectoryRecord,
     hookimpl,
@@ -30,7 +33,7 @@ from harness.interfaces import (
 from harness.settings import SettingError, Settings, derived_seed, setting
 from harness.spec import MAX_CASE_SECONDS, MAX_SEED, MM_PER_M, NOMINAL, SCENARIO_FAMILIES, RobotSpec, Scenario
 
-__version__ = "0.6.0"
+__version__ = "0.7.0"
 """The package's version (CHANGELOG.md); ``CONTRACT_VERSION`` is the plugin contract's."""
 
 # Public modules, imported on first use so that ``import harness`` stays light.
@@ -72,6 +75,8 @@ __all__ = [
     "SCENARIO_FAMILIES",
     "Controller",
     "ControllerRecord",
+    "ExecutorRecord",
+    "MetricRecord",
     "Model",
     "ModelRecord",
     "PluginDeprecationWarning",
@@ -85,6 +90,7 @@ __all__ = [
     "SamplesReachable",
     "RobotSpec",
     "Scenario",
+    "ScenarioFamilyRecord",
     "SettingError",
     "Settings",
     "StaticInverse",

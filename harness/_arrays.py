@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
+import numpy.typing as npt
 
 
-def to_numpy(x: Any) -> np.ndarray:
+def to_numpy(x: object) -> npt.NDArray[np.float64]:
     """A torch tensor (any device) or array-like as a float64 numpy array."""
     if hasattr(x, "detach"):
         x = x.detach().cpu().numpy()

@@ -1,10 +1,14 @@
-"""Atomic file writes (a reader sees the old file or the new one, never half of one), and
-the check that an output can be written at all, made before any work."""
+"""Atomic file writes (a reader sees the old file or the new one, never half of one), the
+check that an output can be written at all, made before any work, and the one exclusive
+file lock the harness takes (the artifact cache's build locks, a sweep's driver and cell
+locks)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from harness.errors import UserError
@@ -52,3 +56,43 @@ def check_writable(path: str | Path, *, folder: bool = False, force: bool = Fals
     existing = next((q for q in (parent, *parent.parents) if q.exists()), Path("."))
     if not existing.is_dir() or not os.access(existing, os.W_OK):
         raise UserError(f"cannot write {p}: {existing} is not a writable folder")
+
+
+@contextlib.contextmanager
+def file_lock(path: str | Path, *, blocking: bool = True, on_wait: Callable[[], None] | None = None) -> Iterator[bool]:
+    """Hold an exclusive POSIX ``flock`` on ``path`` (made, with its folder, if missing) for
+    the ``with`` block; yield whether it is held.
+
+    When another process holds it, ``blocking=False`` yields False at once; otherwise
+    ``on_wait`` (if given) is called once and the lock is waited for. Where the
+    platform or the file system has no locks (not POSIX; ``ENOLCK`` on a network file
+    system without lock support), it yields True and locks nothing."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield True
+        return
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as f:
+        held: bool | None
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            held = True
+        except BlockingIOError:
+            held = False
+        except OSError:  # e.g. ENOLCK: nothing can be locked here
+            held = None
+        if held is False and blocking:
+            if on_wait is not None:
+                on_wait()
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX)
+                held = True
+            except OSError:  # as above: the file system took its locks away
+                held = None
+        try:
+            yield held is not False
+        finally:
+            if held:
+                fcntl.flock(f, fcntl.LOCK_UN)

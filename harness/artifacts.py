@@ -291,24 +291,16 @@ class Cache:
 
     @contextlib.contextmanager
     def lock(self, key: str, on_wait: Callable[[str], None] | None = None) -> Iterator[None]:
-        """Hold the build lock of entry ``key`` (POSIX ``flock``); ``on_wait`` is told when
-        another process holds it and this one waits."""
-        import fcntl
-
+        """Hold the build lock of entry ``key`` (POSIX ``flock``, ``_atomic.file_lock``);
+        ``on_wait`` is told when another process holds it and this one waits."""
         self._make_root()
-        locks = self.root / ".locks"
-        locks.mkdir(exist_ok=True)
-        with open(locks / f"{key}.lock", "a+") as f:
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                if on_wait is not None:
-                    on_wait(f"another process is building {key}; waiting for it")
-                fcntl.flock(f, fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(f, fcntl.LOCK_UN)
+
+        def waiting() -> None:
+            if on_wait is not None:
+                on_wait(f"another process is building {key}; waiting for it")
+
+        with _atomic.file_lock(self.root / ".locks" / f"{key}.lock", on_wait=waiting):
+            yield
 
     def workdir(self, key: str) -> Path:
         """A persistent scratch folder for building entry ``key``; it survives a crash so

@@ -325,8 +325,12 @@ def _show_plugins(rows: list[dict[str, Any]], as_json: bool) -> int:
             continue
         for p in r.get("parameters", []):
             print(f"  parameter {p['name']} ({p['type']}, default {p['default']!r})")
-        if r["kind"] == "trajectory":
-            continue
+        if r["kind"] == "scenario":
+            print(f"  ids: {r['help']} (e.g. {r['example']})")
+        if r["kind"] == "metric":
+            print(f"  columns: {', '.join(r['columns'])}")
+        if r["kind"] in ("trajectory", "scenario", "metric", "executor", "suite"):
+            continue  # no settings of their own (a suite's are its file's)
         if r["settings"] is None:
             print("  settings: not declared (the factory's keyword arguments)")
             continue
@@ -607,15 +611,28 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _model_direction(name: str) -> str:
+    """``"forward"`` (poses from actuations, fitted on dynamic babbling) or ``"inverse"``
+    (actuations from poses, fitted on played trajectories), from the model record's tag.
+    A record with neither tag (written before contract 1.9) is taken by its name, as
+    before: ``fm-*`` forward, any other inverse."""
+    from harness import plugins
+
+    caps = plugins.get_model(name).capabilities
+    if "forward" in caps or "inverse" in caps:
+        return "forward" if "forward" in caps else "inverse"
+    return "forward" if name.startswith("fm-") else "inverse"
+
+
 def _cmd_models(args: argparse.Namespace) -> int:
     import tempfile
 
     from harness import _atomic, datasets, modeling
     from harness.runner import make_robot
 
-    inverse = [m for m in args.models if not m.startswith("fm-")]
+    inverse = [m for m in args.models if _model_direction(m) == "inverse"]
     if inverse and len(inverse) != len(args.models):
-        raise UserError("sweep forward models (fm-*) and inverse models separately: their errors have different units")
+        raise UserError("sweep forward models and inverse models separately: their errors have different units")
     if args.data is None and inverse:
         raise UserError(
             f"{', '.join(inverse)} need a dataset of IK-played trajectories: run 'harness train --controller id "
@@ -676,6 +693,38 @@ def _terminate(signum: int, frame: Any) -> None:
     raise Terminated()
 
 
+_PREFLIGHT = ("run", "train", "collect")
+
+
+def _preflight(args: argparse.Namespace) -> None:
+    """Refuse bad input before torch, a robot or a controller loads (an unknown name, a
+    setting its plugin does not have or a value it refuses, a suite or scenario that does
+    not parse), so that a typo costs a second, not the time it takes to load them. The
+    command checks all of it again where it uses it."""
+    from harness import plugins
+    from harness.spec import Scenario
+
+    for s in getattr(args, "scenarios", None) or []:
+        Scenario.parse(s)
+    if args.command == "run" and args.what == "suite":
+        from harness import suite
+
+        suite.load(args.suite)
+    if getattr(args, "controller", None):
+        plugins.check_config(plugins.get_controller(args.controller), argtypes.parse_sets(args.sets, "--set"))
+    if getattr(args, "robot", None):
+        robot_sets = argtypes.parse_sets(getattr(args, "robot_sets", None), "--robot-set")
+        record = plugins.get_robot(args.robot)
+        plugins.check_config(record, robot_sets)
+        # A robot's settings are whole without training defaults: build them, and run the
+        # optional machine checks they declare (``preflight()``: a port that does not exist).
+        schema = record.load_settings()
+        if schema is not None:
+            check = getattr(schema.from_config(robot_sets, owner=f"robot {record.name}"), "preflight", None)
+            if callable(check):
+                check()
+
+
 def _dispatch(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -683,6 +732,8 @@ def _dispatch(argv: list[str] | None) -> int:
     if args.command is None or (args.command == "run" and args.what is None) or needs_action:
         parser.parse_args([*(argv if argv is not None else sys.argv[1:]), "--help"])
         return 2
+    if args.command in _PREFLIGHT:
+        _preflight(args)
     if args.command not in _LIGHT:
         import torch
 

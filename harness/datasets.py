@@ -49,10 +49,10 @@ from harness._arrays import to_numpy
 from harness.errors import UserError
 from harness.interfaces import RealTime, Robot
 from harness.progress import Progress
+from harness.provenance import versions
 from harness.recording import McapWriter, read_messages
 from harness.settings import derived_seed
 from harness.spec import NOMINAL, RobotSpec
-from harness.training import versions
 
 FORMAT = "harness.dataset/1"
 DEFAULT_DELTA = 0.1  # Alg. 1's and Alg. 2's step: 10 % of the actuation range
@@ -287,8 +287,14 @@ def _resume_state(out: Path, resume: bool, plan: _Plan, spec: RobotSpec, seed: i
     return _Resume(done, copied, steps_done, int(done.chain.max()) // plan.chains + 1)
 
 
-class _DatasetWriter:
-    """The MCAP file of a collection: one message per channel and step, every chain's row."""
+class DatasetWriter:
+    """The MCAP file of a dataset (``FORMAT``): one message per channel and sample, a row per chain.
+
+    A collection writes every chain's row at each sample (``chain_ids`` given here); a dataset
+    whose chains differ in length (the open-loop pipeline's played trajectories, one chain
+    each) passes the chains of each sample to :meth:`step` instead. ``t_ns_step`` is the
+    MCAP log time between two samples.
+    """
 
     def __init__(
         self,
@@ -317,14 +323,19 @@ class _DatasetWriter:
                 # "step" is the sample's, as on every dataset channel (a resume copies by it).
                 self.writer.write(topic, s * self.t_ns_step, {**msg, "robot_step": msg.get("step"), "step": s})
 
-    def step(self, s: int, act: np.ndarray, obs: np.ndarray, t_chain: float) -> None:
-        """Sample ``s``: the actuations ``(B, k)`` with the positions ``(B, n_points, 3)`` they were sent at."""
+    def step(
+        self, s: int, act: np.ndarray, obs: np.ndarray, t_chain: float, chain_ids: list[int] | None = None
+    ) -> None:
+        """Sample ``s``: the actuations ``(B, k)`` with the positions ``(B, n_points, 3)`` they
+        were sent at, ``t_chain`` seconds into each chain; ``chain_ids`` (default: the
+        writer's) names the chain of each row."""
+        chains = self.chain_ids if chain_ids is None else chain_ids
         t_ns = s * self.t_ns_step
-        self.writer.write("/actuation", t_ns, {"step": s, "chain": self.chain_ids, "value": act.tolist()})
+        self.writer.write("/actuation", t_ns, {"step": s, "chain": chains, "value": act.tolist()})
         self.writer.write("/tip", t_ns, {"step": s, "value": obs[:, 0].tolist()})
         if self.mid is not None:
             self.writer.write("/mid", t_ns, {"step": s, "value": obs[:, self.mid].tolist()})
-        self.writer.write("/time", t_ns, {"step": s, "value": [t_chain] * len(self.chain_ids)})
+        self.writer.write("/time", t_ns, {"step": s, "value": [t_chain] * len(chains)})
 
     def flush(self) -> None:
         """Hand what was written to the system now, and make it durable in the background.
@@ -346,6 +357,9 @@ class _DatasetWriter:
         if self._syncing is not None and self._syncing.is_alive():
             self._syncing.join()
         self.writer.close()
+
+
+_DatasetWriter = DatasetWriter  # the name before 0.7.0
 
 
 def _fsync(fd: int) -> None:
@@ -378,7 +392,7 @@ def _babble(
     robot: Robot,
     plan: _Plan,
     babbler: Any,
-    writer: _DatasetWriter,
+    writer: DatasetWriter,
     state: _Resume,
     seed: int,
     flush_every: int,
@@ -470,7 +484,7 @@ def collect(
     chain_ids = [state.segment * plan.chains + c for c in range(plan.chains)]
     t_ns_step = int(round(1e9 * plan.settle_steps / spec.control_rate_hz))
     real_time = robot if isinstance(robot, RealTime) else None
-    writer = _DatasetWriter(tmp, spec, meta, chain_ids, t_ns_step, real_time.log_channels() if real_time else None)
+    writer = DatasetWriter(tmp, spec, meta, chain_ids, t_ns_step, real_time.log_channels() if real_time else None)
     if real_time is not None and callable(log_to := getattr(real_time, "log_to", None)):
         folder = out.with_name(out.name + ".logs")  # the arm's raw logs beside the dataset (its serial line)
         folder.mkdir(exist_ok=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import pluggy
@@ -19,7 +20,7 @@ PROJECT = "harness"
 hookspec = pluggy.HookspecMarker(PROJECT)
 hookimpl = pluggy.HookimplMarker(PROJECT)
 
-CONTRACT_VERSION = "1.8"
+CONTRACT_VERSION = "1.9"
 """The plugin contract this harness implements, ``MAJOR.MINOR``: a minor release only adds
 to it (and keeps every older form working, with a ``PluginDeprecationWarning``); only a
 major release may remove a form that was deprecated (docs/plugins.md, Stability)."""
@@ -65,14 +66,15 @@ class Record:
 
     def load(self) -> Callable[..., Any]:
         """The factory itself, importing its module if it was given as a path."""
-        return _resolve(self.factory)
+        factory: Callable[..., Any] = _resolve(self.factory)
+        return factory
 
     def load_settings(self) -> type | None:
         """The settings dataclass, or None for a plugin that declares none."""
         return None if self.settings is None else _resolve(self.settings)
 
 
-def _resolve(target: Any) -> Any:
+def _resolve(target: object) -> Any:
     """An object, or the object an import path ``"package.module:attribute"`` names."""
     if not isinstance(target, str):
         return target
@@ -119,10 +121,9 @@ class SuiteRecord(Record):
 
     kind = "suite"
 
-    def path(self) -> Any:
+    def path(self) -> Path:
         """The suite's TOML file (a ``pathlib.Path``)."""
         from importlib import resources
-        from pathlib import Path
 
         from harness.errors import PluginError
 
@@ -146,37 +147,162 @@ class SuiteRecord(Record):
         return path
 
 
+@dataclass(frozen=True)
+class ScenarioFamilyRecord(Record):
+    """A scenario family (contract 1.9): ids such as ``wind-3`` that a robot declares in
+    ``spec.scenarios`` (by the family's name, ``wind``) and a suite or ``--scenario`` names.
+
+    The grammar is ``pattern`` (keyword only), a regular expression an id must match in
+    full, with one named group per numeric parameter (``r"wind-(?P<mps>\\d+(?:\\.\\d+)?)"``:
+    ``scenario.get("mps")``; a group that matches text which is no number is a one-line
+    ``PluginError``, one that takes no part is left out); or, without a pattern, ``factory``,
+    a function ``parse(text) -> {parameter: float}`` for an id of the family and ``None``
+    for any other, the built-in ones included (a callable or its import path). ``help`` is
+    the id's form as the unknown-scenario error lists it (``wind-<mps>``), ``example`` one id
+    of the family (``wind-3``): it must parse as this family and no other, and the
+    conformance kit plays it on every robot that declares the family
+    (``harness.testing.check_robot``, ``harness plugins check``). An id that two families'
+    grammars both match is refused.
+    """
+
+    # Record's factory may be None here alone: a family given by its pattern has no parse function.
+    factory: Callable[..., Any] | str | None = None  # type: ignore[assignment]
+    pattern: str = field(default="", kw_only=True)
+    help: str = field(default="", kw_only=True)
+    example: str = field(default="", kw_only=True)
+
+    kind = "scenario"
+
+    def __post_init__(self) -> None:
+        import re
+
+        if bool(self.pattern) == (self.factory is not None):
+            raise ValueError(f"scenario family {self.name!r}: give either a pattern or a parse function (factory)")
+        if self.pattern:
+            try:
+                re.compile(self.pattern)
+            except (re.error, TypeError) as exc:
+                raise ValueError(
+                    f"scenario family {self.name!r}: pattern {self.pattern!r} is not a regex ({exc})"
+                ) from None
+        for attr in ("help", "example"):
+            if not isinstance(getattr(self, attr), str) or not getattr(self, attr):
+                raise ValueError(f"scenario family {self.name!r}: {attr} must be a non-empty string")
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        """The names of the pattern's parameters, in order (empty for a parse function)."""
+        import re
+
+        if not self.pattern:
+            return ()
+        groups = re.compile(self.pattern).groupindex
+        return tuple(sorted(groups, key=groups.__getitem__))
+
+
+@dataclass(frozen=True)
+class MetricRecord(Record):
+    """A metric (contract 1.9): the ``columns`` (keyword only) it adds to ``results.csv``,
+    after the built-in ones, and ``factory(target, actual) -> {column: float}``, called once
+    per case that ran to its end with the scored steps only (no lead-in): ``target`` the
+    targets and ``actual`` the tip positions the robot reported, each an ``(N, 3)`` numpy
+    float64 array in metres (copies: changing them changes nothing else). Return every
+    column, each a finite number (errors in mm, named ``*_mm``); an exception, a missing
+    column or NaN fails that case with the reason, and the run goes on.
+    """
+
+    columns: tuple[str, ...] = field(default=(), kw_only=True)
+
+    kind = "metric"
+
+    def __post_init__(self) -> None:
+        import re
+
+        cols = self.columns
+        ok = isinstance(cols, (tuple, list)) and len(cols) > 0
+        if not ok or not all(isinstance(c, str) and re.fullmatch(r"[a-z][a-z0-9_]*", c) for c in cols):
+            raise ValueError(
+                f"metric {self.name!r}: columns must be a non-empty tuple of lowercase names "
+                f"(a-z, digits, '_', e.g. 'ex_bias_mm'), got {cols!r}"
+            )
+        if len(set(cols)) != len(cols):
+            raise ValueError(f"metric {self.name!r}: columns {cols!r} name one column twice")
+        object.__setattr__(self, "columns", tuple(cols))
+
+
+@dataclass(frozen=True)
+class ExecutorRecord(Record):
+    """A sweep executor (contract 1.9), chosen with ``harness sweep --executor NAME``:
+    ``factory(workers=N) -> harness.sweep.Executor``, where ``N`` is ``--workers`` (default:
+    the cores); a record with the capability ``"address"`` also gets ``address=`` (the text
+    of ``--address``, or None), and ``--address`` is refused for any other. An executor has
+    no settings of its own (those two keywords are all it gets): a record that names a
+    settings class is refused."""
+
+    kind = "executor"
+
+    def __post_init__(self) -> None:
+        if self.settings is not None:
+            raise ValueError(
+                f"executor {self.name!r}: an executor takes no settings class; its factory gets workers= "
+                "(and address=, with the capability 'address')"
+            )
+
+
 @hookspec
 def harness_robots() -> list[RobotRecord]:
     """Return the robots this plugin provides."""
+    raise NotImplementedError  # a specification: pluggy calls the implementations, never this
 
 
 @hookspec
 def harness_controllers() -> list[ControllerRecord]:
     """Return the controllers this plugin provides."""
+    raise NotImplementedError  # a specification: pluggy calls the implementations, never this
 
 
 @hookspec
 def harness_models() -> list[ModelRecord]:
     """Return the learned-model kinds this plugin provides."""
+    raise NotImplementedError  # a specification: pluggy calls the implementations, never this
 
 
 @hookspec
 def harness_trajectories() -> list[TrajectoryRecord]:
     """Return the trajectory generators this plugin provides."""
+    raise NotImplementedError  # a specification: pluggy calls the implementations, never this
 
 
 @hookspec
 def harness_suites() -> list[SuiteRecord]:
     """Return the benchmark suites (TOML files) this plugin provides."""
+    raise NotImplementedError  # a specification: pluggy calls the implementations, never this
 
 
 @hookspec
-def harness_case_finished(result: Any, run_dir: Any) -> None:
+def harness_scenario_families() -> list[ScenarioFamilyRecord]:
+    """Return the scenario families (grammars of scenario ids) this plugin provides."""
+    raise NotImplementedError  # a specification: pluggy calls the implementations, never this
+
+
+@hookspec
+def harness_metrics() -> list[MetricRecord]:
+    """Return the metrics (columns of results.csv) this plugin provides."""
+    raise NotImplementedError  # a specification: pluggy calls the implementations, never this
+
+
+@hookspec
+def harness_sweep_executors() -> list[ExecutorRecord]:
+    """Return the sweep executors (where ``harness sweep`` runs its units) this plugin provides."""
+    raise NotImplementedError  # a specification: pluggy calls the implementations, never this
+
+
+@hookspec
+def harness_case_finished(result: Any, run_dir: Path) -> None:
     """Called after each case of a run is on disk, with its ``CaseResult`` and the run
     directory (send it to an experiment tracker, a dashboard, ...)."""
 
 
 @hookspec
-def harness_run_finished(run_dir: Any, results: list[Any]) -> None:
+def harness_run_finished(run_dir: Path, results: list[Any]) -> None:
     """Called once a run has finished every case, with its directory and results."""

@@ -18,13 +18,15 @@ import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar, runtime_checkable
 
 from harness.spec import NOMINAL, RobotSpec, Scenario
 
 if TYPE_CHECKING:  # pragma: no cover
     import numpy as np
     import torch
+
+_T = TypeVar("_T")
 
 
 class Robot:
@@ -101,11 +103,12 @@ class Robot:
     def close(self) -> None:
         """Leave the robot safe; the default has nothing to release."""
 
-    def describe(self) -> dict[str, Any]:
-        """Measured calibration numbers (``harness robots describe``); none by default."""
+    def describe(self) -> dict[str, float | str]:
+        """Measured calibration numbers (``harness robots describe``), name -> number or
+        text; none by default."""
         return {}
 
-    def _check_obs(self, obs: Any) -> None:
+    def _check_obs(self, obs: object) -> None:
         expected = (self.batch_size, self.spec.n_points, 3)
         if tuple(getattr(obs, "shape", ())) != expected:
             raise ValueError(
@@ -130,7 +133,7 @@ class Robot:
 class StaticInverse(Protocol):
     """Capability ``static_inverse``: ``static_inverse(points (M, 3)) -> (M, k)`` device units."""
 
-    def static_inverse(self, points: Any) -> Any: ...
+    def static_inverse(self, points: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor: ...
 
 
 @runtime_checkable
@@ -145,7 +148,7 @@ class SamplesReachable(Protocol):
 class SteadyState(Protocol):
     """Capability ``steady_state``: ``steady_state(actuation (B, k)) -> (B, n_points, 3)``."""
 
-    def steady_state(self, actuation: Any) -> Any: ...
+    def steady_state(self, actuation: np.ndarray) -> np.ndarray | torch.Tensor: ...
 
 
 @runtime_checkable
@@ -175,13 +178,13 @@ class RealTime(Protocol):
       first case, a collection with ``OUT.logs`` beside its dataset.
     """
 
-    def log_channels(self) -> dict[str, tuple[str, dict[str, Any]]]: ...
+    def log_channels(self) -> dict[str, tuple[str, dict[str, object]]]: ...
 
-    def step_log(self) -> dict[str, dict[str, Any]]: ...
+    def step_log(self) -> dict[str, dict[str, object]]: ...
 
     def end_case(self, failed: bool) -> str | None: ...
 
-    def case_summary(self) -> dict[str, Any]: ...
+    def case_summary(self) -> dict[str, object]: ...
 
     def exclusive(self) -> bool: ...
 
@@ -200,7 +203,7 @@ class Rollout(Protocol):
     between reads the same numbers as one without.
     """
 
-    def rollout(self, actuation: Any) -> Any: ...
+    def rollout(self, actuation: torch.Tensor) -> torch.Tensor: ...
 
 
 ROBOT_CAPABILITIES: dict[str, tuple[type, str]] = {
@@ -263,6 +266,8 @@ class RobotView:
         self.spec = robot.spec
         self._allowed = frozenset(ROBOT_CAPABILITIES[c][1] for c in capabilities if c in ROBOT_CAPABILITIES)
 
+    # Any: the robot's own method of that name, whose signature is its capability's
+    # (``view.rollout`` is ``Rollout.rollout``); a proxy cannot say which statically.
     def __getattr__(self, name: str) -> Any:
         if name in self._allowed:
             return getattr(self._robot, name)
@@ -288,7 +293,9 @@ class TrainableController(Controller, abc.ABC):
     """
 
     @abc.abstractmethod
-    def fit(self, robot_factory: Any, *, seed: int, workdir: Path, progress: bool = True) -> dict[str, Any]:
+    def fit(
+        self, robot_factory: Callable[[], Robot], *, seed: int, workdir: Path, progress: bool = True
+    ) -> dict[str, object]:
         """Train into ``workdir``; return metadata."""
 
     @abc.abstractmethod
@@ -311,24 +318,30 @@ class Model:
       refuse a model without them in one line.
     """
 
+    # Any: a JSON table the model fills and the harness reads back by key (``MODEL_META``,
+    # checked by ``check_model_meta``), like the values of a TOML table.
     meta: dict[str, Any]
 
     kind: str = ""
 
-    def fit(self, dataset: Any, progress: Any = None) -> Model:
+    # ``dataset`` is Any: a ``harness.datasets.Dataset``, which this layer cannot name (the
+    # engine sits above it), and a model annotates as that.
+    def fit(self, dataset: Any, progress: bool | None = None) -> Model:
         """Fit the model on ``dataset``."""
         raise NotImplementedError
 
-    def predict(self, batch: Any) -> Any:
+    # ``batch`` is Any: its form is the model kind's own (a tensor for IK and ID, the pair
+    # ``(x, u)`` of tensors for FM), which a model annotates exactly.
+    def predict(self, batch: Any) -> torch.Tensor:
         """Map inputs to outputs."""
         raise NotImplementedError
 
-    def save(self, directory: Any) -> None:
+    def save(self, directory: Path) -> None:
         """Write the model (weights and metadata) to ``directory``."""
         raise NotImplementedError
 
     @classmethod
-    def load(cls, directory: Any) -> Model:
+    def load(cls, directory: Path) -> Model:
         """Read a model written by ``save``."""
         raise NotImplementedError
 
@@ -337,12 +350,12 @@ MODEL_META = {"test": "held-out errors, name -> number (n: how many test samples
 """The ``Model.meta`` keys the harness reads after ``fit``, and what each holds."""
 
 
-class UnreportedMeta(dict):
+class UnreportedMeta(dict[str, Any]):
     """The ``meta`` the harness gives a fitted model that set none (contract 1.2 and
     earlier): no held-out errors and an unknown epoch count."""
 
 
-def check_model_meta(model: Any, name: str) -> None:
+def check_model_meta(model: Model, name: str) -> None:
     """Refuse (one line) a fitted model whose ``meta`` lacks what the harness reads.
 
     A model that sets no ``meta`` at all follows contract 1.2 or earlier, which did not ask
@@ -447,7 +460,7 @@ def forget_warnings() -> None:
     _WARNED.clear()
 
 
-def warn_legacy(plugin: str | None, label: str, form: str, obj: Any) -> None:
+def warn_legacy(plugin: str | None, label: str, form: str, obj: object) -> None:
     """One ``PluginDeprecationWarning`` per plugin and form, pointing at the plugin's code.
 
     ``plugin`` is the entry-point name (None for an instance made without a record, as in a
@@ -474,8 +487,8 @@ def warn_legacy(plugin: str | None, label: str, form: str, obj: Any) -> None:
 
 
 def adapt_legacy(
-    obj: Any, kind: str, config: Mapping[str, Any] | None = None, *, plugin: str | None, label: str
-) -> Any:
+    obj: _T, kind: str, config: Mapping[str, object] | None = None, *, plugin: str | None, label: str
+) -> _T:
     """``obj`` (a plugin of ``kind`` built with the settings ``config``) made to answer the
     current contract where it follows an older form (``LEGACY_FORMS``), with one warning
     per plugin and form. Each adapted method becomes an attribute of the instance that
@@ -487,56 +500,63 @@ def adapt_legacy(
     return obj
 
 
-def _adapt(obj: Any, kind: str, config: dict[str, Any]) -> list[str]:
+def _adapt(obj: object, kind: str, config: dict[str, object]) -> list[str]:
     """The forms of ``obj`` adapted (see ``adapt_legacy``)."""
-    found = []
+    found: list[str] = []
     if kind == "controller":
-        params = _parameters(getattr(obj, "reset", None))
+        reset = _method(obj, "reset")
+        params = None if reset is None else _parameters(reset)
         # Only the old form itself is adapted; a reset that cannot take (spec, trajectory,
         # seed) either is no known form, and the run refuses it before its first case.
-        if params is not None and not _accepts(params, "n_lead_in") and _binds(obj.reset, 3):
-            if _patch(obj, "reset", _ResetWithoutLeadIn(obj.reset)):
+        if reset is not None and params is not None and not _accepts(params, "n_lead_in") and _binds(reset, 3):
+            if _patch(obj, "reset", _ResetWithoutLeadIn(reset)):
                 found.append("reset-without-lead-in")
         found += _adapt_trainable(obj, config)
     elif kind == "model":
-        params = _parameters(getattr(obj, "fit", None))
-        if params is not None and len(_positional(params, ("progress",))) >= 2:
-            if _patch(obj, "fit", _ModelFitWithConfig(obj.fit, config, _accepts(params, "progress"))):
+        fit = _method(obj, "fit")
+        params = None if fit is None else _parameters(fit)
+        if fit is not None and params is not None and len(_positional(params, ("progress",))) >= 2:
+            if _patch(obj, "fit", _ModelFitWithConfig(fit, config, _accepts(params, "progress"))):
                 found.append("model-fit-with-config")
     return found
 
 
-def _adapt_trainable(obj: Any, config: dict[str, Any]) -> list[str]:
+def _adapt_trainable(obj: object, config: dict[str, object]) -> list[str]:
     """A controller trainable by contract 1.0-1.2's definition (a ``fit`` taking ``seed`` and
     ``workdir`` beside a ``load``), made a ``TrainableController`` with today's ``fit``."""
-    params = _parameters(getattr(obj, "fit", None))
-    if params is None or not callable(getattr(obj, "load", None)):
+    fit = _method(obj, "fit")
+    params = None if fit is None else _parameters(fit)
+    if fit is None or params is None or not callable(getattr(obj, "load", None)):
         return []
     if not (_accepts(params, "seed") and _accepts(params, "workdir")):
         return []  # some other fit: not a training pipeline of any contract
-    found = []
+    found: list[str] = []
     if not isinstance(obj, TrainableController):
         TrainableController.register(type(obj))
         found.append("trainable-by-methods")
     with_config = len(_positional(params, ("seed", "workdir", "progress"))) >= 2
     takes_progress = _accepts(params, "progress")
     if (with_config or not takes_progress) and _patch(
-        obj, "fit", _FitWithConfig(obj.fit, config if with_config else None, takes_progress)
+        obj, "fit", _FitWithConfig(fit, config if with_config else None, takes_progress)
     ):
         found += ["fit-with-config"] if with_config else []
     return found
 
 
-def _parameters(fn: Any) -> dict[str, inspect.Parameter] | None:
-    if not callable(fn):
-        return None
+def _method(obj: object, name: str) -> Callable[..., object] | None:
+    """``obj``'s attribute ``name`` if it is callable (a method an older form may have)."""
+    fn = getattr(obj, name, None)
+    return fn if callable(fn) else None
+
+
+def _parameters(fn: Callable[..., object]) -> dict[str, inspect.Parameter] | None:
     try:
         return dict(inspect.signature(fn).parameters)
     except (TypeError, ValueError):  # a builtin or an extension: nothing to adapt
         return None
 
 
-def _binds(fn: Any, n_positional: int) -> bool:
+def _binds(fn: Callable[..., object], n_positional: int) -> bool:
     """Whether ``fn`` can be called with ``n_positional`` positional arguments."""
     try:
         inspect.signature(fn).bind(*([None] * n_positional))
@@ -557,7 +577,7 @@ def _positional(params: dict[str, inspect.Parameter], but: tuple[str, ...]) -> l
     return [n for n, p in params.items() if p.kind in kinds and n not in but]
 
 
-def _patch(obj: Any, name: str, shim: Any) -> bool:
+def _patch(obj: object, name: str, shim: object) -> bool:
     """Set the instance attribute ``name``; False for an object that has no ``__dict__``."""
     try:
         object.__setattr__(obj, name, shim)
@@ -569,7 +589,7 @@ def _patch(obj: Any, name: str, shim: Any) -> bool:
 class _Shim:
     """A method of a plugin's instance, called in its older form."""
 
-    def __init__(self, method: Callable[..., Any]) -> None:
+    def __init__(self, method: Callable[..., object]) -> None:
         self.method = method
         self.__name__ = getattr(method, "__name__", type(self).__name__)
         self.__doc__ = getattr(method, "__doc__", None)
@@ -579,25 +599,27 @@ class _Shim:
 
 
 class _ResetWithoutLeadIn(_Shim):
-    def __call__(self, spec: RobotSpec, trajectory: Any, seed: int = 0, *, n_lead_in: int = 0) -> Any:
+    def __call__(self, spec: RobotSpec, trajectory: np.ndarray, seed: int = 0, *, n_lead_in: int = 0) -> object:
         return self.method(spec, trajectory, seed)
 
 
 class _FitWithConfig(_Shim):
-    def __init__(self, method: Callable[..., Any], config: dict[str, Any] | None, takes_progress: bool) -> None:
+    def __init__(self, method: Callable[..., object], config: dict[str, object] | None, takes_progress: bool) -> None:
         super().__init__(method)
         self.config, self.takes_progress = config, takes_progress
 
-    def __call__(self, robot_factory: Any, *, seed: int, workdir: Path, progress: bool = True) -> Any:
+    def __call__(
+        self, robot_factory: Callable[[], Robot], *, seed: int, workdir: Path, progress: bool = True
+    ) -> object:
         args = (robot_factory,) if self.config is None else (robot_factory, dict(self.config))
         extra = {"progress": progress} if self.takes_progress else {}
         return self.method(*args, seed=seed, workdir=workdir, **extra)
 
 
 class _ModelFitWithConfig(_Shim):
-    def __init__(self, method: Callable[..., Any], config: dict[str, Any], takes_progress: bool) -> None:
+    def __init__(self, method: Callable[..., object], config: dict[str, object], takes_progress: bool) -> None:
         super().__init__(method)
         self.config, self.takes_progress = config, takes_progress
 
-    def __call__(self, dataset: Any, progress: Any = None) -> Any:
+    def __call__(self, dataset: object, progress: bool | None = None) -> object:
         return self.method(dataset, dict(self.config), *((progress,) if self.takes_progress else ()))

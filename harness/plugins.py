@@ -5,7 +5,8 @@ Plugins (first-party ones included) are found through the entry-point group
 
 - ``HARNESS_DISABLE_PLUGIN_AUTOLOAD=1``: load only the entry points of the ``harness``
   distribution itself (the built-ins), none from other distributions;
-- ``HARNESS_DISABLED_PLUGINS=a,b``: skip the entry points named ``a`` and ``b``;
+- ``HARNESS_DISABLED_PLUGINS=a,b``: skip the entry points named ``a`` and ``b`` (not the
+  core's own, ``core``: the harness does not work without it);
 - ``HARNESS_PLUGINS=pkg.mod,other.mod``: also register these importable modules (handy
   for a plugin under development that is not installed).
 
@@ -19,13 +20,15 @@ contract version, a name registered twice) is refused, one line, exit 2.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import os
 import re
 import sys
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from importlib import metadata
-from typing import Any
+from typing import Any, cast
 
 import pluggy
 
@@ -35,9 +38,12 @@ from harness.hookspecs import (
     CONTRACT_VERSION,
     UNDECLARED_CONTRACT,
     ControllerRecord,
+    ExecutorRecord,
+    MetricRecord,
     ModelRecord,
     Record,
     RobotRecord,
+    ScenarioFamilyRecord,
     SuiteRecord,
     TrajectoryRecord,
 )
@@ -51,6 +57,9 @@ KINDS: dict[str, tuple[str, type[Record]]] = {
     "model": ("harness_models", ModelRecord),
     "trajectory": ("harness_trajectories", TrajectoryRecord),
     "suite": ("harness_suites", SuiteRecord),
+    "scenario": ("harness_scenario_families", ScenarioFamilyRecord),  # contract 1.9
+    "metric": ("harness_metrics", MetricRecord),  # contract 1.9
+    "executor": ("harness_sweep_executors", ExecutorRecord),  # contract 1.9
 }
 
 
@@ -146,7 +155,7 @@ class Registry:
         return [r for kind in KINDS for r in self._records[kind].values()]
 
 
-def _records_of(impl: Any, source: LoadedPlugin, hook_name: str, record_type: type[Record]) -> list[Record]:
+def _records_of(impl: pluggy.HookImpl, source: LoadedPlugin, hook_name: str, record_type: type[Record]) -> list[Record]:
     """What one plugin's hook returned, checked, each record stamped with where it came from."""
     try:
         recs = impl.function() or []
@@ -238,7 +247,7 @@ def _collision(kind: str, first: Record, second: Record) -> str:
     )
 
 
-def _check_hooks(pm: pluggy.PluginManager, plugin: Any, name: str) -> None:
+def _check_hooks(pm: pluggy.PluginManager, plugin: object, name: str) -> None:
     """Refuse a plugin whose hooks would be silently ignored: a misspelt hook name
     (pluggy's own validation) or a ``harness_*`` function without ``@harness.hookimpl``."""
     try:
@@ -260,7 +269,7 @@ def _env_list(var: str) -> list[str]:
     return [x.strip() for x in os.environ.get(var, "").split(",") if x.strip()]
 
 
-def _register(pm: pluggy.PluginManager, plugin: Any, name: str) -> bool:
+def _register(pm: pluggy.PluginManager, plugin: object, name: str) -> bool:
     """Register one plugin module, its hooks checked; a hook whose arguments the spec does
     not have is refused in one line (pluggy's own message spans several). A module that is
     registered already (named by two entry points, or installed and in ``HARNESS_PLUGINS``)
@@ -279,12 +288,31 @@ def _register(pm: pluggy.PluginManager, plugin: Any, name: str) -> bool:
     return True
 
 
+_BUILDING = 0  # registry builds under way (a plugin module is being imported or asked for records)
+
+
+def building() -> bool:
+    """Whether a registry is being built now: what a plugin module runs as it is imported
+    (a ``RobotSpec``, ``Scenario.parse``) must not ask for the registry then."""
+    return _BUILDING > 0
+
+
 def build_registry() -> Registry:
     """Discover plugins from entry points and the environment, and index their records.
 
     An installed entry point that does not import is skipped and listed in
     ``Registry.broken`` (``registry()`` warns about it); anything else wrong with a plugin
     is a ``PluginError``."""
+    global _BUILDING
+    _BUILDING += 1
+    try:
+        return _discover()
+    finally:
+        _BUILDING -= 1
+
+
+def _discover() -> Registry:
+    """The registry ``build_registry`` returns."""
     pm = pluggy.PluginManager(hookspecs.PROJECT)
     pm.add_hookspecs(hookspecs)
     sources: dict[int, LoadedPlugin] = {}
@@ -295,7 +323,9 @@ def build_registry() -> Registry:
     for ep in metadata.entry_points(group=GROUP):
         dist = ep.dist.name if ep.dist is not None else ""
         version = ep.dist.version if ep.dist is not None else ""
-        if ep.name in disabled or (only_self and dist != SELF_DIST):
+        # The core's own plugin (harness.builtin: trajectories, scenario families, the
+        # tracking-error metric, the executors) is part of the harness: it cannot be skipped.
+        if (ep.name in disabled and ep.value != "harness.builtin") or (only_self and dist != SELF_DIST):
             continue
         if pm.has_plugin(ep.name):
             prev = next(s for s in sources.values() if s.name == ep.name)
@@ -363,17 +393,17 @@ def reset_registry() -> None:
 
 def get_robot(name: str) -> RobotRecord:
     """The robot record called ``name``."""
-    return registry().get("robot", name)  # type: ignore[return-value]
+    return cast(RobotRecord, registry().get("robot", name))  # KINDS: a "robot" record is a RobotRecord
 
 
 def get_controller(name: str) -> ControllerRecord:
     """The controller record called ``name``."""
-    return registry().get("controller", name)  # type: ignore[return-value]
+    return cast(ControllerRecord, registry().get("controller", name))  # as KINDS types it
 
 
 def get_model(name: str) -> ModelRecord:
     """The model record called ``name``."""
-    return registry().get("model", name)  # type: ignore[return-value]
+    return cast(ModelRecord, registry().get("model", name))  # as KINDS types it
 
 
 def describe(record: Record, parameters: bool = False) -> dict[str, Any]:
@@ -383,7 +413,8 @@ def describe(record: Record, parameters: bool = False) -> dict[str, Any]:
     under; the settings rows come from its settings dataclass (no torch). A settings
     path that does not import is reported in ``error``, so one broken plugin never hides
     the others. With ``parameters``, a trajectory also lists its generator's parameters
-    (name, type, default), which imports the generator's module."""
+    (name, type, default), which imports the generator's module. A scenario family adds
+    ``help``, ``example`` and ``pattern`` (None for a parse function), a metric ``columns``."""
     out: dict[str, Any] = {
         "name": record.name,
         "kind": record.kind,
@@ -395,6 +426,10 @@ def describe(record: Record, parameters: bool = False) -> dict[str, Any]:
         "contract": record.contract or None,
         "harness_contract": CONTRACT_VERSION,
     }
+    if isinstance(record, ScenarioFamilyRecord):
+        out.update(help=record.help, example=record.example, pattern=record.pattern or None)
+    if isinstance(record, MetricRecord):
+        out["columns"] = list(record.columns)
     try:
         schema = _load(record, "settings", record.settings)
         out["settings"] = schema.describe() if schema is not None else None
@@ -405,7 +440,7 @@ def describe(record: Record, parameters: bool = False) -> dict[str, Any]:
     return out
 
 
-def _parameters(factory: Any) -> list[dict[str, Any]]:
+def _parameters(factory: Callable[..., object]) -> list[dict[str, object]]:
     """A generator's keyword-only parameters (but seed and sampler): name, type, default."""
     import inspect
 
@@ -433,7 +468,7 @@ def find(name: str) -> list[Record]:
     return hits
 
 
-def _load(record: Record, what: str, target: Any) -> Any:
+def _load(record: Record, what: str, target: object) -> Any:
     """``record``'s factory or settings class, a one-line ``PluginError`` if it cannot be imported."""
     try:
         return record.load() if what == "factory" else record.load_settings()
@@ -453,7 +488,34 @@ def _load(record: Record, what: str, target: Any) -> Any:
         ) from None
 
 
-def instantiate(record: Record, config: dict[str, Any] | None = None) -> Any:
+def check_config(record: Record, config: Mapping[str, object] | None) -> None:
+    """Refuse what :func:`instantiate` would refuse of ``config`` by the record's settings
+    class alone (an unknown setting, a wrong type, a value out of its bounds), without
+    importing the factory: the command line checks this before torch or a robot loads.
+    Checks across settings (a plugin's own ``__post_init__``) are left to ``instantiate``,
+    which sees the robot's training defaults as well."""
+    import typing
+
+    from harness.settings import coerce
+
+    schema = _load(record, "settings", record.settings)
+    if schema is None:
+        return
+    config = dict(config or {})
+    owner = f"{record.kind} {record.name}"
+    names = schema.names()
+    if set(config) - set(names):
+        schema.from_config(config, owner=owner)  # raises, with the message instantiate gives
+    hints = typing.get_type_hints(schema)
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    for key, value in config.items():
+        try:
+            coerce(key, value, hints[key], fields[key].metadata.get("bounds", {}))
+        except UserError as exc:
+            raise type(exc)(f"{owner} {exc}") from None
+
+
+def instantiate(record: Record, config: Mapping[str, object] | None = None) -> Any:
     """Build a plugin from its record with the ``--set`` settings ``config``.
 
     A record that names a settings dataclass gets them validated there (unknown key,
@@ -473,8 +535,8 @@ def instantiate(record: Record, config: dict[str, Any] | None = None) -> Any:
     schema = _load(record, "settings", record.settings)
     if schema is not None:
         settings = schema.from_config(config, owner=f"{record.kind} {record.name}")
-        args: tuple = (settings,)
-        kwargs: dict[str, Any] = {}
+        args: tuple[object, ...] = (settings,)
+        kwargs: dict[str, object] = {}
         config = settings.to_dict()
     else:
         _check_keywords(record, factory, config)
@@ -493,7 +555,42 @@ def instantiate(record: Record, config: dict[str, Any] | None = None) -> Any:
     return adapt_legacy(obj, record.kind, config, plugin=record.plugin or "?", label=f"{record.kind} {record.name!r}")
 
 
-def check_capabilities(record: Record, robot: Any) -> None:
+EXECUTOR_ADDRESS = "address"
+"""The capability of an executor record whose factory also takes ``address=`` (``--address``)."""
+
+
+def build_executor(record: Record, workers: int, address: str | None = None) -> Any:
+    """A sweep executor from its record (contract 1.9): ``factory(workers=N)``, and
+    ``address=`` too where the record has the capability ``"address"``. A factory that cannot
+    be imported, cannot take those keywords or raises (but a ``UserError``: a bad
+    ``--address``) is a one-line ``PluginError``; what it returns is the caller's to check
+    (``harness.sweep.make_executor``, ``harness.testing.executor_findings``)."""
+    import inspect
+
+    where = f"executor {record.name!r} (plugin {record.plugin or '?'})"
+    factory = _load(record, "factory", record.factory)
+    config: dict[str, Any] = {"workers": workers}
+    if EXECUTOR_ADDRESS in record.capabilities:
+        config["address"] = address
+    try:
+        inspect.signature(factory).bind(**config)
+    except TypeError:
+        has = "it has" if EXECUTOR_ADDRESS in config else "without"
+        raise PluginError(
+            f"{where}: its factory must take {'= and '.join(config)}= ({has} the capability "
+            f"{EXECUTOR_ADDRESS!r}), see harness.hookspecs.ExecutorRecord"
+        ) from None
+    except ValueError:  # no signature to read (a builtin): the call says
+        pass
+    try:
+        return factory(**config)
+    except UserError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"{where}: its factory raised {one_line(exc)}") from None
+
+
+def check_capabilities(record: Record, robot: object) -> None:
     """Refuse a robot that lacks a method a capability of its record promises."""
     from harness.interfaces import ROBOT_CAPABILITIES
 
@@ -508,7 +605,7 @@ def check_capabilities(record: Record, robot: Any) -> None:
             )
 
 
-def _check_keywords(record: Record, factory: Any, config: dict[str, Any]) -> None:
+def _check_keywords(record: Record, factory: Callable[..., object], config: Mapping[str, object]) -> None:
     """Refuse settings a factory without a settings class cannot take (from its signature)."""
     import inspect
 

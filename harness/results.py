@@ -30,6 +30,7 @@ Key = tuple[str, str, int, str]  # trajectory, scenario, seed, variant ("" outsi
 REQUIRED_COLUMNS = ("trajectory", "scenario", "seed", "status", "e_mean_mm", "e_std_mm")
 ID_COLUMNS = ("suite", "trajectory", "scenario", "seed", "controller", "robot", "steps", "status", "error")
 COLUMNS = ID_COLUMNS + METRIC_COLUMNS
+"""The columns of a run without plugin metrics; a plugin's metric columns follow these."""
 
 
 def safe_name(text: str) -> str:
@@ -56,11 +57,14 @@ class CaseResult:
     log: str = ""
     timing: dict[str, Any] | None = None  # real arms: the step clock's summary (results.json only)
 
-    def row(self) -> dict[str, Any]:
+    def row(self, metric_columns: Sequence[str] | None = None) -> dict[str, Any]:
         """The CSV row; a failed case's metrics are empty, unless it ran to its end and failed a
-        check after it (a real arm's timing: see ``status`` and ``error``)."""
+        check after it (a real arm's timing, a plugin's metric: see ``status`` and ``error``).
+        ``metric_columns`` default: ``METRIC_COLUMNS``, then any other column it measured."""
         d: dict[str, Any] = {c: getattr(self, c) for c in ID_COLUMNS}
-        for c in METRIC_COLUMNS:
+        if metric_columns is None:
+            metric_columns = [*METRIC_COLUMNS, *(c for c in self.metrics if c not in METRIC_COLUMNS)]
+        for c in metric_columns:
             d[c] = self.metrics.get(c, "")
         return d
 
@@ -78,29 +82,38 @@ class ResultsWriter:
         title: str = "",
         reference: Reference | None = None,
         robot_config: dict[str, Any] | None = None,
+        metric_columns: Sequence[str] | None = None,
     ) -> None:
+        from harness import metrics
+
         self.run_dir = Path(run_dir)
         self.title = title
         self.reference = reference  # --reference DIR: summary.md's ``× ref`` column
         self.robot_config = robot_config
+        # Every registered metric's columns (the built-in ones, then the plugins').
+        self.metric_columns = tuple(metric_columns) if metric_columns is not None else metrics.columns()
+        self.columns = ID_COLUMNS + self.metric_columns
         self.results: list[CaseResult] = []
         self._csv_path = self.run_dir / "results.csv"
         with open(self._csv_path, "w", newline="") as f:
-            csv.DictWriter(f, fieldnames=COLUMNS).writeheader()
+            csv.DictWriter(f, fieldnames=self.columns).writeheader()
 
     def add(self, result: CaseResult) -> None:
         """Record one finished case on disk at once."""
         self.results.append(result)
         with open(self._csv_path, "a", newline="") as f:
-            csv.DictWriter(f, fieldnames=COLUMNS).writerow(result.row())
+            csv.DictWriter(f, fieldnames=self.columns).writerow(result.row(self.metric_columns))
             f.flush()
             os.fsync(f.fileno())
         self._rewrite()
 
     def _rewrite(self) -> None:
-        rows = [{**r.row(), "log": r.log, **({"timing": r.timing} if r.timing else {})} for r in self.results]
+        rows = [
+            {**r.row(self.metric_columns), "log": r.log, **({"timing": r.timing} if r.timing else {})}
+            for r in self.results
+        ]
         for row in rows:
-            for c in METRIC_COLUMNS:
+            for c in self.metric_columns:
                 if row[c] == "":
                     row[c] = None
         _atomic.write_text(self.run_dir / "results.json", json.dumps(rows, indent=2) + "\n")
@@ -249,7 +262,8 @@ def results_csv_path(run: Path) -> Path:
 
 
 def load_results(run: Path) -> list[dict[str, Any]]:
-    """The rows of a run's ``results.csv``, validated: seed int, metrics float or None.
+    """The rows of a run's ``results.csv``, validated: seed int, metrics float or None (an
+    installed plugin's metric columns too; other extra columns stay text).
 
     A missing file, a missing column, a non-numeric value or two rows for the same
     (trajectory, scenario, seed) is a ``UserError`` naming the file and the line.
@@ -264,11 +278,12 @@ def load_results(run: Path) -> list[dict[str, Any]]:
                 raise UserError(f"{path}: malformed results table: missing column(s) {', '.join(missing)}")
             rows = []
             seen: set[Key] = set()
+            extra = [c for c in plugin_metric_columns() if c in header] if set(header) - set(COLUMNS) else []
             for row in reader:
                 line = reader.line_num
                 if None in row or any(v is None for v in row.values()):
                     raise UserError(f"{path} line {line}: malformed row (wrong number of fields)")
-                _check_row(row, f"{path} line {line}")
+                _check_row(row, f"{path} line {line}", extra)
                 key = case_key(row)
                 if key in seen:
                     raise UserError(f"{path} line {line}: case {format_key(key)} appears twice")
@@ -289,12 +304,35 @@ def _integer(row: dict[str, Any], column: str, high: int, where: str) -> int:
     return int(text)
 
 
-def _check_row(row: dict[str, Any], where: str) -> None:
+def plugin_metric_columns() -> tuple[str, ...]:
+    """The columns the installed plugins' metrics add (none when the registry does not
+    load: a table of old runs must still be read)."""
+    try:
+        from harness import metrics
+
+        return tuple(c for c in metrics.columns() if c not in METRIC_COLUMNS)
+    except Exception:
+        return ()
+
+
+def _check_row(row: dict[str, Any], where: str, extra: Sequence[str] = ()) -> None:
     """Type- and range-check one row of ``results.csv`` in place: the seed an integer in
-    ``0..MAX_SEED``, the steps a count, every metric a number >= 0 (or empty: a failed case)."""
+    ``0..MAX_SEED``, the steps a count, every metric a number >= 0 (or empty: a failed case);
+    each ``extra`` column (an installed plugin's metric) a finite number of either sign, or empty."""
     row["seed"] = _integer(row, "seed", MAX_SEED, where)
     if row.get("steps") not in (None, ""):
         row["steps"] = _integer(row, "steps", 10**12, where)
+    for c in extra:
+        if c not in row:
+            continue
+        text = row[c].strip()
+        try:
+            value = None if text == "" else float(text)
+        except ValueError:
+            value = math.nan
+        if value is not None and not math.isfinite(value):
+            raise UserError(f"{where}: {c} must be a number, got {row[c][:40]!r}")
+        row[c] = value
     for c in METRIC_COLUMNS:
         if c not in row:
             continue

@@ -23,8 +23,6 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
-import platform
-import subprocess
 import sys
 import time
 import tomllib
@@ -42,6 +40,7 @@ from harness._arrays import to_numpy
 from harness.errors import PluginError, UserError
 from harness.interfaces import Controller, RealTime, Robot, RobotView, SamplesReachable
 from harness.progress import Progress
+from harness.provenance import environment
 from harness.recording import McapWriter, line_strip, pose_in_frame
 from harness.results import CaseResult, Reference, ResultsWriter, format_mm, safe_name
 from harness.spec import MAX_SEED, MM_PER_M, RobotSpec, Scenario
@@ -373,7 +372,7 @@ def run_case(
                 if live is not None:
                     live.step(t, target, o[0], a_np, extra)
             scored = slice(trajectory.n_lead_in, len(targets))
-            steps, measured = len(targets) - trajectory.n_lead_in, metrics.summarize(targets[scored], tips[scored])
+            steps, measured = len(targets) - trajectory.n_lead_in, _measure(targets[scored], tips[scored])
             if rt is not None:
                 # The case is over: a real arm vents rather than hold its last command.
                 ended = True
@@ -394,6 +393,15 @@ def run_case(
     return steps, measured
 
 
+def _measure(targets: np.ndarray, tips: np.ndarray) -> dict[str, float]:
+    """Every registered metric of a case that ran to its end; a metric that fails fails the
+    case, which keeps the columns the others measured."""
+    try:
+        return metrics.measure(targets, tips)
+    except metrics.MetricError as exc:
+        raise CaseFailure(str(exc), steps=len(targets), metrics=exc.measured) from None
+
+
 def _end_case(robot: RealTime, *, failed: bool) -> str | None:
     """``robot.end_case(failed)``; when it raises, the case fails with that (a case that
     failed already keeps its first reason)."""
@@ -412,48 +420,6 @@ def exclusive(robot: Robot) -> bool:
 
 
 # --------------------------------------------------------------------------- run directories
-
-
-def environment() -> dict[str, Any]:
-    """``env.json``: versions, git commit, platform."""
-    from importlib import metadata as md
-
-    from harness import __version__
-
-    def ver(dist: str) -> str | None:
-        try:
-            return md.version(dist)
-        except md.PackageNotFoundError:
-            return None
-
-    commit = None
-    try:
-        here = Path(__file__).resolve().parent
-        out = subprocess.run(
-            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=False
-        )
-        commit = out.stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return {
-        "harness": __version__,
-        "git_commit": commit,
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "machine": platform.machine(),
-        "processor": platform.processor(),
-        "packages": {d: ver(d) for d in ("torch", "torchrl", "tensordict", "gymnasium", "numpy", "pandas", "mcap")},
-        "plugins": [
-            {"name": p.name, "distribution": p.distribution, "version": p.version} for p in plugins.registry().loaded
-        ],
-        # installed plugins skipped because they failed to import: a run on another machine may have had them
-        "broken_plugins": [
-            {"name": b.name, "distribution": b.distribution, "version": b.version, "error": b.error}
-            for b in plugins.registry().broken
-        ],
-        "command": sys.argv,
-        "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-    }
 
 
 def default_run_dir(suite: str, controller: str, robot: str, root: Path = Path("runs")) -> Path:
@@ -919,6 +885,7 @@ def run(
     ``harness.live.LiveView``, ``--live``) streams every case as it runs."""
     suite = request.suite
     scenarios = [Scenario.parse(s) for s in request.resolved_scenarios()]
+    metrics.load()  # a metric that cannot be imported stops the run before it starts
     robot, robot_factory = make_robot(request.robot, request.robot_config)
     try:
         spec: RobotSpec = robot.spec

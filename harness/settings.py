@@ -40,12 +40,13 @@ import re
 import types
 import typing
 from collections.abc import Mapping
-from typing import Any, ClassVar, TypeVar
+from typing import ClassVar, NotRequired, TypedDict, TypeVar, cast
 
 from harness.errors import UserError
 from harness.spec import MAX_SEED
 
 S = TypeVar("S", bound="Settings")
+_V = TypeVar("_V")
 
 # Compared as given (an int against a float bound is exact in Python): converting an
 # integer of 400 digits to float would overflow rather than say it is too large.
@@ -58,8 +59,25 @@ class SettingError(UserError):
     """A setting with an unknown name, a wrong type or a value out of range."""
 
 
+class SettingRow(TypedDict):
+    """One row of :meth:`Settings.describe`: what ``harness plugins show`` and
+    ``docs/settings.md`` print of a setting."""
+
+    name: str
+    type: str
+    """``int``, ``float``, ``bool``, ``str`` or ``choice``, with ``?`` when it may be empty."""
+    default: object
+    help: str
+    choices: NotRequired[list[str]]
+    """A choice's values."""
+    range: NotRequired[str]
+    """The bounds, as text (``>= 0 and <= 1000``)."""
+    trained: NotRequired[bool]
+    """Present (False) for a run-time setting (``setting(trained=False)``)."""
+
+
 def setting(
-    default: Any,
+    default: _V,
     help: str,
     *,
     ge: float | None = None,
@@ -67,7 +85,7 @@ def setting(
     le: float | None = None,
     lt: float | None = None,
     trained: bool = True,
-) -> Any:
+) -> _V:
     """A settings field: its default, a one-line help text and optional numeric bounds.
 
     ``trained=False`` marks a trainable controller's run-time setting (a planner's sample
@@ -75,13 +93,13 @@ def setting(
     artifact's cache key and changing it reuses what was trained.
     """
     bounds = {k: v for k, v in (("ge", ge), ("gt", gt), ("le", le), ("lt", lt)) if v is not None}
-    metadata: dict[str, Any] = {"help": help, "bounds": bounds}
+    metadata: dict[str, object] = {"help": help, "bounds": bounds}
     if not trained:
         metadata["trained"] = False
     return dataclasses.field(default=default, metadata=metadata)
 
 
-def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
+def _unwrap_optional(tp: object) -> tuple[object, bool]:
     """``X | None`` -> (X, True); anything else -> (tp, False)."""
     if isinstance(tp, types.UnionType) or typing.get_origin(tp) is typing.Union:
         args = [a for a in typing.get_args(tp) if a is not type(None)]
@@ -90,17 +108,18 @@ def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
     return tp, False
 
 
-def _type_text(tp: Any) -> str:
+def _type_text(tp: object) -> str:
     """How a type reads in a message or a table."""
     base, optional = _unwrap_optional(tp)
     if isinstance(base, type) and issubclass(base, enum.Enum):
         text = "one of " + ", ".join(str(m.value) for m in base)
     else:
-        text = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(base, str(base))
+        names: dict[object, str] = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+        text = names.get(base, str(base))
     return text + (" (or empty)" if optional else "")
 
 
-def _type_name(tp: Any) -> str:
+def _type_name(tp: object) -> str:
     """A short type name for tables: int, float, bool, str or choice."""
     base, optional = _unwrap_optional(tp)
     if isinstance(base, type) and issubclass(base, enum.Enum):
@@ -118,28 +137,32 @@ def _bounds_text(bounds: dict[str, float]) -> str:
     return " and ".join(f"{sym} {_number_text(bounds[key])}" for key, sym, _ in _BOUNDS if key in bounds)
 
 
-def known_type(tp: Any) -> bool:
+def known_type(tp: object) -> bool:
     """Whether ``coerce`` checks values of annotation ``tp`` (else they pass unchanged)."""
     base, _ = _unwrap_optional(tp)
     return base in (bool, int, float, str) or (isinstance(base, type) and issubclass(base, enum.Enum))
 
 
-def coerce(name: str, value: Any, tp: Any, bounds: dict[str, float] | None = None, what: str = "setting") -> Any:
+def coerce(
+    name: str, value: object, tp: object, bounds: dict[str, float] | None = None, what: str = "setting"
+) -> object:
     """``value`` as annotation ``tp`` (see the module docstring) inside ``bounds``, or a
     ``SettingError`` naming the ``what`` called ``name`` (also used for trajectory parameters)."""
     return _coerce(name, value, tp, bounds or {}, what)
 
 
-def _shown(value: Any) -> str:
+def _shown(value: object) -> str:
     """``repr(value)``, cut short: a refused value must not make the one-line message long."""
     try:
         text = repr(value)
     except ValueError:  # Python refuses to write an integer of more than 4300 digits
-        return f"an integer of {value.bit_length()} bits"
+        # cast, not a check: only such an int is meant here (a list holding one also lands
+        # here, and fails on bit_length as it always did).
+        return f"an integer of {cast(int, value).bit_length()} bits"
     return text if len(text) <= _SHOWN else text[: _SHOWN - 3] + "..."
 
 
-def _coerce(name: str, value: Any, tp: Any, bounds: dict[str, float], what: str = "setting") -> Any:
+def _coerce(name: str, value: object, tp: object, bounds: dict[str, float], what: str = "setting") -> object:
     """``value`` as type ``tp`` inside ``bounds``, or a ``SettingError``."""
     base, optional = _unwrap_optional(tp)
     if optional and (value is None or (isinstance(value, str) and value == "")):  # ``--set key=``
@@ -171,7 +194,7 @@ def _coerce(name: str, value: Any, tp: Any, bounds: dict[str, float], what: str 
     if base is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise bad(_bounds_text(bounds))
-        out: Any = value
+        out: int | float = value
     elif base is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad(_bounds_text(bounds))
@@ -211,7 +234,7 @@ def derived_seed(value: int, low: int = 0) -> int:
 class Settings:
     """Base class of every plugin's settings dataclass (see the module docstring)."""
 
-    _hints: ClassVar[dict[type, dict[str, Any]]] = {}
+    _hints: ClassVar[dict[type, dict[str, object]]] = {}
 
     def __post_init__(self) -> None:
         hints = type(self)._type_hints()
@@ -220,7 +243,7 @@ class Settings:
             object.__setattr__(self, f.name, value)
 
     @classmethod
-    def _type_hints(cls) -> dict[str, Any]:
+    def _type_hints(cls) -> dict[str, object]:
         if cls not in Settings._hints:
             Settings._hints[cls] = typing.get_type_hints(cls)
         return Settings._hints[cls]
@@ -231,7 +254,7 @@ class Settings:
         return tuple(f.name for f in dataclasses.fields(cls))
 
     @classmethod
-    def from_config(cls: type[S], config: Mapping[str, Any] | None, owner: str = "") -> S:
+    def from_config(cls: type[S], config: Mapping[str, object] | None, owner: str = "") -> S:
         """Validated settings from a ``--set`` mapping; unknown keys are refused.
 
         ``owner`` (e.g. ``robot i-support``) starts every error message."""
@@ -249,7 +272,7 @@ class Settings:
             raise SettingError(f"{prefix}{exc}") from None
 
     @classmethod
-    def build(cls: type[S], settings: S | None = None, overrides: Mapping[str, Any] | None = None) -> S:
+    def build(cls: type[S], settings: S | None = None, overrides: Mapping[str, object] | None = None) -> S:
         """What a plugin's constructor does with ``(settings=None, **overrides)``: the given
         settings (or the defaults) with ``overrides`` applied, validated."""
         base = cls() if settings is None else settings
@@ -257,11 +280,11 @@ class Settings:
             raise TypeError(f"expected {cls.__name__}, got {type(base).__name__}")
         return base if not overrides else cls.from_config({**base.to_dict(), **overrides})
 
-    def replace(self: S, **changes: Any) -> S:
+    def replace(self: S, **changes: object) -> S:
         """A copy with some settings changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """Plain values (enums as their strings), for JSON, TOML and metadata."""
         return {
             f.name: (v.value if isinstance(v := getattr(self, f.name), enum.Enum) else v)
@@ -269,7 +292,7 @@ class Settings:
         }
 
     @classmethod
-    def describe(cls) -> list[dict[str, Any]]:
+    def describe(cls) -> list[SettingRow]:
         """One row per setting: name, type, default, help, choices and bounds."""
         hints = cls._type_hints()
         rows = []
@@ -277,8 +300,12 @@ class Settings:
             tp = hints[f.name]
             base, _ = _unwrap_optional(tp)
             default = f.default.value if isinstance(f.default, enum.Enum) else f.default
-            row: dict[str, Any] = {"name": f.name, "type": _type_name(tp), "default": default}
-            row["help"] = f.metadata.get("help", "")
+            row: SettingRow = {
+                "name": f.name,
+                "type": _type_name(tp),
+                "default": default,
+                "help": f.metadata.get("help", ""),
+            }
             if isinstance(base, type) and issubclass(base, enum.Enum):
                 row["choices"] = [str(m.value) for m in base]
             bounds = f.metadata.get("bounds", {})

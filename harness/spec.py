@@ -8,10 +8,15 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from harness.errors import UserError
+from harness.errors import PluginError, UserError
+from harness.hookspecs import ScenarioFamilyRecord
+
+if TYPE_CHECKING:  # pragma: no cover
+    from harness.plugins import Registry
 
 MM_PER_M = 1000.0
 MAX_SEED = 2**32 - 1
@@ -38,7 +43,8 @@ class RobotSpec:
         trajectory_size: characteristic size of the benchmark shapes in metres (circle
             radius; the infinity is twice as wide, the star's outer radius equals it).
         trajectory_depth: how far below the rest position the shapes are drawn (m).
-        scenarios: the scenario families the robot supports (see ``SCENARIO_FAMILIES``).
+        scenarios: the scenario families the robot supports: the built-in ones
+            (``SCENARIO_FAMILIES``) and those plugins register (``scenario_families()``).
         hardware: True for a real arm; training on it needs an explicit opt-in.
         training_defaults: settings a controller should use on this robot unless the user
             sets them, by controller name (``{"trpo": {"steps": 3000000}}``): what depends
@@ -75,9 +81,7 @@ class RobotSpec:
             raise ValueError("tracked_points must start with 'tip'")
         if self.control_rate_hz <= 0:
             raise ValueError("control_rate_hz must be positive")
-        for s in self.scenarios:
-            if s not in SCENARIO_FAMILIES:
-                raise ValueError(f"unknown scenario family {s!r}; known: {', '.join(SCENARIO_FAMILIES)}")
+        _check_families(self.scenarios)
 
     @property
     def n_points(self) -> int:
@@ -89,13 +93,13 @@ class RobotSpec:
         """Seconds between two control steps."""
         return 1.0 / self.control_rate_hz
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         """A JSON-ready dict (tuples become lists)."""
         d = asdict(self)
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> RobotSpec:
+    def from_dict(cls, d: object) -> RobotSpec:
         """Inverse of ``to_dict``; a dict that is no robot spec (read from a damaged or
         foreign file) is a ``UserError``."""
         if not isinstance(d, dict):
@@ -104,7 +108,7 @@ class RobotSpec:
         unknown = sorted(set(d) - known)
         if unknown:
             raise UserError(f"a robot spec has no field {', '.join(map(repr, unknown))}")
-        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
+        kw: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
         try:
             return cls(**kw)
         except (TypeError, ValueError) as exc:
@@ -121,6 +125,8 @@ class RobotSpec:
 # ``payload-<g>g-at-<s>s`` hangs the weight s seconds after reset, and
 # ``chamber-leak-<i>-<pct>`` makes chamber i's force loss grow linearly from 0 to pct %
 # (over a duration the robot declares: a robot does not know how long the case is).
+# These are the built-in families, registered by the core's own plugin (harness.builtin)
+# like any plugin's (``harness_scenario_families``); everything parses through the registry.
 SCENARIO_FAMILIES: dict[str, tuple[str, tuple[str, ...]]] = {
     "nominal": (r"nominal", ()),
     "payload": (r"payload-(?P<grams>\d+(?:\.\d+)?)g", ("grams",)),
@@ -135,10 +141,160 @@ SCENARIO_FAMILIES: dict[str, tuple[str, tuple[str, ...]]] = {
     "frame-shift": (r"frame-shift-(?P<mm>-?\d+(?:\.\d+)?)", ("mm",)),
 }
 
-SCENARIO_HELP = (
-    "nominal, payload-<grams>g, payload-<grams>g-at-<seconds>s, chamber-loss-<chamber>-<percent>, "
-    "chamber-leak-<chamber>-<percent>, stiffness-<percent>, sensor-noise-<mm>, frame-shift-<mm>"
-)
+# Each built-in family's form in messages, its example (what the conformance kit plays)
+# and its description in `harness plugins`.
+_BUILTIN_TEXT: dict[str, tuple[str, str, str]] = {
+    "nominal": ("nominal", "nominal", "no disturbance"),
+    "payload": ("payload-<grams>g", "payload-25g", "a weight hung at the tip before the case"),
+    "payload-at": ("payload-<grams>g-at-<seconds>s", "payload-25g-at-1s", "a weight hung during the case"),
+    "chamber-loss": ("chamber-loss-<chamber>-<percent>", "chamber-loss-1-30", "one chamber loses force"),
+    "chamber-leak": ("chamber-leak-<chamber>-<percent>", "chamber-leak-1-30", "one chamber's loss grows in the case"),
+    "stiffness": ("stiffness-<percent>", "stiffness-80", "the material's stiffness scaled"),
+    "sensor-noise": ("sensor-noise-<mm>", "sensor-noise-0.5", "tracker noise, std per axis"),
+    "frame-shift": ("frame-shift-<mm>", "frame-shift-10", "the tracker's frame shifted"),
+}
+
+SCENARIO_HELP = ", ".join(form for form, _, _ in _BUILTIN_TEXT.values())
+"""The built-in families' forms; ``scenario_help()`` lists the registered ones, plugins' too."""
+
+
+def builtin_scenario_families() -> list[ScenarioFamilyRecord]:
+    """The records of the built-in families (what ``harness.builtin`` registers)."""
+    return [
+        ScenarioFamilyRecord(name, None, text[2], "1", pattern=pattern, help=text[0], example=text[1])
+        for (name, (pattern, _)), text in zip(SCENARIO_FAMILIES.items(), _BUILTIN_TEXT.values(), strict=True)
+    ]
+
+
+@dataclass(frozen=True)
+class _Family:
+    """One family's grammar, compiled: a pattern, or a plugin's parse function."""
+
+    record: ScenarioFamilyRecord
+    pattern: re.Pattern[str] | None
+    parse: Callable[[str], object] | None
+
+    def where(self) -> str:
+        r = self.record
+        return f"scenario family {r.name!r} (plugin {r.plugin or '?'}, distribution {r.distribution or '?'})"
+
+    def _numbers(self, m: re.Match[str]) -> tuple[tuple[str, float], ...]:
+        """The parameters a pattern's match holds: each named group that took part, as a
+        number; a group that matched text which is no number is a one-line ``PluginError``."""
+        out = []
+        for name in self.record.parameters:
+            value = m.group(name)
+            if value is None:  # an optional group that did not take part
+                continue
+            try:
+                out.append((name, float(value)))
+            except ValueError:
+                raise PluginError(
+                    f"{self.where()}: its pattern's group {name!r} matched {value[:40]!r}, which is not a number "
+                    "(a named group is a numeric parameter; write the rest of the id as (?:...))"
+                ) from None
+        return tuple(out)
+
+    def match(self, text: str) -> tuple[tuple[str, float], ...] | None:
+        """The id's parameters if it is of this family; a parse function's failure is a
+        one-line ``PluginError``."""
+        if self.pattern is not None:
+            m = self.pattern.fullmatch(text)
+            return None if m is None else self._numbers(m)
+        try:
+            found = self.parse(text)  # type: ignore[misc]  # parse is set whenever pattern is None (_compile)
+        except Exception as exc:
+            raise PluginError(f"{self.where()}: its parse function raised {type(exc).__name__}: {exc}") from None
+        if found is None:
+            return None
+        if not isinstance(found, dict) or not all(
+            isinstance(k, str) and isinstance(v, int | float) and not isinstance(v, bool) for k, v in found.items()
+        ):
+            raise PluginError(f"{self.where()}: its parse function must return {{name: number}} or None, not {found!r}")
+        return tuple((k, float(v)) for k, v in found.items())
+
+
+_TABLE: tuple[Registry, dict[str, _Family]] | None = None  # (the registry it was made from, the families)
+_BUILTIN_TABLE: dict[str, _Family] = {}
+
+
+def _compile(records: list[ScenarioFamilyRecord]) -> dict[str, _Family]:
+    """The families in the order messages list them (the built-ins as ``SCENARIO_FAMILIES``
+    has them, then the others by name), each example checked against every grammar."""
+    from harness import plugins
+
+    order = list(SCENARIO_FAMILIES)
+    records = sorted(records, key=lambda r: (0, order.index(r.name)) if r.name in order else (1, 0, r.name))
+    table: dict[str, _Family] = {}
+    for r in records:
+        parse = None
+        if not r.pattern:
+            parse = plugins._load(r, "factory", r.factory)
+            if not callable(parse):
+                raise PluginError(f"scenario family {r.name!r} (plugin {r.plugin or '?'}): its factory is not callable")
+        table[r.name] = _Family(r, re.compile(r.pattern) if r.pattern else None, parse)
+    for fam in table.values():
+        hits = [f for f in table.values() if f.match(fam.record.example) is not None]
+        if not any(f is fam for f in hits):
+            raise PluginError(f"{fam.where()}: its example {fam.record.example!r} does not match its own grammar")
+        if len(hits) > 1:
+            raise PluginError(_ambiguous(fam.record.example, hits))
+    return table
+
+
+def _ambiguous(text: str, hits: list[_Family]) -> str:
+    who = " and ".join(f.where() for f in hits)
+    skip = " or ".join(f"HARNESS_DISABLED_PLUGINS={f.record.plugin}" for f in hits if f.record.plugin != "core")
+    return (
+        f"scenario {text!r} matches the grammars of {who}: an id must name one family; uninstall one, "
+        f"or skip one with {skip or 'HARNESS_DISABLED_PLUGINS'}"
+    )
+
+
+def _families() -> dict[str, _Family]:
+    """Every registered scenario family; the built-in ones alone while the registry is
+    being built (a plugin module that builds a spec or parses an id as it is imported)."""
+    global _TABLE
+    from harness import plugins
+
+    if plugins.building():
+        if not _BUILTIN_TABLE:
+            _BUILTIN_TABLE.update(_compile(builtin_scenario_families()))
+        return _BUILTIN_TABLE
+    reg = plugins.registry()
+    if _TABLE is None or _TABLE[0] is not reg:
+        records = [r for r in reg.records("scenario").values() if isinstance(r, ScenarioFamilyRecord)]
+        _TABLE = (reg, _compile(records))
+    return _TABLE[1]
+
+
+def scenario_families() -> dict[str, ScenarioFamilyRecord]:
+    """Every scenario family the registry holds (the built-in ones and the plugins'), by
+    name, in the order messages list them; a grammar that cannot be loaded, an example of
+    no family or of two is a ``PluginError``."""
+    return {name: fam.record for name, fam in _families().items()}
+
+
+def scenario_help() -> str:
+    """The form of every registered family's ids, as the unknown-scenario error lists them."""
+    return ", ".join(fam.record.help for fam in _families().values())
+
+
+def _check_families(names: tuple[str, ...]) -> None:
+    """Refuse a spec that declares a family nobody registers. The built-in ones are known
+    without a registry; a plugin's name is checked against the registry, and accepted while
+    the registry is being built (it is checked again when a run parses its scenarios)."""
+    unknown = [s for s in names if s not in SCENARIO_FAMILIES]
+    if not unknown:
+        return
+    from harness import plugins
+
+    if plugins.building():
+        return
+    known = scenario_families()
+    for s in unknown:
+        if s not in known:
+            raise ValueError(f"unknown scenario family {s!r}; known: {', '.join(known)}")
 
 
 @dataclass(frozen=True)
@@ -155,15 +311,21 @@ class Scenario:
 
     @classmethod
     def parse(cls, text: str) -> Scenario:
-        """Parse a scenario id; a malformed one is a ``UserError`` listing the grammar."""
-        for family, (pattern, names) in SCENARIO_FAMILIES.items():
-            m = re.fullmatch(pattern, text)
-            if m:
-                params = tuple((n, float(m.group(n))) for n in names)
-                if any(not math.isfinite(v) for _, v in params):
-                    break
-                return cls(name=text, family=family, params=params)
-        raise UserError(f"unknown scenario {text!r}; expected one of: {SCENARIO_HELP}")
+        """Parse a scenario id by the registered families' grammars; a malformed one is a
+        ``UserError`` listing the grammar, one that two families match a ``PluginError``."""
+        families = _families()
+        hits = []
+        for family in families.values():
+            params = family.match(text)
+            if params is not None and all(math.isfinite(v) for _, v in params):
+                hits.append((family, params))
+        if len(hits) > 1:
+            raise PluginError(_ambiguous(text, [f for f, _ in hits]))
+        if not hits:
+            help_text = ", ".join(f.record.help for f in families.values())
+            raise UserError(f"unknown scenario {text!r}; expected one of: {help_text}")
+        family, params = hits[0]
+        return cls(name=text, family=family.record.name, params=params)
 
 
 NOMINAL = Scenario("nominal", "nominal")

@@ -14,13 +14,21 @@ What is checked:
 
 - a robot: its spec; reset (shape, finite, at ``spec.rest_position``); ``steps`` steps
   unbatched and batched (shape, finite, inside the workspace box, the same numbers for the
-  same seed); every scenario family it declares; the capabilities its record declares;
-  refusal of actuations with a wrong shape or NaN (``ValueError``); ``close()``.
+  same seed); every scenario family it declares, a plugin's too, by playing the family's
+  ``example`` (``ScenarioFamilyRecord``); the capabilities its record declares; refusal of
+  actuations with a wrong shape or NaN (``ValueError``); ``close()``.
 - a controller: shapes and finite outputs along a circle, the same actions for the same
   seed, observations fed back as if tracked perfectly. One written to an older form of
   the contract is adapted as a run adapts it, with a ``PluginDeprecationWarning``.
 - a trajectory: shape ``(N, 3)``, finite, inside the robot's workspace, the same points
   for the same seed.
+- a scenario family (contract 1.9): its ``example`` is an id of it and of no other
+  family; given a robot, the robot declares it and plays the example.
+- a metric (contract 1.9): on a known case it returns every column it declares, each a
+  finite number, the same for the same input; its columns clash with no other metric's.
+- a sweep executor (contract 1.9): its factory builds it from ``workers=1`` (and
+  ``address=None``) into something with ``describe``, ``start``, ``stop`` and ``run``
+  (nothing is started).
 """
 
 from __future__ import annotations
@@ -32,19 +40,11 @@ import numpy as np
 
 from harness._arrays import to_numpy
 from harness.interfaces import Controller, Robot, SamplesReachable, StaticInverse, UnreportedMeta, adapt_legacy
-from harness.spec import NOMINAL, RobotSpec, Scenario
+from harness.spec import NOMINAL, RobotSpec, Scenario, builtin_scenario_families, scenario_families
 
-# One scenario of each family, to play when a robot declares the family.
-SCENARIO_EXAMPLES = {
-    "nominal": "nominal",
-    "payload": "payload-25g",
-    "chamber-loss": "chamber-loss-1-30",
-    "stiffness": "stiffness-80",
-    "sensor-noise": "sensor-noise-0.5",
-    "frame-shift": "frame-shift-10",
-    "chamber-leak": "chamber-leak-1-30",
-    "payload-at": "payload-25g-at-1s",
-}
+SCENARIO_EXAMPLES = {r.name: r.example for r in builtin_scenario_families()}
+"""The built-in families' examples. The kit plays the example of every family a robot
+declares, a plugin's too, from the registry (``harness.spec.scenario_families()``)."""
 
 
 class ConformanceError(AssertionError):
@@ -68,8 +68,9 @@ def _collect(checks: list[Callable[[], None]]) -> list[str]:
             check()
         except _Finding as f:
             out.append(str(f))
-        except Exception as exc:
-            out.append(f"{check.__name__.strip('_').replace('_', ' ')}: raised {type(exc).__name__}: {exc}")
+        except Exception as exc:  # its message on one line: `harness plugins check` prints one per finding
+            why = " ".join(str(exc).split())
+            out.append(f"{check.__name__.strip('_').replace('_', ' ')}: raised {type(exc).__name__}: {why}")
     return out
 
 
@@ -138,10 +139,23 @@ class _RobotChecks:
         _require(out.shape[1] == self.batch_size, "a batched rollout lost its batch dimension")
 
     def declared_scenarios(self) -> None:
+        """Play the example of each family the spec declares (the registry's records: a
+        plugin's family too); one finding naming every example that failed."""
+        families = scenario_families()
+        problems = []
         for family in self.spec.scenarios:
-            example = SCENARIO_EXAMPLES.get(family)
-            _require(example is not None, f"no example scenario of family {family!r} to check")
-            self.rollout(3, 1, Scenario.parse(example), n=max(10, self.steps // 4))
+            record = families.get(family)
+            if record is None:
+                problems.append(f"no scenario family {family!r} is registered (known: {', '.join(families)})")
+                continue
+            under = f"under scenario {record.example} (family {family})"
+            try:
+                self.rollout(3, 1, Scenario.parse(record.example), n=max(10, self.steps // 4))
+            except _Finding as f:
+                problems.append(f"{f} {under}")
+            except Exception as exc:
+                problems.append(f"raised {type(exc).__name__}: {' '.join(str(exc).split())} {under}")
+        _require(not problems, "declared scenarios: " + "; ".join(problems))
 
     def closes(self) -> None:
         self.robot.close()
@@ -287,6 +301,115 @@ def check_trajectory(name: str, spec: RobotSpec, params: dict[str, Any] | None =
     _raise(trajectory_findings(name, spec, params))
 
 
+# --------------------------------------------------------------------------- contract 1.9's kinds
+
+
+def scenario_family_findings(name: str, robot: Robot | None = None, *, steps: int = 200) -> list[str]:
+    """Everything wrong with the registered scenario family ``name``: its ``example`` must
+    be an id of it and of no other family (``Scenario.parse``); with ``robot``, the robot
+    must declare the family and play the example (``steps`` steps, as ``robot_findings``
+    plays it)."""
+    from harness import plugins
+
+    record: Any = plugins.registry().get("scenario", name)
+
+    def parses() -> None:
+        got = Scenario.parse(record.example)
+        _require(got.family == name, f"its example {got.name!r} parses as family {got.family!r}")
+
+    def plays() -> None:
+        if robot is None:
+            return
+        spec: Any = getattr(robot, "spec", None)
+        _require(isinstance(spec, RobotSpec), "robot.spec must be a harness.RobotSpec")
+        declared = ", ".join(spec.scenarios)
+        _require(name in spec.scenarios, f"robot {spec.name} does not declare it (spec.scenarios: {declared})")
+        try:
+            _RobotChecks(robot, spec, steps, 1, 0.0).rollout(
+                3, 1, Scenario.parse(record.example), n=max(10, steps // 4)
+            )
+        except _Finding as f:
+            raise _Finding(f"{spec.name} under scenario {record.example}: {f}") from None
+
+    return _collect([parses, plays])
+
+
+def check_scenario_family(name: str, robot: Robot | None = None, **kw: Any) -> None:
+    """Raise ``ConformanceError`` unless scenario family ``name`` conforms (on ``robot``)."""
+    _raise(scenario_family_findings(name, robot, **kw))
+
+
+def _known_case() -> tuple[np.ndarray, np.ndarray]:
+    """A metric's test case: 40 targets on a 2 cm circle, the tip 1 mm off in x and
+    lagging by one step (metres)."""
+    t = np.linspace(0.0, 2.0 * np.pi, 40, endpoint=False)
+    target = np.stack([0.02 * np.cos(t), 0.02 * np.sin(t), np.full_like(t, -0.2)], axis=1)
+    actual = np.roll(target, 1, axis=0) + np.array([0.001, 0.0, 0.0])
+    return target, actual
+
+
+def metric_findings(name: str) -> list[str]:
+    """Everything wrong with the registered metric ``name``: on a known case (a circle, the
+    tip off and late) it returns every column it declares, each a finite number, the same
+    twice; no other metric writes one of its columns."""
+    from harness import metrics, plugins
+
+    record: Any = plugins.registry().get("metric", name)
+
+    def columns_are_its_own() -> None:
+        reserved = [c for c in record.columns if c in metrics._RESERVED]
+        _require(not reserved, f"column {', '.join(map(repr, reserved))} is one of results.csv's own; rename it")
+        others = {c: r for r in plugins.registry().records("metric").values() if r.name != name for c in r.columns}
+        clash = [f"{c!r} (metric {others[c].name!r}, plugin {others[c].plugin})" for c in record.columns if c in others]
+        _require(not clash, f"another metric writes column {', '.join(clash)}")
+
+    def measures() -> None:
+        fn = plugins._load(record, "factory", record.factory)
+        _require(callable(fn), f"its factory {record.factory!r} is not a function")
+        target, actual = _known_case()
+        first, problem = metrics._values(record, fn(target.copy(), actual.copy()))
+        _require(problem is None, str(problem).removeprefix(f"{metrics._where(record)} "))
+        again, _ = metrics._values(record, fn(target.copy(), actual.copy()))
+        _require(first == again, "the same targets and tips gave different numbers")
+
+    return _collect([columns_are_its_own, measures])
+
+
+def check_metric(name: str) -> None:
+    """Raise ``ConformanceError`` unless metric ``name`` conforms."""
+    _raise(metric_findings(name))
+
+
+_EXECUTOR_METHODS = ("describe", "start", "stop", "run")
+
+
+def executor_findings(name: str) -> list[str]:
+    """Everything wrong with the registered sweep executor ``name``: its factory builds it
+    from ``workers=1`` (and ``address=None`` with the capability ``address``), and it has
+    ``describe()`` (a text), ``start(env)``, ``stop()`` and ``run(units, echo)``. Nothing is
+    started or run."""
+    from harness import plugins
+
+    record = plugins.registry().get("executor", name)
+
+    def builds() -> None:
+        try:
+            executor = plugins.build_executor(record, 1)
+        except plugins.PluginError as exc:
+            raise _Finding(str(exc).removeprefix(f"executor {name!r} (plugin {record.plugin or '?'}): ")) from None
+        missing = [m for m in _EXECUTOR_METHODS if not callable(getattr(executor, m, None))]
+        _require(not missing, f"{type(executor).__name__} has no {', '.join(f'{m}()' for m in missing)}")
+        text = executor.describe()
+        _require(isinstance(text, str) and bool(text.strip()), f"describe() returned {text!r}, not a few words")
+
+    return _collect([builds])
+
+
+def check_executor(name: str) -> None:
+    """Raise ``ConformanceError`` unless sweep executor ``name`` conforms."""
+    _raise(executor_findings(name))
+
+
 # --------------------------------------------------------------------------- any installed plugin
 
 
@@ -303,14 +426,17 @@ def plugin_findings(
     """``(plugin, finding)`` for every plugin called ``name`` (what ``harness plugins check``
     prints): a robot is built and checked; a controller plays on ``robot`` (a trainable one
     needs a cached artifact, or ``train``); a model is fitted on the dataset ``data`` and
-    saved and loaded; a trajectory is built for ``robot``."""
+    saved and loaded; a trajectory is built for ``robot``; a scenario family's example is
+    parsed, and played on ``robot`` when one is named; a metric measures a known case; a
+    sweep executor is built."""
     from harness import plugins, runner
 
     records = plugins.find(name)
     # What the user typed is bad input, not a plugin's finding: an unknown robot, robot
     # settings it refuses, or --set settings the checked plugin's schema refuses end the
     # check with one UserError before anything runs.
-    if any(r.kind != "robot" for r in records):
+    needs_robot = {r.kind for r in records} - {"robot", "metric", "executor"} - ({"scenario"} if not robot else set())
+    if needs_robot:
         runner.make_robot(robot or "i-support", robot_settings or {})[0].close()
     for record in records:
         try:
@@ -339,6 +465,18 @@ def _record_findings(
     if record.kind == "robot":
         built = plugins.instantiate(record, {**robot_settings, **settings})
         return robot_findings(built, steps=steps, capabilities=tuple(record.capabilities))
+    if record.kind == "metric":
+        return metric_findings(record.name)
+    if record.kind == "executor":
+        return executor_findings(record.name)
+    if record.kind == "scenario":
+        if not robot:
+            return scenario_family_findings(record.name)
+        played, _ = runner.make_robot(robot, robot_settings)
+        try:
+            return scenario_family_findings(record.name, played, steps=steps)
+        finally:
+            played.close()
     target, _ = runner.make_robot(robot or "i-support", robot_settings)
     spec = target.spec
     target.close()

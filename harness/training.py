@@ -19,41 +19,13 @@ from typing import Any
 from harness.artifacts import Cache, cache_key
 from harness.errors import UserError
 from harness.interfaces import Controller, Robot, TrainableController
+from harness.provenance import controller_versions, versions  # noqa: F401  # their names here before 0.7.0
 from harness.spec import RobotSpec
 
 
 def is_trainable(controller: Controller) -> bool:
     """Whether ``controller`` has a training pipeline (is a ``TrainableController``)."""
     return isinstance(controller, TrainableController)
-
-
-def versions() -> dict[str, str]:
-    """Versions that change what a training run produces."""
-    import platform
-
-    from harness import __version__
-
-    out = {"harness": __version__, "python": platform.python_version()}
-    try:
-        import torch
-
-        out["torch"] = torch.__version__
-    except ImportError:  # pragma: no cover
-        pass
-    return out
-
-
-def controller_versions(name: str) -> dict[str, str]:
-    """``versions()`` and the controller record's version: a controller whose training
-    changed (its defaults, its pipeline) bumps its record's version and its artifacts are
-    retrained. Version "1" adds nothing, so the artifacts of earlier releases stay valid."""
-    from harness import plugins
-
-    out = versions()
-    record = plugins.get_controller(name)
-    if record.version != "1":
-        out["controller"] = record.version
-    return out
 
 
 def keyed_config(name: str, config: dict[str, Any], spec: RobotSpec) -> dict[str, Any]:

@@ -19,9 +19,9 @@ from test_bad_inputs import one_line_exit_2
 
 from harness import UserError
 from harness.cli import main
-from harness.hardware import BoxDriver
-from harness.hardware.protocol import BoxLogic, decode, encode
-from harness.hardware.rig import FakeBox, Rig, RigOptions
+from harness_plugins.hardware import BoxDriver
+from harness_plugins.hardware.protocol import BoxLogic, decode, encode
+from harness_plugins.hardware.rig import FakeBox, Rig, RigOptions
 
 HARNESS = [sys.executable, "-m", "harness.cli"]
 
@@ -79,8 +79,8 @@ def test_two_tracked_points_need_two_body_names(capsys):
 
 @pytest.mark.parametrize("part", ["tracker", "box"])
 def test_a_rig_whose_thread_dies_stops_and_fails_loudly(capsys, monkeypatch, tmp_path, part):
-    from harness.hardware import natnet
-    from harness.hardware import rig as rig_module
+    from harness_plugins.hardware import natnet
+    from harness_plugins.hardware import rig as rig_module
 
     def broken(*args, **kwargs):
         raise OverflowError("float too large to pack with f format")
@@ -177,7 +177,7 @@ def test_a_box_claiming_1e23_channels_is_one_line_before_the_run(capsys, tmp_pat
 
 
 def test_an_unknown_refusal_code_is_not_echoed_raw(rig):
-    from harness.hardware import BoxFault
+    from harness_plugins.hardware import BoxFault
 
     class Forged(BoxLogic):  # refuses every set-all with a code no protocol has
         def handle(self, line, now):
@@ -256,7 +256,7 @@ def test_an_arm_fault_outside_a_case_is_one_line_exit_1(monkeypatch, capsys):
     """collect, train and calibrate drive the arm outside a case: a fault there (the arm is
     vented already) ends the command in one line, not a traceback."""
     from harness import cli
-    from harness.hardware.robot import PoseImplausible
+    from harness_plugins.hardware.robot import PoseImplausible
 
     def fault(argv):
         raise PoseImplausible("the tip moved 29.9 mm in 10 ms (17.0 mm allowed); vented")

@@ -130,8 +130,10 @@ class SilentPort:
             s.close()
 
 
-# Runs the CLI with a shorter bound on joining a cluster than the 60 s a user gets.
-_WITH_TIMEOUT = "import sys; from harness import cli, sweep; sweep.RAY_CONNECT_TIMEOUT_S = float(sys.argv[1]); "
+# Runs the CLI with a shorter bound on joining a cluster than the 60 s a user gets (set in the
+# module that reads it: ``harness.sweep`` re-exports the constant, a copy).
+_WITH_TIMEOUT = "import sys; from harness import cli; from harness.sweep import executors; "
+_WITH_TIMEOUT += "executors.RAY_CONNECT_TIMEOUT_S = float(sys.argv[1]); "
 _WITH_TIMEOUT += "sys.exit(cli.main(sys.argv[2:]))"
 
 

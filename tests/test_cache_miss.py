@@ -49,7 +49,7 @@ def test_a_robot_setting_that_changes_the_cache_key_is_named_before_training(cac
     assert len(why) == 1 and "setting ik_epochs" in why[0]
 
 
-BAD_RESET = '''
+BAD_RESET = """
 import torch
 from harness import Controller, ControllerRecord, hookimpl
 
@@ -65,7 +65,7 @@ class OneArgument(Controller):
 @hookimpl
 def harness_controllers():
     return [ControllerRecord("one-argument-reset", OneArgument, "reset with a wrong signature", "1")]
-'''
+"""
 
 
 def test_a_reset_that_cannot_take_the_contracts_arguments_stops_the_run_once(tmp_path, monkeypatch):
@@ -80,9 +80,25 @@ def test_a_reset_that_cannot_take_the_contracts_arguments_stops_the_run_once(tmp
     env["HARNESS_CACHE_DIR"] = str(tmp_path / "cache")
     out = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, "-m", "harness.cli", "run", "suite", "standard", "--controller", "one-argument-reset",
-         "--robot", "i-support", "--out", str(out), "--no-plots"],
-        capture_output=True, text=True, env=env, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "harness.cli",
+            "run",
+            "suite",
+            "standard",
+            "--controller",
+            "one-argument-reset",
+            "--robot",
+            "i-support",
+            "--out",
+            str(out),
+            "--no-plots",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
     )
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()

@@ -30,7 +30,9 @@ def test_plugins_json_lists_builtins_without_importing_torch():
     rows = json.loads(out.stdout)
     keys = {"name", "kind", "version", "distribution", "description", "capabilities", "settings", "contract"}
     keys |= {"harness_contract"}
-    assert all(set(r) == keys for r in rows)
+    extra = {"scenario": {"help", "example", "pattern"}, "metric": {"columns"}}  # contract 1.9's kinds
+    assert all(set(r) == keys | extra.get(r["kind"], set()) for r in rows)
+    assert {r["kind"] for r in rows} >= {"robot", "controller", "scenario", "metric", "executor"}
     names = {(r["kind"], r["name"]) for r in rows}
     assert ("trajectory", "circle-v1") in names and ("suite", "standard") in names
     assert ("robot", "test-arm") not in names

@@ -90,7 +90,7 @@ def test_a_command_that_takes_a_harness_command_is_skipped_and_the_core_keeps_it
 
 def test_the_harness_adds_its_own_rig_command_the_same_way():
     eps = {ep.name: ep for ep in metadata.entry_points(group="harness.commands")}
-    assert eps["rig"].value == "harness.hardware_cli:register"
+    assert eps["rig"].value == "harness_plugins.hardware.cli:register"  # the hardware plugin's commands
     assert eps["rig"].dist is not None and eps["rig"].dist.name == "soft-robot-harness"
 
 

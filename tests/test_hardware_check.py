@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from harness import cli, plugins
-from harness.hardware import FrameTransform, GateLimits, Tracker, save_frame
-from harness.hardware.dryrun import Finding, check_port, dry_run
-from harness.hardware.protocol import BoxState
-from harness.hardware.rig import Rig, RigOptions
+from harness_plugins.hardware import FrameTransform, GateLimits, Tracker, save_frame
+from harness_plugins.hardware.dryrun import Finding, check_port, dry_run
+from harness_plugins.hardware.protocol import BoxState
+from harness_plugins.hardware.rig import Rig, RigOptions
 
 TOPICS = ["port", "frame", "bodies", "rate", "gaps", "latency", "rest", "gates"]
 
@@ -56,7 +56,7 @@ def topic(lines: list[str], name: str) -> str:
 
 def during_read(monkeypatch, delay_s: float, fault) -> None:
     """Inject ``fault`` (a rig tracker fault) ``delay_s`` into the dry run's reading of frames."""
-    from harness.hardware import dryrun
+    from harness_plugins.hardware import dryrun
 
     read = dryrun.read_frames
 
@@ -159,7 +159,7 @@ def test_bad_input_is_one_line_and_exit_2(capsys, rig, tmp_path):
 
 
 def test_an_unreachable_tracker_is_one_line_and_exit_2(capsys, rig):
-    from harness.hardware.rig import _free_udp_port
+    from harness_plugins.hardware.rig import _free_udp_port
 
     code, lines, err = check(capsys, rig, tracker_port=_free_udp_port("127.0.0.1"))
     assert code == 2 and lines == []

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 from conftest import cli_env, sigint_default
 
-from harness.hardware import FrameTransform, load_frame
-from harness.hardware.rig import Rig, RigOptions
+from harness_plugins.hardware import FrameTransform, load_frame
+from harness_plugins.hardware.rig import Rig, RigOptions
 
 HARNESS = [sys.executable, "-m", "harness.cli"]
 

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from harness import UserError
-from harness.hardware import BoxDriver, BoxFault, BoxStalled, UnsafeCommand
-from harness.hardware.driver import EmergencyStop
-from harness.hardware.protocol import BoxLogic, decode, encode
-from harness.hardware.rig import FakeBox
+from harness_plugins.hardware import BoxDriver, BoxFault, BoxStalled, UnsafeCommand
+from harness_plugins.hardware.driver import EmergencyStop
+from harness_plugins.hardware.protocol import BoxLogic, decode, encode
+from harness_plugins.hardware.rig import FakeBox
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from harness.hardware.protocol import BoxLogic, BoxState, crc8, decode, encode
+from harness_plugins.hardware.protocol import BoxLogic, BoxState, crc8, decode, encode
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware" / "harness_box"
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from harness import UserError, plugins
-from harness.hardware import FrameTransform, fit_frame, load_frame, save_frame
-from harness.hardware.calibrate import calibrate_frame, write
-from harness.hardware.frames import rotation_rpy
-from harness.hardware.rig import Rig, RigOptions
+from harness_plugins.hardware import FrameTransform, fit_frame, load_frame, save_frame
+from harness_plugins.hardware.calibrate import calibrate_frame, write
+from harness_plugins.hardware.frames import rotation_rpy
+from harness_plugins.hardware.rig import Rig, RigOptions
 
 
 def angle_deg(a: np.ndarray, b: np.ndarray) -> float:

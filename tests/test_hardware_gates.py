@@ -16,9 +16,9 @@ from test_bad_inputs import one_line_exit_2
 
 from harness import NOMINAL, Controller, plugins, runner, suite
 from harness import trajectories as trajs
-from harness.hardware import FrameTransform, GateLimits, PoseGates, save_frame
-from harness.hardware.protocol import BoxState
-from harness.hardware.rig import Rig, RigOptions
+from harness_plugins.hardware import FrameTransform, GateLimits, PoseGates, save_frame
+from harness_plugins.hardware.protocol import BoxState
+from harness_plugins.hardware.rig import Rig, RigOptions
 
 # These tests are about poses, not about a busy machine's timing.
 RELAXED = {"overrun_ms": 60.0, "command_jitter_ms": 60.0}
@@ -254,7 +254,7 @@ def test_a_frame_file_of_another_arm_or_twin_is_refused_before_the_port_opens(ca
 
 def test_a_frame_file_whose_rest_pose_is_no_pose_is_one_line(tmp_path):
     from harness import UserError
-    from harness.hardware import load_frame
+    from harness_plugins.hardware import load_frame
 
     for key, bad in (("rest_base", [0.0, 0.0]), ("rest_base", [0.0, 0.0, float("nan")]), ("rest_base_points", [1, 2])):
         path = save_frame(tmp_path / "f.toml", FrameTransform(), robot="i-support-hw", twin="i-support", **{key: bad})

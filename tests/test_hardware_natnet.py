@@ -19,8 +19,8 @@ from test_bad_inputs import one_line_exit_2
 
 from harness import UserError, plugins
 from harness.cli import main
-from harness.hardware import LoopbackTracker, MotionCaptureTracker, natnet
-from harness.hardware.rig import FakeTracker, Rig, RigOptions, _free_udp_port
+from harness_plugins.hardware import LoopbackTracker, MotionCaptureTracker, natnet
+from harness_plugins.hardware.rig import FakeTracker, Rig, RigOptions, _free_udp_port
 
 HAS_MOTIONCAPTURE = importlib.util.find_spec("motioncapture") is not None
 GROUP = natnet.MULTICAST_GROUP

@@ -14,8 +14,8 @@ from conftest import cli_env, sigint_default
 from test_hardware_cli import robot_args, suite_file, wait_for_second_case
 
 from harness import UserError
-from harness.hardware.operator import RealTimePriority, StopKey
-from harness.hardware.rig import Rig, RigOptions
+from harness_plugins.hardware.operator import RealTimePriority, StopKey
+from harness_plugins.hardware.rig import Rig, RigOptions
 
 
 def test_space_or_esc_on_the_terminal_calls_the_stop_and_the_terminal_comes_back_as_it_was():
@@ -65,7 +65,7 @@ def test_realtime_modes(monkeypatch):
         raise PermissionError(1, "Operation not permitted")
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse, raising=False)
-    monkeypatch.setattr("harness.hardware.operator._warned", [])
+    monkeypatch.setattr("harness_plugins.hardware.operator._warned", [])
     with pytest.raises(UserError, match="realtime=fifo: this process may not use SCHED_FIFO"):
         RealTimePriority("fifo")
     auto = RealTimePriority("auto", warn=said.append)
@@ -109,7 +109,6 @@ def test_the_stop_key_vents_the_arm_at_once_and_stops_the_run_keeping_finished_c
         assert vent.t - t_key < 0.2 and vent.digits == (0, 0, 0) and rig.box.logic.outputs == [0, 0, 0]
         assert not [e for e in rig.box.events("set") if e.t > vent.t]  # not one command after it
         assert len((tmp_path / "run" / "results.csv").read_text().splitlines()) == 2  # the first case kept
-
 
 
 def test_a_background_job_has_no_stop_key(monkeypatch):

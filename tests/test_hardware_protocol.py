@@ -7,8 +7,8 @@ import time
 import pytest
 import serial
 
-from harness.hardware.protocol import ERRORS, MAX_LINE, BoxLogic, BoxState, ProtocolError, crc8, decode, encode
-from harness.hardware.rig import FakeBox, Rig, RigOptions
+from harness_plugins.hardware.protocol import ERRORS, MAX_LINE, BoxLogic, BoxState, ProtocolError, crc8, decode, encode
+from harness_plugins.hardware.rig import FakeBox, Rig, RigOptions
 
 
 def test_crc8_is_crc8_smbus():

@@ -14,8 +14,8 @@ import torch
 from harness import NOMINAL, Controller, UserError, plugins, runner, suite
 from harness import trajectories as trajs
 from harness.artifacts import check_spec
-from harness.hardware import EmergencyStop, HardwareRobot, UnsafeCommand
-from harness.hardware.rig import Rig, RigOptions
+from harness_plugins.hardware import EmergencyStop, HardwareRobot, UnsafeCommand
+from harness_plugins.hardware.rig import Rig, RigOptions
 
 
 @pytest.fixture
@@ -350,8 +350,8 @@ def test_a_hardware_robot_without_a_port_says_how_to_get_one():
 
 
 def test_the_box_is_armed_only_from_the_first_command_to_the_end_of_the_case(rig, tmp_path):
-    from harness.hardware import ArmState
-    from harness.hardware.protocol import BoxState
+    from harness_plugins.hardware import ArmState
+    from harness_plugins.hardware.protocol import BoxState
 
     robot = hw(rig)
     try:
@@ -373,7 +373,7 @@ def test_the_box_is_armed_only_from_the_first_command_to_the_end_of_the_case(rig
 @pytest.mark.slow
 def test_a_case_ends_vented_rather_than_holding_its_last_command(rig, tmp_path):
     """Between two cases the last command was held, armed, until the next reset vented it."""
-    from harness.hardware.protocol import BoxState
+    from harness_plugins.hardware.protocol import BoxState
 
     robot = hw(rig)
     try:

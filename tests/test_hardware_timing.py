@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from harness.hardware import Pacer, TimingLimits, TimingLog
-from harness.hardware.timing import TimingRow
+from harness_plugins.hardware import Pacer, TimingLimits, TimingLog
+from harness_plugins.hardware.timing import TimingRow
 
 
 class FakeClock:

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from harness import UserError
-from harness.hardware import FrameTransform, LoopbackTracker, MotionCaptureTracker, natnet
-from harness.hardware.rig import FakeTracker
-from harness.hardware.tracker import MOTIONCAPTURE_HINT, import_motioncapture
+from harness_plugins.hardware import FrameTransform, LoopbackTracker, MotionCaptureTracker, natnet
+from harness_plugins.hardware.rig import FakeTracker
+from harness_plugins.hardware.tracker import MOTIONCAPTURE_HINT, import_motioncapture
 
 HAS_MOTIONCAPTURE = importlib.util.find_spec("motioncapture") is not None
 

@@ -4,22 +4,24 @@ trains in the simulator learned from the arm's data, which is a simulation, not 
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import cli_env
+from conftest import cli_env, sigint_default
 from test_bad_inputs import one_line_exit_2
 
 from harness import NOMINAL, datasets, plugins, runner, setting, training
 from harness import trajectories as trajs
 from harness.artifacts import Cache
-from harness.hardware.rig import Rig, RigOptions
 from harness_plugins.controllers.openloop import IDController, IKController
 from harness_plugins.controllers.settings import IDControllerSettings, IKControllerSettings
+from harness_plugins.hardware.rig import Rig, RigOptions
 
 HARNESS = [sys.executable, "-m", "harness.cli"]
 # reset_settle_s: the rig's twin comes to rest in well under a second (the reset waits for it anyway).
@@ -191,3 +193,36 @@ def test_trpo_trains_on_the_arm_from_the_command_line(rig, tmp_path, capsys):
     controller = runner.make_controller("trpo", {})
     controller.load(art)
     assert np.isfinite(_run_case(rig, controller, tmp_path)["e_mean_mm"])  # and it drives the arm
+
+
+@pytest.mark.slow
+def test_sigterm_to_a_training_on_the_arm_vents_and_exits_143(rig, tmp_path):
+    """The README's exit codes hold while a training babbles on the arm: SIGTERM is 143 (Ctrl-C 130)."""
+    from test_hardware_cli import wait_for
+
+    sets = [a for k, v in {**rig.robot_settings(), **ARM}.items() for a in ("--robot-set", f"{k}={v}")]
+    small = ["samples=150", "fm_epochs=2", "steps=128", "steps_per_batch=64", "n_envs=4"]
+    argv = ["train", "--controller", "trpo", "--robot", "i-support-hw", *sets, *[f"--set={s}" for s in small]]
+    proc = subprocess.Popen(
+        [*HARNESS, *argv, "--train", "--yes", "--quiet"],
+        env=cli_env(HARNESS_CACHE_DIR=str(tmp_path / "cache")),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=sigint_default,
+    )
+    try:
+        wait_for(lambda: len(rig.box.events("set")) > 30, what="the babbling to command the arm")
+        n_events = len(rig.box.events())
+        proc.send_signal(signal.SIGTERM)
+        t_sig = time.monotonic()
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("harness: terminated; finished steps are kept in the cache") and "Traceback" not in err, err
+    vent = next(e for e in rig.box.events()[n_events:] if e.kind == "vent")
+    assert vent.t - t_sig < 0.2 and rig.box.logic.outputs == [0, 0, 0]
+    assert not [e for e in rig.box.events("trip") if e.t >= t_sig]  # vented by the harness, not its watchdog

@@ -486,4 +486,4 @@ def test_the_plugin_template_ci_installs_the_harness_then_the_plugin(kind, harne
     _assert_imported_from_the_job_environment(venv, plugin)
     out = "".join(r.proc.stdout for r in ran)
     assert "example-point-arm: ok\nexample-proportional: ok" in out
-    assert re.search(r"^2 passed in ", out, re.M), out  # nothing skipped: the baseline was compared
+    assert re.search(r"^6 passed in ", out, re.M), out  # nothing skipped: the baseline was compared

@@ -46,8 +46,12 @@ def test_the_tree_keeps_every_import_contract():
         ("harness/spec.py", "import harness.runner  # noqa\n", "Three layers"),
         # the engine naming a first-party plugin
         ("harness/metrics.py", "import harness_plugins.robots.twins  # noqa\n", "The core imports no plugin"),
+        # the core reaching the hardware plugin other than through its deprecated re-export
+        ("harness/live.py", "import harness_plugins.hardware.driver  # noqa\n", "The core imports no plugin"),
         # a first-party plugin using the command line's private parts
         ("harness_plugins/controllers/trpo.py", "import harness.cli  # noqa\n", "Plugins build on the contract"),
+        # the commands' shared parts are for a plugin's command module, not for the rest of it
+        ("harness_plugins/hardware/rig.py", "import harness.argtypes  # noqa\n", "Plugins build on the contract"),
     ],
 )
 def test_a_deliberate_violation_breaks_its_contract(tmp_path, module, line, contract):

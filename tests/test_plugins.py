@@ -100,7 +100,7 @@ def test_an_installed_third_party_plugin_shows_up_and_runs_standard(tmp_path):
     )
     assert own.returncode == 0, own.stdout + own.stderr
     # the conformance test passes; the run's check_baseline() has no --harness-baseline and says so as a skip
-    assert "1 passed, 1 skipped" in own.stdout
+    assert "5 passed, 1 skipped" in own.stdout
     # disabling it by entry-point name, or all third-party autoloading, hides it again
     assert "example-point-arm" not in _harness(["plugins"], target, HARNESS_DISABLED_PLUGINS="example").stdout
     hidden = _harness(["plugins"], target, HARNESS_DISABLE_PLUGIN_AUTOLOAD="1")

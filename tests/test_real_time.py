@@ -143,13 +143,14 @@ def test_a_robot_declaring_real_time_without_its_methods_is_refused_in_one_line(
 def test_the_protocol_is_public_and_the_runner_imports_no_hardware():
     assert harness.RealTime is harness.interfaces.RealTime
     assert "real_time" in harness.ROBOT_CAPABILITIES
-    code = "import harness.runner, sys; print(any(m.startswith('harness.hardware') for m in sys.modules))"
+    hardware = ("harness.hardware", "harness_plugins.hardware")  # the plugin, and its deprecated old path
+    code = f"import harness.runner, sys; print(any(m.startswith({hardware!r}) for m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
 
 def test_the_shipped_arms_declare_and_implement_it():
-    from harness.hardware import HardwareRobot
+    from harness_plugins.hardware import HardwareRobot
 
     for name in ("i-support-hw", "am-i-support-hw"):
         assert "real_time" in plugins.get_robot(name).capabilities

@@ -6,7 +6,7 @@
 test:
   image: python:3.11
   variables:
-    HARNESS_REF: v0.6.0         # the harness release this plugin is tested against
+    HARNESS_REF: v0.7.0         # the harness release this plugin is tested against
     PIP_ROOT_USER_ACTION: ignore  # the image's pip runs as root: no warning about it
   script:
     - |
@@ -19,5 +19,5 @@ test:
     - python -m pip install -c .harness-src/constraints.txt ./.harness-src
     # the plugin: its dependency soft-robot-harness is the harness just installed
     - python -m pip install -c .harness-src/constraints.txt -e . pytest
-    - harness plugins check example-point-arm example-proportional --robot example-point-arm
+    - harness plugins check example-point-arm example-proportional gust example-p95 --robot example-point-arm
     - python -m pytest -q tests --harness-baseline baselines  # the tracking errors gated on the baseline

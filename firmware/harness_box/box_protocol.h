@@ -1,7 +1,7 @@
 // The pressure box's line protocol, version 1 (docs/hardware.md), as a state machine
 // with no Arduino dependency: the sketch feeds it bytes and the time, and writes what it
 // returns to the serial port; the host tests compile the same file with g++ and check it
-// against the Python reference (harness/hardware/protocol.py, BoxLogic).
+// against the Python reference (plugins/hardware/protocol.py, BoxLogic).
 //
 // Framing: "<payload>*<CC>\n", CC = CRC-8 (poly 0x07, init 0) of the payload in two
 // upper-case hex digits; at most BOX_MAX_LINE bytes with the newline.

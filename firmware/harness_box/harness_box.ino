@@ -7,7 +7,7 @@
 //
 // Adapt the settings below to the box, flash it, and check with
 // 'harness calibrate frame' or the serial monitor at BAUD ("H*.." asks for the hello:
-// send the line printed by python -c "from harness.hardware.protocol import encode; print(encode('H'))").
+// send the line printed by python -c "from harness_plugins.hardware.protocol import encode; print(encode('H'))").
 //
 // Safety, in this order: (1) every chamber is 0 at power-up and stays 0 until a hello;
 // (2) a set-all with any digit above CAP is refused whole, and outputs are clamped to CAP

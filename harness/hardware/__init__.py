@@ -1,117 +1,67 @@
-"""Real arms: the pressure box and its protocol, motion capture, frames, real-time pacing,
-and a simulated rig to rehearse and test all of it without a device (``docs/hardware.md``).
+"""Deprecated: the real-arm package is the hardware plugin's now, ``harness_plugins.hardware``.
 
-Public API (nothing here imports torch; the ``motioncapture`` package is imported only
-when a tracker of that kind is built, and the twin only by the rig):
+``harness.hardware`` and each of its modules (``harness.hardware.driver``, ``.rig``, ...:
+``harness_plugins.hardware.MODULES``) stay importable until 0.8.0, each with one
+``harness.PluginDeprecationWarning`` naming its new path. They are the new modules
+themselves, not copies: every name is the same object under both paths, so ``isinstance``
+holds across them and a patch through one path patches the other.
 
-- ``protocol``: the box's line protocol and :class:`BoxLogic`, the box's state machine;
-- :class:`BoxDriver` (pyserial), :class:`HardwareError`, :class:`BoxStalled`, :class:`BoxFault`,
-  :class:`WatchdogTripped`, :class:`EmergencyStop`, :class:`UnsafeCommand`;
-- :class:`Tracker`, :class:`MotionCaptureTracker`, :class:`LoopbackTracker`, :func:`open_tracker`,
-  :func:`import_motioncapture`;
-- :class:`FrameTransform`, :func:`fit_frame`, :func:`load_frame`, :func:`save_frame`;
-- :class:`Pacer`, :class:`TimingLog`, :class:`TimingLimits`;
-- :class:`HardwareRobot`, :class:`ArmState`, :class:`Safety`, :class:`TrackerLost`, :class:`PoseImplausible`,
-  :class:`Terminated` (``harness.errors``'s);
-- :class:`GateLimits`, :class:`PoseGates` (``gates``: is a measured pose one the arm can be in?);
-- :class:`RealTimePriority`, :class:`StopKey` (``operator``: SCHED_FIFO while armed, the stop key);
-- ``harness.hardware.rig``: :class:`~harness.hardware.rig.Rig` (imports the twin's plugin
-  through the registry when built).
+This is the one place the core imports a plugin (an ``ignore_imports`` entry of the import
+contracts in pyproject.toml says so); nothing else in ``harness`` imports it.
 """
 
+from __future__ import annotations
+
+import importlib
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import sys
+import types
+import warnings
 from typing import Any
 
-# Imported on first use, so that 'harness --help' (which loads this package's CLI module)
-# does not import numpy or the serial stack.
-_EXPORTS = {
-    "BoxDriver": "driver",
-    "BoxFault": "driver",
-    "BoxInfo": "driver",
-    "BoxStalled": "driver",
-    "EmergencyStop": "driver",
-    "HardwareError": "driver",
-    "UnsafeCommand": "driver",
-    "WatchdogTripped": "driver",
-    "GateLimits": "gates",
-    "PoseGates": "gates",
-    "require_port": "driver",
-    "FrameTransform": "frames",
-    "fit_frame": "frames",
-    "load_frame": ("frames", "load"),
-    "save_frame": ("frames", "save"),
-    "ArmState": "robot",
-    "HardwareRobot": "robot",
-    "PoseImplausible": "robot",
-    "Safety": "robot",
-    "Terminated": "robot",
-    "TrackerLost": "robot",
-    "RealTimePriority": "operator",
-    "StopKey": "operator",
-    "Pacer": "timing",
-    "TimingLimits": "timing",
-    "TimingLog": "timing",
-    "LoopbackTracker": "tracker",
-    "MotionCaptureTracker": "tracker",
-    "Tracker": "tracker",
-    "open_tracker": "tracker",
-    "import_motioncapture": "tracker",
-}
+import harness_plugins.hardware as _new
+from harness.interfaces import PluginDeprecationWarning
+
+REMOVED_IN = "0.8.0"
 
 
-def __getattr__(name: str) -> Any:  # PEP 562
-    import importlib
-
-    target = _EXPORTS.get(name)
-    if target is None:
-        if name in (
-            "protocol",
-            "driver",
-            "natnet",
-            "tracker",
-            "frames",
-            "gates",
-            "timing",
-            "robot",
-            "rig",
-            "calibrate",
-            "cli",
-        ):
-            return importlib.import_module(f"harness.hardware.{name}")
-        raise AttributeError(f"module 'harness.hardware' has no attribute {name!r}")
-    module, attr = target if isinstance(target, tuple) else (target, name)
-    return getattr(importlib.import_module(f"harness.hardware.{module}"), attr)
+def _moved(old: str, new: str) -> str:
+    return f"{old} is deprecated and goes in {REMOVED_IN}: import {new} (the hardware plugin's) instead"
 
 
-__all__ = [
-    "ArmState",
-    "BoxDriver",
-    "BoxFault",
-    "BoxInfo",
-    "BoxStalled",
-    "EmergencyStop",
-    "FrameTransform",
-    "GateLimits",
-    "HardwareError",
-    "HardwareRobot",
-    "LoopbackTracker",
-    "MotionCaptureTracker",
-    "Pacer",
-    "PoseGates",
-    "PoseImplausible",
-    "RealTimePriority",
-    "Safety",
-    "StopKey",
-    "Terminated",
-    "TimingLimits",
-    "TimingLog",
-    "Tracker",
-    "TrackerLost",
-    "UnsafeCommand",
-    "WatchdogTripped",
-    "fit_frame",
-    "load_frame",
-    "import_motioncapture",
-    "open_tracker",
-    "require_port",
-    "save_frame",
-]
+warnings.warn(_moved(__name__, _new.__name__), PluginDeprecationWarning, stacklevel=2)
+
+
+class _Alias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """Imports ``harness.hardware.NAME`` as the module ``harness_plugins.hardware.NAME`` itself."""
+
+    def __init__(self) -> None:
+        self._specs: dict[str, importlib.machinery.ModuleSpec | None] = {}
+
+    def find_spec(self, fullname: str, path: Any = None, target: Any = None) -> importlib.machinery.ModuleSpec | None:
+        parent, _, name = fullname.rpartition(".")
+        if parent != __name__ or name not in _new.MODULES:
+            return None
+        return importlib.util.spec_from_loader(fullname, self)
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> types.ModuleType:
+        new = f"{_new.__name__}.{spec.name.rpartition('.')[2]}"
+        warnings.warn(_moved(spec.name, new), PluginDeprecationWarning, stacklevel=2)
+        module = importlib.import_module(new)
+        # The import system gives the module this alias's spec; exec_module puts its own back.
+        self._specs[spec.name] = module.__spec__
+        return module
+
+    def exec_module(self, module: types.ModuleType) -> None:
+        alias = module.__spec__
+        if alias is not None and alias.name in self._specs:
+            module.__spec__ = self._specs.pop(alias.name)
+
+
+if not any(isinstance(f, _Alias) for f in sys.meta_path):
+    sys.meta_path.insert(0, _Alias())
+
+# The old name is the new package itself (the import system hands out what sys.modules holds).
+sys.modules[__name__] = _new

@@ -23,7 +23,6 @@ the tip should reach after it, so ``x_tar[t+1]`` is the runner's ``target[t]``.
 from __future__ import annotations
 
 import io
-import json
 import os
 import shutil
 from collections.abc import Callable
@@ -34,11 +33,10 @@ import numpy as np
 import torch
 
 import harness
-from harness import datasets
+from harness import datasets, provenance
 from harness import trajectories as trajs
 from harness.artifacts import check_spec
 from harness.progress import Stages
-from harness.recording import McapWriter
 from harness.results import write_curve
 from harness.settings import derived_seed
 from harness_plugins.controllers.settings import IDControllerSettings, IKControllerSettings
@@ -154,22 +152,21 @@ def _read_played(path: Path, plan: np.ndarray) -> Played | None:
 
 
 def _write_played(spec: harness.RobotSpec, samples: dict[int, Played], out: Path, meta: dict) -> None:
-    """The dataset of the played trajectories, chain i for trajectory i."""
+    """The dataset of the played trajectories, chain i for trajectory i: one sample per
+    (trajectory, t), since trajectories differ in length."""
     tmp = out.with_name(out.name + ".part")
-    w = McapWriter(tmp, atomic=False, metadata={"dataset": {"json": json.dumps(meta)}})
-    for topic in ("/actuation", "/tip", "/time", *(["/mid"] if "mid" in spec.tracked_points else [])):
-        w.add_channel(topic, f"harness.dataset{topic.replace('/', '.')}", {"type": "object"})
-    # One message per (trajectory, t), naming its chain: trajectories differ in length.
+    w = datasets.DatasetWriter(tmp, spec, meta, chain_ids=[], t_ns_step=1)
+    mid = spec.tracked_points.index("mid") if "mid" in spec.tracked_points else None
     dt = 1.0 / spec.control_rate_hz
+    obs = np.zeros((1, spec.n_points, 3))
     step = 0
     for i in range(len(samples)):
         a, x, m = samples[i]
         for t in range(len(a)):
-            w.write("/actuation", step, {"step": step, "chain": [i], "value": [a[t].tolist()]})
-            w.write("/tip", step, {"step": step, "value": [x[t].tolist()]})
-            if m is not None:
-                w.write("/mid", step, {"step": step, "value": [m[t].tolist()]})
-            w.write("/time", step, {"step": step, "value": [t * dt]})
+            obs[0, 0] = x[t]
+            if mid is not None:
+                obs[0, mid] = m[t] if m is not None else np.nan
+            w.step(step, a[t][None], obs, t * dt, chain_ids=[i])
             step += 1
     w.close()
     tmp.replace(out)
@@ -292,7 +289,7 @@ class OpenLoop(harness.TrainableController):
                 "params": {"trajectories": n, "n_points": [60, 90], "n_chains": n},
                 "seed": seed,
                 "robot_spec": spec.to_dict(),
-                "versions": harness.training.versions(),
+                "versions": provenance.versions(),
             }
             play_trajectories(robot, plans, out, seed=seed, meta=meta)
         finally:

@@ -18,7 +18,7 @@ from dataclasses import replace
 from typing import Any
 
 from harness import RobotSpec, UserError, plugins
-from harness.hardware import (
+from harness_plugins.hardware import (
     BoxDriver,
     FrameTransform,
     GateLimits,
@@ -27,11 +27,12 @@ from harness.hardware import (
     TimingLimits,
     Tracker,
     import_motioncapture,
-    load_frame,
     open_tracker,
     require_port,
 )
-from harness.hardware.dryrun import Finding, dry_run
+from harness_plugins.hardware.dryrun import Finding, dry_run
+from harness_plugins.hardware.facts import AM_I_SUPPORT, I_SUPPORT, ArmFacts, pa_per_unit
+from harness_plugins.hardware.frames import load_own
 from harness_plugins.hardware.settings import AMISupportHWSettings, ArmSettings, ISupportHWSettings, TrackerKind
 
 BAR = 1.0e5
@@ -52,6 +53,8 @@ class HardwareArm(HardwareRobot):
     the box's port is opened and closed, never written to, so the box is never armed."""
 
     Settings: type[ArmSettings] = ArmSettings
+    arm: ArmFacts | None = None
+    """The arm's fixed facts (``facts``), for the first-party arms; ``robot_name`` and ``twin`` are its."""
     robot_name = ""
     twin = ""
 
@@ -105,7 +108,7 @@ class HardwareArm(HardwareRobot):
         *,
         expected_rate_hz: float | None = None,
     ) -> list[Finding]:
-        """A dry run (``harness.hardware.dryrun``): the settings ``config`` (``--robot-set``
+        """A dry run (``harness_plugins.hardware.dryrun``): the settings ``config`` (``--robot-set``
         values, or settings) checked and refused as the robot's constructor refuses them, the
         tracker opened and read for ``duration_s``, the box's port only opened and closed:
         no byte is sent to the box, so it is never armed. One finding per topic."""
@@ -125,6 +128,7 @@ class HardwareArm(HardwareRobot):
                 duration_s=duration_s,
                 port=s.port,
                 frame_path=s.frame or None,
+                twin=cls.twin,
                 expected_rate_hz=expected_rate_hz,
                 max_pose_age_s=s.max_pose_age_ms / 1000.0,
                 max_stale_steps=s.max_stale_steps,
@@ -137,8 +141,10 @@ class HardwareArm(HardwareRobot):
         """The spec (the twin's, ``hardware=True``), box digits per device unit, and the top of
         the range in digits; an ``actuation_high`` the box cannot reach is refused."""
         tspec = _twin_spec(cls.twin, s.actuation_high)
-        pa_per_unit = float(tspec.extra["pa_per_unit"])
-        digits_per_unit = pa_per_unit / (s.full_scale_bar * BAR / 255.0)
+        pa = pa_per_unit(tspec)
+        if pa is None:
+            raise UserError(f"{cls.robot_name}: the twin {cls.twin} names no pascals per device unit (pa_per_unit)")
+        digits_per_unit = pa / (s.full_scale_bar * BAR / 255.0)
         top = max(tspec.actuation_high) * digits_per_unit
         if top > 255 + 1e-6:
             raise UserError(
@@ -207,33 +213,25 @@ class HardwareArm(HardwareRobot):
     def _own_frame(cls, path: str) -> FrameTransform:
         """The frame file, if ``harness calibrate frame`` wrote it for this arm and its twin: a
         frame of another arm maps every pose wrongly, and nothing later would notice."""
-        frame = load_frame(path)
-        for key, ours in (("robot", cls.robot_name), ("twin", cls.twin)):
-            theirs = frame.meta.get(key)
-            if theirs != ours:
-                shown = repr(theirs) if len(repr(theirs)) <= 40 else repr(theirs)[:37] + "..."
-                said = f"is for {key} {shown}" if theirs is not None else f"names no {key}"
-                raise UserError(
-                    f"{cls.robot_name}: frame file {path} {said}, not {ours!r}; calibrate this arm "
-                    f"('harness calibrate frame --robot {cls.robot_name} --out FILE')"
-                )
-        return frame
+        return load_own(path, cls.robot_name, cls.twin)
 
 
 class ISupportHW(HardwareArm):
     """``i-support-hw``: the real I-Support, its spec the ``i-support`` twin's; units are box digits."""
 
     Settings = ISupportHWSettings
-    robot_name = "i-support-hw"
-    twin = "i-support"
+    arm = I_SUPPORT
+    robot_name = I_SUPPORT.robot
+    twin = I_SUPPORT.twin
 
 
 class AMISupportHW(HardwareArm):
     """``am-i-support-hw``: the real AM-I-Support, its spec the ``am-i-support`` twin's (tip, mid)."""
 
     Settings = AMISupportHWSettings
-    robot_name = "am-i-support-hw"
-    twin = "am-i-support"
+    arm = AM_I_SUPPORT
+    robot_name = AM_I_SUPPORT.robot
+    twin = AM_I_SUPPORT.twin
 
     @classmethod
     def bodies(cls, s: Any) -> tuple[str, ...]:

@@ -13,10 +13,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 from harness import SettingError, Settings, UserError, setting
 from harness.settings import coerce
+from harness_plugins.hardware.facts import AM_I_SUPPORT, I_SUPPORT, ArmFacts
 
 S = TypeVar("S", bound="ArmSettings")
 
@@ -57,13 +58,15 @@ class Quantise(StrEnum):
 class ArmSettings(Settings):
     """What both arms share: the box, the tracker, the frame, safety and timing limits."""
 
+    arm: ClassVar[ArmFacts | None] = None  # the first-party arm these settings are of (not a setting)
     config: str = setting("", "lab TOML file whose [robot] table holds these settings; other --robot-set values win")
     port: str = setting("", "serial port of the pressure box, e.g. /dev/ttyACM0 ('harness rig' prints one)")
     baud: int = setting(250000, "serial line speed (the firmware's)", ge=1200, le=4_000_000)
     ack_timeout_ms: float = setting(
         50.0, "wait this long for the box's acknowledgement before it counts as stalled", gt=0, le=2000
     )
-    full_scale_bar: float = setting(1.5, "pressure at box digit 255 (bar)", gt=0, le=20)
+    # The base class defaults to the I-Support's box, as it always did.
+    full_scale_bar: float = setting(I_SUPPORT.full_scale_bar, "pressure at box digit 255 (bar)", gt=0, le=20)
     actuation_high: float = setting(
         100.0, "upper actuation bound in device units (the twin's; the spec's)", gt=0, le=255
     )
@@ -152,6 +155,24 @@ class ArmSettings(Settings):
             given = {**read_lab_file(path, cls, owner), **given}
         return super().from_config(given, owner)
 
+    def preflight(self) -> None:
+        """What the command line checks before torch or the twin loads, in the order the robot
+        checks it: the frame file is this arm's (first-party arms), the tracker options parse,
+        the box's port exists (a device path; the driver opens it later and says more if it
+        cannot)."""
+        import os
+
+        if self.frame and self.arm is not None:  # another arm's frame file: refused first, as the robot does
+            from harness_plugins.hardware.frames import load_own
+
+            load_own(self.frame, self.arm.robot, self.arm.twin)
+        self.mocap_options()
+        if self.port.startswith("/") and not os.path.exists(self.port):
+            raise UserError(
+                f"the pressure box's serial port {self.port} does not exist "
+                "(is the box plugged in? 'ls /dev/tty*' lists ports)"
+            )
+
     def mocap_options(self) -> dict[str, str]:
         """``tracker_options`` as a dict; a malformed entry is a one-line error."""
         out = {}
@@ -191,7 +212,14 @@ def read_lab_file(path: str, cls: type[Settings], owner: str = "") -> dict[str, 
 class ISupportHWSettings(ArmSettings):
     """``i-support-hw``: device units are box digits (§2.1: 0-255 -> 0-1.5 bar); the spec's 0-100."""
 
-    full_scale_bar: float = setting(1.5, "pressure at box digit 255 (bar); §2.1: 1.5", gt=0, le=20)
+    arm = I_SUPPORT
+
+    full_scale_bar: float = setting(
+        I_SUPPORT.full_scale_bar,
+        f"pressure at box digit 255 (bar); §2.1: {I_SUPPORT.full_scale_bar:g}",
+        gt=0,
+        le=20,
+    )
     actuation_high: float = setting(
         100.0, "upper bound in digits (the datasets use 100; the box allows 255)", gt=0, le=255
     )
@@ -201,7 +229,14 @@ class ISupportHWSettings(ArmSettings):
 class AMISupportHWSettings(ArmSettings):
     """``am-i-support-hw``: device units are percent of 4 bar (§2.2), tip and mid-section tracked."""
 
-    full_scale_bar: float = setting(4.0, "pressure at box digit 255 (bar); the modules work over 0-4 bar", gt=0, le=20)
+    arm = AM_I_SUPPORT
+
+    full_scale_bar: float = setting(
+        AM_I_SUPPORT.full_scale_bar,
+        f"pressure at box digit 255 (bar); the modules work over 0-{AM_I_SUPPORT.full_scale_bar:g} bar",
+        gt=0,
+        le=20,
+    )
     actuation_high: float = setting(100.0, "upper bound in percent of 4 bar", gt=0, le=100)
     # Two modules at 0-4 bar move the tip up to 0.2 m in a step of 100 ms when babbling (the twins).
     max_speed_mm_s: float | None = setting(

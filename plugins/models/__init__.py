@@ -10,13 +10,15 @@ _S = "harness_plugins.models.settings"
 
 @hookimpl
 def harness_models() -> list[ModelRecord]:
-    """IK, ID and FM networks."""
+    """IK, ID and FM networks, tagged ``inverse`` (actuation from poses) or ``forward``
+    (poses from actuations), which ``harness models sweep`` reads."""
     return [
         ModelRecord(
             "ik-ann",
             f"{_M}:IKANN",
             "inverse kinematics: tip -> actuation, 64 tanh (§5.3)",
             "1",
+            ("inverse",),
             settings=f"{_S}:IKSettings",
         ),
         ModelRecord(
@@ -24,15 +26,31 @@ def harness_models() -> list[ModelRecord]:
             f"{_M}:IDANN",
             "inverse dynamics ANN: [x_t+1 .. x_t-T] -> tau_t (§5.4)",
             "1",
+            ("inverse",),
             settings=f"{_S}:IDSettings",
         ),
         ModelRecord(
-            "id-lstm", f"{_M}:IDLSTM", "inverse dynamics LSTM (§5.4, Table 5.1)", "1", settings=f"{_S}:IDSettings"
+            "id-lstm",
+            f"{_M}:IDLSTM",
+            "inverse dynamics LSTM (§5.4, Table 5.1)",
+            "1",
+            ("inverse",),
+            settings=f"{_S}:IDSettings",
         ),
         ModelRecord(
-            "fm-ann", f"{_M}:FMANN", "forward model ANN, Eq. 6.1/6.3 (§6.2.1)", "1", settings=f"{_S}:FMSettings"
+            "fm-ann",
+            f"{_M}:FMANN",
+            "forward model ANN, Eq. 6.1/6.3 (§6.2.1)",
+            "1",
+            ("forward",),
+            settings=f"{_S}:FMSettings",
         ),
         ModelRecord(
-            "fm-lstm", f"{_M}:FMLSTM", "forward model LSTM, Eq. 6.6/6.7 (§6.2.2)", "1", settings=f"{_S}:FMSettings"
+            "fm-lstm",
+            f"{_M}:FMLSTM",
+            "forward model LSTM, Eq. 6.6/6.7 (§6.2.2)",
+            "1",
+            ("forward",),
+            settings=f"{_S}:FMSettings",
         ),
     ]

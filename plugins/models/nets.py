@@ -349,7 +349,7 @@ class NetModel(Model):
         tensors.update(self.x_scaler.state("x_scaler"))
         tensors.update(self.y_scaler.state("y_scaler"))
         save_tensors(d / WEIGHTS, tensors)
-        from harness.training import versions
+        from harness.provenance import versions
 
         write_meta(
             d,

@@ -2,7 +2,8 @@
 
 The tip is a point mass m hanging below its rest point, pulled toward
 rest + G u / 100 by a spring k with damping c (semi-implicit Euler, 10 substeps per
-control period).
+control period). Under the plugin's scenario ``gust-<mn>mn`` a steady force of that many
+millinewtons pushes the mass along +x: at rest it settles F / k off its goal.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ class PointArm(Robot):
             rest_position=REST,
             trajectory_size=0.015,
             trajectory_depth=0.015,
+            scenarios=("nominal", "gust"),  # gust: this plugin's own family (harness_scenario_families)
         )
         s = self.settings
         self.k, self.c, self.m = s.stiffness, s.damping, s.mass
@@ -41,13 +43,16 @@ class PointArm(Robot):
     def _reset(self, seed, scenario, batch_size):
         self._x = self._rest.repeat(batch_size, 1)
         self._v = torch.zeros_like(self._x)
+        self._force = torch.zeros(3, dtype=torch.float64)
+        if scenario.family == "gust":
+            self._force[0] = scenario.get("mn") * 1e-3  # N, along +x
         return self._x[:, None, :].clone()
 
     def _step(self, actuation):
         goal = self._rest + (actuation.to(torch.float64) / 100.0) @ GAIN.T
         h = self.spec.dt / 10
         for _ in range(10):
-            acc = (self.k * (goal - self._x) - self.c * self._v) / self.m
+            acc = (self.k * (goal - self._x) - self.c * self._v + self._force) / self.m
             self._v = self._v + h * acc
             self._x = self._x + h * self._v
         return self._x[:, None, :].clone()

@@ -14,7 +14,7 @@ jobs:
     runs-on: ubuntu-latest
     env:
       HARNESS_REPO: ${{ vars.HARNESS_REPO }}
-      HARNESS_REF: v0.6.0       # the harness release this plugin is tested against
+      HARNESS_REF: v0.7.0       # the harness release this plugin is tested against
     steps:
       - uses: actions/checkout@v4
       - uses: actions/setup-python@v5
@@ -31,6 +31,6 @@ jobs:
       - name: the plugin (its dependency soft-robot-harness is the harness just installed)
         run: python -m pip install -c .harness-src/constraints.txt -e . pytest
       - name: the harness finds the plugin, and it conforms
-        run: harness plugins check example-point-arm example-proportional --robot example-point-arm
+        run: harness plugins check example-point-arm example-proportional gust example-p95 --robot example-point-arm
       - name: tests, the tracking errors gated on the committed baseline
         run: python -m pytest -q tests --harness-baseline baselines

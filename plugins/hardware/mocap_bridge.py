@@ -1,4 +1,4 @@
-"""The ``motioncapture`` package in a child process: ``python -m harness.hardware.mocap_bridge``.
+"""The ``motioncapture`` package in a child process: ``python -m harness_plugins.hardware.mocap_bridge``.
 
 Why a process and not a thread: the package's ``connect`` holds the interpreter lock while
 it waits for the system (forever, for OptiTrack), and a thread blocked inside its

@@ -4,7 +4,7 @@ and a fake motion-capture system streaming the twin's tracked points.
 For tests and for a lab to rehearse: the hardware robot talks to the rig exactly as to
 the real arm (the same driver, protocol, watchdog, tracker client, frames and pacing).
 
-- **Box** (:class:`FakeBox`): :class:`harness.hardware.protocol.BoxLogic` behind a
+- **Box** (:class:`FakeBox`): :class:`harness_plugins.hardware.protocol.BoxLogic` behind a
   pseudo-terminal; the robot opens its slave side as a serial port. It records every
   byte it receives (``received``) and every event (applied digits, vents, watchdog
   trips, refusals) with its time, and can emulate the serial line's byte time (``baud``)
@@ -23,7 +23,7 @@ the real arm (the same driver, protocol, watchdog, tracker client, frames and pa
   command less than a fifth of a period after one (a burst) takes effect a period after
   the first; the same command again changes nothing. Box digits become the twin's device
   units through ``units_per_digit``.
-- **Tracker** (:class:`FakeTracker`): a NatNet server (``harness.hardware.natnet``) on
+- **Tracker** (:class:`FakeTracker`): a NatNet server (``harness_plugins.hardware.natnet``) on
   localhost at ``rate_hz``, speaking NatNet ``natnet_version`` (3.0, 4.0 or 4.1) and
   sending its frames by unicast to each client (the default) or, as Motive usually
   streams, to a ``multicast_group`` (on the loopback interface, at ``data_port``).
@@ -58,13 +58,13 @@ from typing import Any
 import numpy as np
 
 from harness.errors import UserError
-from harness.hardware import natnet
-from harness.hardware.frames import FrameTransform
-from harness.hardware.protocol import BoxLogic
+from harness_plugins.hardware import natnet
+from harness_plugins.hardware.facts import ARMS, for_twin, pa_per_unit
+from harness_plugins.hardware.frames import FrameTransform
+from harness_plugins.hardware.protocol import BoxLogic
 
-# Box full scale (bar at digit 255) of the thesis's arms: the I-Support's regulators hold
-# 0-1.5 bar (§2.1); the AM-I-Support's modules work over 0-4 bar (§2.2).
-FULL_SCALE_BAR = {"i-support": 1.5, "am-i-support": 4.0}
+FULL_SCALE_BAR = {a.twin: a.full_scale_bar for a in ARMS}
+"""Box full scale (bar at digit 255) by twin, from ``facts`` (the rig reads ``for_twin``)."""
 BAR = 1.0e5
 MAX_OFFSET_M = 10.0  # the base frame's distance from the tracker's origin: a room, not a float's range
 MAX_BODY_NAME = 64
@@ -462,7 +462,7 @@ class RigOptions:
     watchdog_s: float = 0.5
     cap: int = 255
     baud: int | None = 250000
-    full_scale_bar: float | None = None  # default: FULL_SCALE_BAR[robot]
+    full_scale_bar: float | None = None  # default: the first-party arm's (facts.for_twin(robot))
     rate_hz: float = 100.0
     latency_s: float = 0.0
     jitter_s: float = 0.0
@@ -504,12 +504,17 @@ class Rig:
             raise
         self.twin = twin
         self.spec = twin.spec
-        full_scale = o.full_scale_bar if o.full_scale_bar is not None else FULL_SCALE_BAR.get(o.robot)
-        pa_per_unit = self.spec.extra.get("pa_per_unit")
-        if full_scale is None or pa_per_unit is None:
+        arm = for_twin(o.robot)
+        full_scale = o.full_scale_bar
+        if full_scale is None and arm is not None:
+            full_scale = arm.full_scale_bar
+        pa = pa_per_unit(self.spec)
+        if full_scale is None or pa is None:
+            twin.close()
             raise UserError(f"the rig needs the box's full scale for {o.robot}: pass --full-scale-bar")
+        self._pa_per_unit = pa
         # digit d drives d/255 of the full scale; the twin takes pressure / pa_per_unit.
-        self.units_per_digit = full_scale * BAR / 255.0 / float(pa_per_unit)
+        self.units_per_digit = full_scale * BAR / 255.0 / pa
         self._torch = torch
         self._k = self.spec.n_actuators
         self._lock = threading.Lock()
@@ -677,7 +682,7 @@ class Rig:
             pa = now  # no period stepped yet: the twin's state since its reset
         else:
             return [float(d) for d in held]
-        pa_per_digit = self.units_per_digit * float(self.spec.extra["pa_per_unit"])
+        pa_per_digit = self.units_per_digit * self._pa_per_unit
         return [float(v) for v in pa / pa_per_digit]
 
     def pose_at(self, t: float) -> np.ndarray | None:

@@ -16,7 +16,7 @@ its next command (first-order error diffusion), so that the digits applied avera
 actuation asked for over a few periods, which the regulators' lag smooths; plain rounding
 (``quantise="round"``) instead holds a bias of up to half a digit for as long as the
 command stays.
-Each step's timing goes into ``timing`` (a :class:`~harness.hardware.timing.TimingLog`),
+Each step's timing goes into ``timing`` (a :class:`~harness_plugins.hardware.timing.TimingLog`),
 which the runner writes to the case's ``/timing`` channel and ``results.json`` and
 judges at the end of the case (too many overruns or dropped frames fail it).
 
@@ -33,11 +33,11 @@ so the box is never armed while nothing commands it (the wait for the first pose
 controller planning its trajectory, the work between two cases), and a watchdog report
 read while vented is no error. It is vented when the robot is closed (normal exit,
 exception, a failed case), when a step or a plausibility gate fails (stalled box, lost
-tracker, a pose the arm cannot be in: ``harness.hardware.gates``), and at once on SIGTERM,
+tracker, a pose the arm cannot be in: ``harness_plugins.hardware.gates``), and at once on SIGTERM,
 which is turned into an interruption (``Terminated``, a ``KeyboardInterrupt``) while the
 robot is open so that the run's cleanup and the finished cases' files happen as on Ctrl-C.
 The stop key (space or Esc on the terminal, while an episode runs:
-``harness.hardware.operator``) and the box's emergency-stop input end the run the same
+``harness_plugins.hardware.operator``) and the box's emergency-stop input end the run the same
 way, vented. While armed, the loop runs under ``SCHED_FIFO`` where permitted
 (``Safety.realtime``). The firmware's watchdog covers what no code can: a killed process,
 a pulled cable.
@@ -61,7 +61,9 @@ from typing import Any
 import numpy as np
 
 from harness.errors import Terminated, UserError
-from harness.hardware.driver import (
+from harness.interfaces import Robot
+from harness.spec import RobotSpec, Scenario
+from harness_plugins.hardware.driver import (
     BoxDriver,
     BoxFault,
     EmergencyStop,
@@ -69,13 +71,11 @@ from harness.hardware.driver import (
     UnsafeCommand,
     WatchdogTripped,
 )
-from harness.hardware.frames import FrameTransform
-from harness.hardware.gates import MIN_DT_S, GateLimits, PoseGates
-from harness.hardware.operator import RealTimePriority, StopKey
-from harness.hardware.timing import TIMING_SCHEMA, Pacer, TimingLimits, TimingLog, TimingRow
-from harness.hardware.tracker import Frame, Tracker
-from harness.interfaces import Robot
-from harness.spec import RobotSpec, Scenario
+from harness_plugins.hardware.frames import FrameTransform
+from harness_plugins.hardware.gates import MIN_DT_S, GateLimits, PoseGates
+from harness_plugins.hardware.operator import RealTimePriority, StopKey
+from harness_plugins.hardware.timing import TIMING_SCHEMA, Pacer, TimingLimits, TimingLog, TimingRow
+from harness_plugins.hardware.tracker import Frame, Tracker
 
 GATES_SCHEMA = {
     "type": "object",

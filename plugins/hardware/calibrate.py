@@ -7,7 +7,7 @@ The procedure (one robot, its twin as the model):
 3. play the same actuations on the twin (through the ``harness.Robot`` interface, held
    ``settle_s`` as well) for where each point should be in the base frame;
 4. the transform maps the measured rest exactly onto the twin's rest and turns the measured
-   displacement directions onto the twin's (:func:`harness.hardware.frames.fit_frame`).
+   displacement directions onto the twin's (:func:`harness_plugins.hardware.frames.fit_frame`).
 
 The residual angle per pose says how well the arm's bending directions match the twin's;
 large residuals mean a chamber is plumbed to another channel than the twin assumes.
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from harness.errors import UserError
-from harness.hardware.frames import FrameTransform, fit_frame, save
+from harness_plugins.hardware.frames import FrameTransform, fit_frame, save
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 A :class:`Tracker` runs a reader thread and keeps only the newest frame; the robot reads
 it once per control step (:meth:`Tracker.latest`) and judges its age itself. Positions
-are in metres in the tracker's own frame (``harness.hardware.frames`` turns them into the
+are in metres in the tracker's own frame (``harness_plugins.hardware.frames`` turns them into the
 base frame). Two kinds:
 
 - :class:`MotionCaptureTracker`: the ``motioncapture`` package (one API over Vicon,
@@ -12,9 +12,9 @@ base frame). Two kinds:
   ``connect(type, {"hostname": ...})``, ``waitForNextFrame()``, ``rigidBodies`` ->
   ``{name: RigidBody(name, position, rotation)}``; no timestamps, so a frame's age is
   measured from its arrival). The package runs in a child process
-  (``harness.hardware.mocap_bridge``).
+  (``harness_plugins.hardware.mocap_bridge``).
 - :class:`LoopbackTracker`: a small client of the NatNet subset that the simulated rig
-  serves (``harness.hardware.natnet``), for rehearsals and tests without that package.
+  serves (``harness_plugins.hardware.natnet``), for rehearsals and tests without that package.
   It follows the server info: the NatNet version (3.0, 4.0, 4.1) and, when the server
   multicasts, its group (joined on the interface that reaches the server). The rig stamps
   each frame with its capture time on the shared monotonic clock, so this tracker also
@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from harness.errors import UserError
-from harness.hardware import natnet
+from harness_plugins.hardware import natnet
 
 MOTIONCAPTURE_HINT = (
     "pip install -c constraints.txt -e '.[hardware]' in the harness checkout, or pip install motioncapture"
@@ -142,7 +142,7 @@ def import_motioncapture() -> Any:
 class MotionCaptureTracker(Tracker):
     """Rigid bodies from a motion-capture system through the ``motioncapture`` package.
 
-    The package runs in a child process (``harness.hardware.mocap_bridge``: its connect
+    The package runs in a child process (``harness_plugins.hardware.mocap_bridge``: its connect
     holds the interpreter lock while it waits, and a thread inside its frame wait aborts
     the interpreter at exit); this tracker reads the child's frame records.
 
@@ -168,7 +168,7 @@ class MotionCaptureTracker(Tracker):
         import subprocess
         import sys
 
-        from harness.hardware import mocap_bridge
+        from harness_plugins.hardware import mocap_bridge
 
         super().__init__(bodies)
         import_motioncapture()  # the one-line install hint, before a child is started
@@ -177,7 +177,7 @@ class MotionCaptureTracker(Tracker):
         cfg = {"hostname": host, **{str(k): str(v) for k, v in (options or {}).items()}}
         self._size = mocap_bridge.record_size(len(bodies))
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "harness.hardware.mocap_bridge", mocap_type, json.dumps(cfg), *bodies],
+            [sys.executable, "-m", "harness_plugins.hardware.mocap_bridge", mocap_type, json.dumps(cfg), *bodies],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
         )
@@ -221,7 +221,7 @@ class MotionCaptureTracker(Tracker):
         return got.get("line", b"")
 
     def _read_frame(self) -> tuple[dict[str, np.ndarray], float | None] | None:
-        from harness.hardware import mocap_bridge
+        from harness_plugins.hardware import mocap_bridge
 
         data = self._proc.stdout.read(self._size)  # blocks in the OS, not holding the interpreter
         if len(data) < self._size:
@@ -248,7 +248,7 @@ class MotionCaptureTracker(Tracker):
 
 
 class LoopbackTracker(Tracker):
-    """A client of the simulated rig's tracker (the NatNet subset of ``harness.hardware.natnet``).
+    """A client of the simulated rig's tracker (the NatNet subset of ``harness_plugins.hardware.natnet``).
 
     Unicast: frames come to the socket that asked (its keep-alives, every second,
     subscribe it). Multicast (the server info says so): a second socket at the server's

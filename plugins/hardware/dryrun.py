@@ -33,12 +33,12 @@ from typing import Any
 import numpy as np
 
 from harness.errors import UserError
-from harness.hardware.driver import openers_text, other_openers
-from harness.hardware.frames import FrameTransform
-from harness.hardware.gates import GateLimits, PoseGates
-from harness.hardware.robot import _gates_for, _stamp
-from harness.hardware.tracker import Frame, Tracker
 from harness.spec import RobotSpec
+from harness_plugins.hardware.driver import openers_text, other_openers
+from harness_plugins.hardware.frames import FrameTransform
+from harness_plugins.hardware.gates import GateLimits, PoseGates
+from harness_plugins.hardware.robot import _gates_for, _stamp
+from harness_plugins.hardware.tracker import Frame, Tracker
 
 LEVELS = ("ok", "warn", "fail")
 PREFIX = {"ok": "ok", "warn": "warn", "fail": "FAIL"}
@@ -159,7 +159,7 @@ def _points(frame: Frame, bodies: tuple[str, ...], transform: FrameTransform) ->
 # ---------------------------------------------------------------------------- findings
 
 
-def _frame_finding(spec: RobotSpec, frame: FrameTransform | None, frame_path: str | None) -> Finding:
+def _frame_finding(spec: RobotSpec, frame: FrameTransform | None, frame_path: str | None, twin: str | None) -> Finding:
     if frame is None:
         return Finding(
             "warn",
@@ -169,7 +169,6 @@ def _frame_finding(spec: RobotSpec, frame: FrameTransform | None, frame_path: st
         )
     meta = frame.meta
     name = frame_path or "the frame file"
-    twin = spec.extra.get("twin")
     wrong = [
         f"is for {key} {meta.get(key)!r}, not {ours!r}" if meta.get(key) is not None else f"names no {key}"
         for key, ours in (("robot", spec.name), ("twin", twin))
@@ -349,6 +348,7 @@ def dry_run(
     duration_s: float = 2.0,
     port: str | None = None,
     frame_path: str | None = None,
+    twin: str | None = None,
     expected_rate_hz: float | None = None,
     max_pose_age_s: float = 0.05,
     max_stale_steps: int = 3,
@@ -357,7 +357,9 @@ def dry_run(
     ``duration_s`` and judge what it gave (see the module docstring). ``port``: the box's
     serial port, checked to open without a byte written (None: not checked). ``frame``:
     the frame file's transform (None: the tracker's frame is the base frame), ``frame_path``
-    names it in the text. ``max_pose_age_s`` and ``max_stale_steps`` are the robot's."""
+    names it in the text; ``twin``: the twin the frame file must name (None: the spec's
+    ``extra["twin"]``, where a robot of 0.6 or earlier wrote it; neither: not checked).
+    ``max_pose_age_s`` and ``max_stale_steps`` are the robot's."""
     if not 0 < duration_s <= MAX_DURATION_S:
         raise UserError(f"the dry run's duration must be in (0, {MAX_DURATION_S:g}] s, not {duration_s:g}")
     if expected_rate_hz is not None and not 0 < expected_rate_hz <= 10_000:
@@ -367,7 +369,9 @@ def dry_run(
     findings: list[Finding] = []
     if port is not None:
         findings.append(check_port(port))
-    findings.append(_frame_finding(spec, frame, frame_path))
+    if twin is None:
+        twin = spec.extra.get("twin")
+    findings.append(_frame_finding(spec, frame, frame_path, twin))
     frames, broken = read_frames(tracker, duration_s)
     if broken is not None:
         findings.append(Finding("fail", "tracker", broken))

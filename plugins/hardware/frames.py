@@ -147,3 +147,20 @@ def load(path: str | Path) -> FrameTransform:
         return frame
     except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
         raise UserError(f"{path} is not a valid frame file: {exc}") from None
+
+
+def load_own(path: str | Path, robot: str, twin: str) -> FrameTransform:
+    """The frame file at ``path``, if ``harness calibrate frame`` wrote it for the arm
+    ``robot`` and its twin ``twin``: a frame of another arm maps every pose wrongly, and
+    nothing later would notice. Anything else is a one-line ``UserError``."""
+    frame = load(path)
+    for key, ours in (("robot", robot), ("twin", twin)):
+        theirs = frame.meta.get(key)
+        if theirs != ours:
+            shown = repr(theirs) if len(repr(theirs)) <= 40 else repr(theirs)[:37] + "..."
+            said = f"is for {key} {shown}" if theirs is not None else f"names no {key}"
+            raise UserError(
+                f"{robot}: frame file {path} {said}, not {ours!r}; calibrate this arm "
+                f"('harness calibrate frame --robot {robot} --out FILE')"
+            )
+    return frame

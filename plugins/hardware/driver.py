@@ -1,4 +1,4 @@
-"""The pressure box driver: the host side of ``harness.hardware.protocol`` over pyserial.
+"""The pressure box driver: the host side of ``harness_plugins.hardware.protocol`` over pyserial.
 
 The driver is the second of three guards (the harness clips every actuation to the
 spec's bounds, the driver refuses anything outside ``[0, limit]`` before a byte is
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import IO, Any, TypeVar
 
 from harness.errors import HardwareError, UserError
-from harness.hardware.protocol import (
+from harness_plugins.hardware.protocol import (
     ERRORS,
     MAX_CHANNELS,
     MAX_DIGIT,

@@ -1,0 +1,52 @@
+"""Bad input on the commands that load torch and a robot is refused before either loads."""
+
+import subprocess
+import sys
+
+import pytest
+from conftest import cli_env
+
+# Each: the arguments, and a piece of the one line that refuses them.
+BAD = [
+    (["run", "suite", "--controller", "nope", "--robot", "i-support"], "unknown controller 'nope'"),
+    (["run", "suite", "--controller", "ik", "--robot", "nope"], "unknown robot 'nope'"),
+    (["run", "suite", "--controller", "ik", "--robot", "i-support", "--set", "nope=1"], "has no setting 'nope'"),
+    (
+        ["run", "suite", "--controller", "ik", "--robot", "i-support", "--set", "chains=0"],
+        "controller ik setting chains",
+    ),
+    (
+        ["run", "suite", "--controller", "ik", "--robot", "i-support", "--robot-set", "noise_mm=x"],
+        "robot i-support setting noise_mm",
+    ),
+    (["run", "suite", "nosuch", "--controller", "ik", "--robot", "i-support"], "unknown suite 'nosuch'"),
+    (["run", "suite", "--controller", "ik", "--robot", "i-support", "--scenario", "wat"], "unknown scenario 'wat'"),
+    (["run", "trajectory", "circle-v1", "--controller", "nope", "--robot", "i-support"], "unknown controller"),
+    (["train", "--controller", "trpo", "--robot", "i-support", "--set", "steps=-1"], "controller trpo setting steps"),
+    (["collect", "static", "--robot", "nope", "--samples", "10", "--out", "x.mcap"], "unknown robot 'nope'"),
+    (
+        ["run", "suite", "--controller", "trpo", "--robot", "i-support-hw", "--robot-set", "port=/dev/harness-none"],
+        "serial port /dev/harness-none does not exist",
+    ),
+    (
+        ["train", "--controller", "id", "--robot", "am-i-support-hw", "--robot-set", "port=/dev/harness-none"],
+        "serial port /dev/harness-none does not exist",
+    ),
+    (["run", "suite", "missing.toml", "--controller", "ik", "--robot", "i-support"], "missing.toml"),
+]
+
+
+@pytest.mark.parametrize(("argv", "said"), BAD, ids=[" ".join(a[:4]) + f" [{i}]" for i, (a, _) in enumerate(BAD)])
+def test_refused_in_one_line_before_torch_loads(argv, said, tmp_path):
+    code = (
+        "import sys; from harness.cli import main; rc = main(sys.argv[1:]); "
+        "print('torch loaded' if 'torch' in sys.modules else 'no torch'); sys.exit(rc)"
+    )
+    env = cli_env(HARNESS_PLUGINS="")  # the installed plugins only (the test plugin imports torch)
+    out = subprocess.run(
+        [sys.executable, "-c", code, *argv], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120
+    )
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("harness: error: ") and said in lines[0], out.stderr
+    assert out.stdout.strip() == "no torch"
