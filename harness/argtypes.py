@@ -41,6 +41,33 @@ def parse_sets(items: list[str] | None, flag: str) -> dict[str, Any]:
     return out
 
 
+def check_plugins(
+    controller: str | None = None,
+    controller_config: dict[str, Any] | None = None,
+    robot: str | None = None,
+    robot_config: dict[str, Any] | None = None,
+) -> None:
+    """Refuse, before torch or a robot loads, what a command would refuse later: an unknown
+    controller or robot, a setting its plugin does not have or a value it refuses
+    (``plugins.check_config``), and what a robot's settings check of the machine
+    (``preflight()``, optional: a serial port that does not exist, another arm's frame
+    file). A typo then costs a second, not the time it takes to load them."""
+    from harness import plugins
+
+    if controller:
+        plugins.check_config(plugins.get_controller(controller), controller_config or {})
+    if robot:
+        record = plugins.get_robot(robot)
+        plugins.check_config(record, robot_config or {})
+        # A robot's settings are whole without training defaults: build them, and run the
+        # machine checks they declare.
+        schema = record.load_settings()
+        if schema is not None:
+            check = getattr(schema.from_config(robot_config or {}, owner=f"robot {record.name}"), "preflight", None)
+            if callable(check):
+                check()
+
+
 def seed(text: str) -> int:
     """A seed: an integer in 0..MAX_SEED (what every generator the harness seeds accepts)."""
     try:

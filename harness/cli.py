@@ -680,7 +680,8 @@ _HANDLERS: dict[str, Callable[[argparse.Namespace], int]] = {
     "models": _cmd_models,
 }
 # Commands that never build a robot or a network: they stay free of torch.
-_LIGHT = ("plugins", "suites", "cache", "report", "compare", "doctor")  # check runs a suite: not light
+# check runs a suite: not light; a sweep's driver runs no torch (its workers set their threads)
+_LIGHT = ("plugins", "suites", "cache", "report", "compare", "doctor", "sweep")
 _INTERRUPTED = {
     "run": "every finished case is in the run directory",
     "rerun": "every finished case is in the run directory",
@@ -693,7 +694,7 @@ def _terminate(signum: int, frame: Any) -> None:
     raise Terminated()
 
 
-_PREFLIGHT = ("run", "train", "collect")
+_PREFLIGHT = ("run", "train", "collect", "calibrate", "models")
 
 
 def _preflight(args: argparse.Namespace) -> None:
@@ -704,25 +705,21 @@ def _preflight(args: argparse.Namespace) -> None:
     from harness import plugins
     from harness.spec import Scenario
 
-    for s in getattr(args, "scenarios", None) or []:
+    one = getattr(args, "scenario", None)  # harness calibrate delta-m
+    for s in [*(getattr(args, "scenarios", None) or []), *([one] if isinstance(one, str) else [])]:
         Scenario.parse(s)
     if args.command == "run" and args.what == "suite":
         from harness import suite
 
         suite.load(args.suite)
-    if getattr(args, "controller", None):
-        plugins.check_config(plugins.get_controller(args.controller), argtypes.parse_sets(args.sets, "--set"))
-    if getattr(args, "robot", None):
-        robot_sets = argtypes.parse_sets(getattr(args, "robot_sets", None), "--robot-set")
-        record = plugins.get_robot(args.robot)
-        plugins.check_config(record, robot_sets)
-        # A robot's settings are whole without training defaults: build them, and run the
-        # optional machine checks they declare (``preflight()``: a port that does not exist).
-        schema = record.load_settings()
-        if schema is not None:
-            check = getattr(schema.from_config(robot_sets, owner=f"robot {record.name}"), "preflight", None)
-            if callable(check):
-                check()
+    for model in getattr(args, "models", None) or []:  # harness models sweep
+        plugins.get_model(model)
+    argtypes.check_plugins(
+        getattr(args, "controller", None),
+        argtypes.parse_sets(getattr(args, "sets", None), "--set") if getattr(args, "controller", None) else None,
+        getattr(args, "robot", None),
+        argtypes.parse_sets(getattr(args, "robot_sets", None), "--robot-set"),
+    )
 
 
 def _dispatch(argv: list[str] | None) -> int:

@@ -83,7 +83,7 @@ class TrackingVectorEnv(gymnasium.vector.VectorEnv):
 
     Args:
         num_envs: copies.
-        robot, model, simple, data, seed, **task: as ``TrackingGymEnv``.
+        robot, model, simple, data, seed, robot_settings, **task: as ``TrackingGymEnv``.
         autoreset_mode: gymnasium's ``AutoresetMode`` (or its value): ``NEXT_STEP`` (the
             default, as gymnasium 1.x's vector envs), ``SAME_STEP`` (``final_obs`` and
             ``final_info`` in the infos) or ``DISABLED`` (reset ended copies with
@@ -117,6 +117,7 @@ class TrackingVectorEnv(gymnasium.vector.VectorEnv):
         seed: int = 0,
         render_mode: str | None = None,
         autoreset_mode: Any = gymnasium.vector.AutoresetMode.NEXT_STEP,
+        robot_settings: Any = None,
         **task: Any,
     ) -> None:
         import torch
@@ -140,7 +141,9 @@ class TrackingVectorEnv(gymnasium.vector.VectorEnv):
                 "(make_vec(..., vectorization_mode='sync') gives each copy its pictures)"
             )
         # one single env builds what every copy shares (and checks the keywords as it does)
-        single = TrackingGymEnv(robot=robot, model=model, simple=simple, data=data, seed=seed, **task)
+        single = TrackingGymEnv(
+            robot=robot, model=model, simple=simple, data=data, seed=seed, robot_settings=robot_settings, **task
+        )
         backend, self.task = single.core.backend, single.task
         bank = (single.core.points, single.core.lengths)
         self.num_envs = n = num_envs

@@ -30,6 +30,13 @@ ENV_IDS = ("harness/ISupportTracking-v0", "harness/AMISupportTracking-v0", "harn
 SMALL = {"bank": 4, "n_min": 20, "n_max": 30}
 
 
+@pytest.fixture(autouse=True)
+def _sb3_logs_in_tmp_path(monkeypatch, tmp_path):
+    """stable-baselines3 makes a log folder for every model (SB3-<time> in the system's
+    temporary folder unless SB3_LOGDIR says where): keep them in the test's own folder."""
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))
+
+
 @pytest.fixture(scope="module")
 def sim_dir(tmp_path_factory):
     torch.set_num_threads(1)
@@ -269,8 +276,9 @@ F32 = {"rtol": 1e-6, "atol": 1e-6}
 
 @pytest.fixture
 def quiet_twins(monkeypatch):
-    """The twins built with their measurement noise off (the robot setting ``noise_mm=0``,
-    which the envs' keywords do not reach: the envs build their robot with its defaults)."""
+    """The twins built with their measurement noise off (the robot setting ``noise_mm=0``)
+    for every env a test builds, the twins' and the LSTM simulator's alike (whose envs take no
+    ``robot_settings``)."""
     real = plugins.instantiate
 
     def instantiate(record, config=None):
@@ -538,3 +546,23 @@ def _train_sb3_small(venv):
     before = [p.detach().clone() for p in model.policy.parameters()]
     model.learn(total_timesteps=512)
     return model, any(not torch.equal(a, b) for a, b in zip(before, model.policy.parameters(), strict=True))
+
+
+def test_robot_settings_reach_the_robot_and_a_bad_one_is_one_user_error(sim_dir):
+    from harness import UserError
+    from harness_plugins.controllers.trpo_gym import TrackingGymEnv
+
+    quiet = gymnasium.make(ENV_IDS[0], robot_settings={"noise_mm": 0}).unwrapped
+    assert quiet.core.backend.settings.noise_mm == 0
+    assert gymnasium.make(ENV_IDS[0]).unwrapped.core.backend.settings.noise_mm > 0
+    # the vector env hands them to its batched robot
+    venv = gymnasium.make_vec(ENV_IDS[0], num_envs=2, robot_settings={"noise_mm": 0})
+    assert venv.core.backend.settings.noise_mm == 0
+    with pytest.raises(UserError, match="robot i-support setting noise_mm"):
+        TrackingGymEnv(robot_settings={"noise_mm": -1})
+    with pytest.raises(UserError, match="has no setting 'nope'"):
+        TrackingGymEnv(robot_settings={"nope": 1})
+    with pytest.raises(UserError, match="robot_settings must be a dict"):
+        TrackingGymEnv(robot_settings=[("noise_mm", 0)])
+    with pytest.raises(UserError, match="the LSTM-simulator env"):
+        TrackingGymEnv(**env_kwargs(ENV_IDS[2], sim_dir), robot_settings={"noise_mm": 0})

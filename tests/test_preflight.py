@@ -33,6 +33,16 @@ BAD = [
         "serial port /dev/harness-none does not exist",
     ),
     (["run", "suite", "missing.toml", "--controller", "ik", "--robot", "i-support"], "missing.toml"),
+    (["sweep", "--controller", "nope", "--robot", "i-support"], "unknown controller 'nope'"),
+    (["sweep", "--controller", "ik", "--robot", "i-support", "--set", "ik.nope=1"], "has no setting 'nope'"),
+    (["sweep", "--controller", "ik", "--robot", "i-support", "--robot-set", "noise_mm=-1,0"], "setting noise_mm"),
+    (
+        ["sweep", "--controller", "ik", "--robot", "i-support-hw", "--robot-set", "port=/dev/harness-none"],
+        "serial port /dev/harness-none does not exist",
+    ),
+    (["models", "sweep", "nope", "--robot", "i-support"], "unknown model 'nope'"),
+    (["calibrate", "delta-m", "--robot", "nope", "--scenario", "payload-25g"], "unknown robot 'nope'"),
+    (["calibrate", "delta-m", "--robot", "i-support", "--scenario", "wat"], "unknown scenario 'wat'"),
 ]
 
 

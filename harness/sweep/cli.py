@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from harness import argtypes
 from harness.errors import PluginError, Terminated, UserError
 from harness.plugins import EXECUTOR_ADDRESS, one_line
 from harness.sweep.driver import run
@@ -220,6 +221,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     metrics.load()  # a metric that cannot load, or two that write one column: refused before any work
     spec, out = spec_and_dir(args)
+    for v in spec.variants():  # names and settings, before the plan builds the robots (and torch loads)
+        argtypes.check_plugins(v.controller, dict(v.controller_config), v.robot, dict(v.robot_config))
     reference = None
     if args.reference is not None:
         from harness.results import load_reference

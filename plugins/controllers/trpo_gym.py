@@ -7,6 +7,7 @@ a time limit (``truncated``) at the end of their trajectory.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium
@@ -26,6 +27,8 @@ class TrackingGymEnv(gymnasium.Env):
 
     Args:
         robot: a harness robot (default ``i-support``), used unless ``model`` is given.
+        robot_settings: that robot's settings, as ``--robot-set`` gives them (a dict, e.g.
+            ``{"noise_mm": 0}``); checked as the command line checks them.
         model, simple, data: an ``fm-lstm`` artifact, an optional ``fm-ann`` for the
             first steps, and the babbling dataset they were fitted on (knots and scaling).
         seed: seed of the trajectories and the episodes.
@@ -51,6 +54,7 @@ class TrackingGymEnv(gymnasium.Env):
         data: str = "",
         seed: int = 0,
         render_mode: str | None = None,
+        robot_settings: Mapping[str, Any] | None = None,
         **task: Any,
     ) -> None:
         if render_mode is not None and render_mode not in RENDER_MODES:
@@ -71,10 +75,14 @@ class TrackingGymEnv(gymnasium.Env):
 
             if not data:
                 raise UserError("the LSTM-simulator env needs data=DATASET.mcap (the babbling the model learned)")
+            if robot_settings:
+                raise UserError("tracking env: robot_settings are a robot's; the LSTM-simulator env (model=) has none")
             backend: Any = LSTMSimulator(model=model, simple=simple)
         else:
+            if robot_settings is not None and not isinstance(robot_settings, Mapping):
+                raise UserError(f"tracking env: robot_settings must be a dict of settings, got {robot_settings!r}")
             record = plugins.get_robot(robot)
-            backend = plugins.instantiate(record)
+            backend = plugins.instantiate(record, dict(robot_settings or {}))
             if not isinstance(backend, harness.SamplesReachable):
                 raise UserError(f"robot {robot} cannot tell reachable points (capability sample_reachable)")
         spec = backend.spec
@@ -88,7 +96,7 @@ class TrackingGymEnv(gymnasium.Env):
             n_min, n_max, size = settings.n_min, settings.n_max, settings.bank
             bank = trajectory_bank(spec, np.asarray(ds.tip), n_min, n_max, size, seed, include_rest=False)
         else:
-            positions, bank = robot_task_data(record, backend, settings, seed)
+            positions, bank = robot_task_data(record, backend, settings, seed, robot_settings)
         pos = torch.as_tensor(positions, dtype=torch.float32)
         self.task = Task(spec, pos.mean(0), pos.std(0), settings)
         self.core = TrackingCore(backend, self.task, bank, batch_size=1, seed=seed)
@@ -151,16 +159,17 @@ _TASK_DATA: dict[tuple[Any, ...], tuple[np.ndarray, tuple[torch.Tensor, torch.Te
 
 
 def robot_task_data(
-    record: Any, robot: Any, settings: TaskSettings, seed: int
+    record: Any, robot: Any, settings: TaskSettings, seed: int, robot_settings: Mapping[str, Any] | None = None
 ) -> tuple[np.ndarray, tuple[torch.Tensor, torch.Tensor]]:
-    """What an env on a robot (built from ``record`` with its default settings) is made of:
+    """What an env on a robot (built from ``record`` with ``robot_settings``) is made of:
     steady positions ``(2000, P)`` under random actuations (the observation's scaling) and
     the bank of splines through 2000 reachable points (``trajectory_bank``).
 
-    Kept per process by record, seed and bank settings: a vector env builds n copies of
+    Kept per process by record, robot settings, seed and bank settings: a vector env builds n copies of
     one env, and these cost seconds each on the I-Support twin, tens on the AM-I-Support;
     the arrays are only read."""
-    key = (record, seed, settings.n_min, settings.n_max, settings.bank)
+    given = tuple(sorted((str(k), repr(v)) for k, v in (robot_settings or {}).items()))
+    key = (record, given, seed, settings.n_min, settings.n_max, settings.bank)
     if key not in _TASK_DATA:
         rng = np.random.default_rng(seed)
         spec = robot.spec
