@@ -59,14 +59,17 @@ def check_writable(path: str | Path, *, folder: bool = False, force: bool = Fals
 
 
 @contextlib.contextmanager
-def file_lock(path: str | Path, *, blocking: bool = True, on_wait: Callable[[], None] | None = None) -> Iterator[bool]:
+def file_lock(
+    path: str | Path, *, blocking: bool = True, on_wait: Callable[[], None] | None = None, required: bool = False
+) -> Iterator[bool]:
     """Hold an exclusive POSIX ``flock`` on ``path`` (made, with its folder, if missing) for
     the ``with`` block; yield whether it is held.
 
     When another process holds it, ``blocking=False`` yields False at once; otherwise
     ``on_wait`` (if given) is called once and the lock is waited for. Where the
     platform or the file system has no locks (not POSIX; ``ENOLCK`` on a network file
-    system without lock support), it yields True and locks nothing."""
+    system without lock support), it yields True and locks nothing, or, when the lock is
+    ``required`` (two processes would write the same files), refuses in one line."""
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX
@@ -91,6 +94,11 @@ def file_lock(path: str | Path, *, blocking: bool = True, on_wait: Callable[[], 
                 held = True
             except OSError:  # as above: the file system took its locks away
                 held = None
+        if held is None and required:
+            raise UserError(
+                f"cannot lock {path}: its file system has no file locks (a network mount without them?); "
+                "put it on a local disk (for the artifact cache: HARNESS_CACHE_DIR)"
+            )
         try:
             yield held is not False
         finally:

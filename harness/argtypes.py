@@ -46,13 +46,17 @@ def check_plugins(
     controller_config: dict[str, Any] | None = None,
     robot: str | None = None,
     robot_config: dict[str, Any] | None = None,
+    *,
+    machine: bool = True,
 ) -> None:
     """Refuse, before torch or a robot loads, what a command would refuse later: an unknown
     controller or robot, a setting its plugin does not have or a value it refuses
-    (``plugins.check_config``), and what a robot's settings check of the machine
-    (``preflight()``, optional: a serial port that does not exist, another arm's frame
-    file). A typo then costs a second, not the time it takes to load them."""
+    (``plugins.check_config``), and, with ``machine`` (the robot runs on this machine), what
+    a robot's settings check of it (``preflight()``, optional and without arguments: a
+    serial port that does not exist, another arm's frame file). A typo then costs a second,
+    not the time it takes to load them."""
     from harness import plugins
+    from harness.errors import PluginError
 
     if controller:
         plugins.check_config(plugins.get_controller(controller), controller_config or {})
@@ -61,11 +65,34 @@ def check_plugins(
         plugins.check_config(record, robot_config or {})
         # A robot's settings are whole without training defaults: build them, and run the
         # machine checks they declare.
-        schema = record.load_settings()
+        schema = record.load_settings() if machine else None
+        check = None
         if schema is not None:
             check = getattr(schema.from_config(robot_config or {}, owner=f"robot {record.name}"), "preflight", None)
-            if callable(check):
+        if callable(check) and _no_required(check):
+            try:
                 check()
+            except UserError:
+                raise
+            except Exception as exc:
+                raise PluginError(
+                    f"robot {record.name!r} (plugin {record.plugin or '?'}): its settings' preflight() raised "
+                    f"{type(exc).__name__}: {exc}"
+                ) from None
+
+
+def _no_required(fn: Callable[..., Any]) -> bool:
+    """Whether ``fn`` can be called without arguments (a ``preflight()`` of another meaning,
+    one that takes some, is not the harness's to call)."""
+    import inspect
+
+    try:
+        inspect.signature(fn).bind()
+    except TypeError:
+        return False
+    except ValueError:  # no signature to read (a builtin): not a method written for this
+        return False
+    return True
 
 
 def seed(text: str) -> int:

@@ -299,7 +299,7 @@ class Cache:
             if on_wait is not None:
                 on_wait(f"another process is building {key}; waiting for it")
 
-        with _atomic.file_lock(self.root / ".locks" / f"{key}.lock", on_wait=waiting):
+        with _atomic.file_lock(self.root / ".locks" / f"{key}.lock", on_wait=waiting, required=True):
             yield
 
     def workdir(self, key: str) -> Path:

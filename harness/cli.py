@@ -697,6 +697,15 @@ def _terminate(signum: int, frame: Any) -> None:
 _PREFLIGHT = ("run", "train", "collect", "calibrate", "models")
 
 
+def _preflighted(args: argparse.Namespace) -> bool:
+    """Whether ``_preflight`` checks this command: of ``calibrate`` the core's own action only
+    (a plugin's, like ``calibrate frame``, which writes the frame file a lab file may name,
+    checks what it needs itself)."""
+    if args.command not in _PREFLIGHT:
+        return False
+    return args.command != "calibrate" or getattr(args, "calibrate_action", None) == "delta-m"
+
+
 def _preflight(args: argparse.Namespace) -> None:
     """Refuse bad input before torch, a robot or a controller loads (an unknown name, a
     setting its plugin does not have or a value it refuses, a suite or scenario that does
@@ -729,7 +738,7 @@ def _dispatch(argv: list[str] | None) -> int:
     if args.command is None or (args.command == "run" and args.what is None) or needs_action:
         parser.parse_args([*(argv if argv is not None else sys.argv[1:]), "--help"])
         return 2
-    if args.command in _PREFLIGHT:
+    if _preflighted(args):
         _preflight(args)
     if args.command not in _LIGHT:
         import torch

@@ -372,12 +372,15 @@ def run_case(
                 if live is not None:
                     live.step(t, target, o[0], a_np, extra)
             scored = slice(trajectory.n_lead_in, len(targets))
-            steps, measured = len(targets) - trajectory.n_lead_in, _measure(targets[scored], tips[scored])
+            steps, reason = len(targets) - trajectory.n_lead_in, None
             if rt is not None:
-                # The case is over: a real arm vents rather than hold its last command.
+                # The case is over: a real arm vents rather than hold its last command, before
+                # any metric runs (a plugin's may take its time).
                 ended = True
-                if (reason := _end_case(rt, failed=False)) is not None:
-                    raise CaseFailure(f"real-time: {reason}", steps=steps, metrics=measured)
+                reason = _end_case(rt, failed=False)
+            measured = _measure(targets[scored], tips[scored])
+            if reason is not None:
+                raise CaseFailure(f"real-time: {reason}", steps=steps, metrics=measured)
     except CaseFailure as exc:
         if rt is not None and not ended:
             _end_case(rt, failed=True)  # a failed case leaves the arm vented too

@@ -158,12 +158,35 @@ SCENARIO_HELP = ", ".join(form for form, _, _ in _BUILTIN_TEXT.values())
 """The built-in families' forms; ``scenario_help()`` lists the registered ones, plugins' too."""
 
 
+LEGACY_FAMILIES: set[str] = set()
+"""Families a plugin of contract 1.8 or earlier added to ``SCENARIO_FAMILIES`` itself (the
+only way then): registered as the built-ins are, with a ``PluginDeprecationWarning``; they
+have no example, so the conformance kit does not play them."""
+
+
 def builtin_scenario_families() -> list[ScenarioFamilyRecord]:
-    """The records of the built-in families (what ``harness.builtin`` registers)."""
-    return [
-        ScenarioFamilyRecord(name, None, text[2], "1", pattern=pattern, help=text[0], example=text[1])
-        for (name, (pattern, _)), text in zip(SCENARIO_FAMILIES.items(), _BUILTIN_TEXT.values(), strict=True)
-    ]
+    """The records of the built-in families (what ``harness.builtin`` registers), and of any
+    entry a plugin added to ``SCENARIO_FAMILIES`` (adapted, with a warning)."""
+    out = []
+    for name, (pattern, _) in SCENARIO_FAMILIES.items():
+        if name in _BUILTIN_TEXT:
+            form, example, description = _BUILTIN_TEXT[name]
+        else:
+            if name not in LEGACY_FAMILIES:
+                import warnings
+
+                from harness.interfaces import PluginDeprecationWarning
+
+                LEGACY_FAMILIES.add(name)
+                warnings.warn(
+                    f"scenario family {name!r} was added to harness.SCENARIO_FAMILIES; register a "
+                    "harness.ScenarioFamilyRecord through the harness_scenario_families hook instead (contract 1.9)",
+                    PluginDeprecationWarning,
+                    stacklevel=2,
+                )
+            form, example, description = f"{name} ({pattern})", name, f"added to SCENARIO_FAMILIES: {pattern}"
+        out.append(ScenarioFamilyRecord(name, None, description, "1", pattern=pattern, help=form, example=example))
+    return out
 
 
 @dataclass(frozen=True)
@@ -234,6 +257,8 @@ def _compile(records: list[ScenarioFamilyRecord]) -> dict[str, _Family]:
                 raise PluginError(f"scenario family {r.name!r} (plugin {r.plugin or '?'}): its factory is not callable")
         table[r.name] = _Family(r, re.compile(r.pattern) if r.pattern else None, parse)
     for fam in table.values():
+        if fam.record.name in LEGACY_FAMILIES:
+            continue  # no example to check (LEGACY_FAMILIES)
         hits = [f for f in table.values() if f.match(fam.record.example) is not None]
         if not any(f is fam for f in hits):
             raise PluginError(f"{fam.where()}: its example {fam.record.example!r} does not match its own grammar")

@@ -40,7 +40,7 @@ import numpy as np
 
 from harness._arrays import to_numpy
 from harness.interfaces import Controller, Robot, SamplesReachable, StaticInverse, UnreportedMeta, adapt_legacy
-from harness.spec import NOMINAL, RobotSpec, Scenario, builtin_scenario_families, scenario_families
+from harness.spec import LEGACY_FAMILIES, NOMINAL, RobotSpec, Scenario, builtin_scenario_families, scenario_families
 
 SCENARIO_EXAMPLES = {r.name: r.example for r in builtin_scenario_families()}
 """The built-in families' examples. The kit plays the example of every family a robot
@@ -148,6 +148,8 @@ class _RobotChecks:
             if record is None:
                 problems.append(f"no scenario family {family!r} is registered (known: {', '.join(families)})")
                 continue
+            if family in LEGACY_FAMILIES:
+                continue  # added to SCENARIO_FAMILIES by an older plugin: no example to play
             under = f"under scenario {record.example} (family {family})"
             try:
                 self.rollout(3, 1, Scenario.parse(record.example), n=max(10, self.steps // 4))

@@ -159,3 +159,24 @@ def test_wider_bounds_are_the_same_arm_narrower_ones_are_not():
         check_spec(meta, {**trained, "workspace_low": [-0.5, -1, -1]})
     with pytest.raises(UserError, match="in actuation_high, actuation_low"):
         check_spec(meta, {**trained, "actuation_high": [150, 150, 150], "actuation_low": [0, 0, 0]})
+
+
+def test_a_cache_on_a_file_system_without_locks_is_refused_in_one_line(tmp_path, monkeypatch):
+    import errno
+    import fcntl
+
+    from harness import UserError
+    from harness.artifacts import Cache
+
+    def no_locks(f, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    cache = Cache(tmp_path / "cache")
+    with pytest.raises(UserError, match="has no file locks"), cache.lock("some-key"):
+        raise AssertionError("the build ran without its lock")
+    # a sweep's lock is advisory: there it locks nothing and goes on
+    from harness._atomic import file_lock
+
+    with file_lock(tmp_path / "sweep.lock") as held:
+        assert held

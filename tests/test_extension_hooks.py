@@ -579,3 +579,21 @@ def test_the_kit_checks_an_executor_without_starting_it(tmp_path, monkeypatch):
     ]
     assert executor_findings("not-an-executor") == ["object has no describe(), start(), stop(), run()"]
     assert executor_findings("factory-raises") == ["its factory raised KeyError: 'cluster'"]
+
+
+def test_a_family_an_older_plugin_added_to_scenario_families_still_parses_with_a_warning():
+    code = """
+import warnings
+import harness
+harness.SCENARIO_FAMILIES["gusty"] = (r"gusty-(?P<n>[0-9]+)", ("n",))  # what a 1.8 plugin could do
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    got = harness.Scenario.parse("gusty-3")
+    nominal = harness.Scenario.parse("nominal")
+moved = [str(w.message) for w in caught if issubclass(w.category, harness.PluginDeprecationWarning)]
+print(got.family, dict(got.params)["n"], nominal.family, len(moved), "harness_scenario_families" in moved[0])
+"""
+    env = cli_env(HARNESS_PLUGINS="")  # the installed plugins only
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["gusty", "3.0", "nominal", "1", "True"]

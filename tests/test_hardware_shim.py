@@ -151,3 +151,14 @@ actions = sorted(parser._subparsers._group_actions[0].choices["calibrate"]._subp
 print("harness_plugins.hardware.cli" in sys.modules, heavy, "frame" in actions)
 """
     assert _python(code).split() == ["True", "[]", "True"]
+
+
+def test_python_dash_m_runs_a_module_under_its_old_path_as_under_its_new_one():
+    # the bridge's main reads (type, options, bodies...): without them both paths fail alike
+    runs = [
+        subprocess.run([sys.executable, "-m", name, "--help"], capture_output=True, text=True, timeout=120)
+        for name in ("harness.hardware.mocap_bridge", "harness_plugins.hardware.mocap_bridge")
+    ]
+    old, new = (r.stderr.strip().splitlines()[-1] for r in runs)
+    assert old == new and old.startswith("IndexError"), (runs[0].stderr, runs[1].stderr)
+    assert "get_code" not in runs[0].stderr

@@ -60,3 +60,59 @@ def test_refused_in_one_line_before_torch_loads(argv, said, tmp_path):
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("harness: error: ") and said in lines[0], out.stderr
     assert out.stdout.strip() == "no torch"
+
+
+def test_a_calibrate_action_of_a_plugin_is_not_checked_for_it():
+    from harness.cli import _preflighted, build_parser
+
+    parser = build_parser()
+    # calibrate frame writes the frame file a lab file may already name: nothing to check yet
+    frame = parser.parse_args(["calibrate", "frame", "--robot", "i-support-hw", "--out", "new-frame.toml"])
+    delta = parser.parse_args(["calibrate", "delta-m", "--robot", "i-support", "--scenario", "payload-25g"])
+    assert not _preflighted(frame) and _preflighted(delta)
+
+
+PREFLIGHT_PLUGIN = """
+from dataclasses import dataclass
+from harness import RobotRecord, Settings, hookimpl, setting
+
+@dataclass(frozen=True)
+class Older(Settings):
+    noise_mm: float = setting(0.1, "noise", ge=0, le=10)
+
+    def preflight(self, robot):  # a method of that name with another meaning: not called
+        raise RuntimeError("called")
+
+@dataclass(frozen=True)
+class Raises(Settings):
+    noise_mm: float = setting(0.1, "noise", ge=0, le=10)
+
+    def preflight(self):
+        raise RuntimeError("the check itself broke")
+
+@hookimpl
+def harness_robots():
+    twin = "harness_plugins.robots.twins:ISupportTwin"
+    return [
+        RobotRecord("older-arm", twin, "x", "1", settings=Older),
+        RobotRecord("raising-arm", twin, "x", "1", settings=Raises),
+    ]
+"""
+
+
+def test_a_preflight_that_takes_arguments_is_not_called_and_one_that_raises_is_one_plugin_error(tmp_path, monkeypatch):
+    from harness import PluginError, argtypes, plugins
+
+    (tmp_path / "preflight_plugin.py").write_text(PREFLIGHT_PLUGIN)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("HARNESS_PLUGINS", "preflight_plugin")
+    plugins.reset_registry()
+    try:
+        argtypes.check_plugins(robot="older-arm")
+        with pytest.raises(
+            PluginError, match="its settings' preflight\\(\\) raised RuntimeError: the check itself broke"
+        ):
+            argtypes.check_plugins(robot="raising-arm")
+        argtypes.check_plugins(robot="raising-arm", machine=False)  # a remote executor: not this machine's
+    finally:
+        plugins.reset_registry()

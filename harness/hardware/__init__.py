@@ -6,8 +6,8 @@
 themselves, not copies: every name is the same object under both paths, so ``isinstance``
 holds across them and a patch through one path patches the other.
 
-This is the one place the core imports a plugin (an ``ignore_imports`` entry of the import
-contracts in pyproject.toml says so); nothing else in ``harness`` imports it.
+This and ``harness.hardware_cli`` are the only core modules that import a plugin (the
+``ignore_imports`` entries of the import contracts in pyproject.toml name them).
 """
 
 from __future__ import annotations
@@ -53,6 +53,18 @@ class _Alias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
         # The import system gives the module this alias's spec; exec_module puts its own back.
         self._specs[spec.name] = module.__spec__
         return module
+
+    def is_package(self, fullname: str) -> bool:
+        return False  # every aliased name is a module
+
+    def get_code(self, fullname: str) -> types.CodeType | None:
+        """What ``python -m harness.hardware.NAME`` runs: the new module's code."""
+        new = f"{_new.__name__}.{fullname.rpartition('.')[2]}"
+        warnings.warn(_moved(fullname, new), PluginDeprecationWarning, stacklevel=2)
+        spec = importlib.util.find_spec(new)
+        loader = spec.loader if spec is not None else None
+        get_code = getattr(loader, "get_code", None)
+        return get_code(new) if callable(get_code) else None
 
     def exec_module(self, module: types.ModuleType) -> None:
         alias = module.__spec__

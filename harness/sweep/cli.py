@@ -222,7 +222,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     metrics.load()  # a metric that cannot load, or two that write one column: refused before any work
     spec, out = spec_and_dir(args)
     for v in spec.variants():  # names and settings, before the plan builds the robots (and torch loads)
-        argtypes.check_plugins(v.controller, dict(v.controller_config), v.robot, dict(v.robot_config))
+        # the machine's own checks (a port) only where the cells run here: local workers, or
+        # a Ray cluster started here
+        local = record.name == "local" or (record.name == "ray" and args.address is None)
+        argtypes.check_plugins(v.controller, dict(v.controller_config), v.robot, dict(v.robot_config), machine=local)
     reference = None
     if args.reference is not None:
         from harness.results import load_reference
