@@ -89,25 +89,17 @@ def evaluate(env_id: str, policy, kwargs: dict, episodes: int = 20, seed: int = 
     return float(np.mean(errs))
 
 
-def run_sb3(env_id: str, kwargs: dict, steps: int, seed: int) -> tuple[float, float]:
+def sb3_trpo(venv, n_steps: int, seed: int = 0):
+    """sb3-contrib's TRPO as this comparison configures it (a 64-64 tanh policy, target KL
+    0.005, 10 conjugate-gradient steps, a line search halving up to 10 times), on sb3 vector
+    env ``venv``, ``n_steps`` per copy per update."""
     from sb3_contrib import TRPO
-    from stable_baselines3.common.env_util import make_vec_env
 
-    # from the id, as sb3's users build it (it asks for render_mode="rgb_array"); the reward
-    # scale goes on after sb3's Monitor, which so records the task's own returns
-    venv = make_vec_env(
-        env_id,
-        n_envs=8,
-        seed=seed,
-        env_kwargs={**kwargs, "seed": seed},
-        wrapper_class=gym.wrappers.TransformReward,
-        wrapper_kwargs={"func": lambda r: 0.1 * r},
-    )
-    model = TRPO(
+    return TRPO(
         "MlpPolicy",
         venv,
         learning_rate=1e-3,
-        n_steps=128,
+        n_steps=n_steps,
         batch_size=128,
         gamma=0.99,
         gae_lambda=0.98,
@@ -122,6 +114,22 @@ def run_sb3(env_id: str, kwargs: dict, steps: int, seed: int) -> tuple[float, fl
         device="cpu",
         policy_kwargs={"net_arch": [64, 64], "activation_fn": nn.Tanh, "log_std_init": -1.0},
     )
+
+
+def run_sb3(env_id: str, kwargs: dict, steps: int, seed: int) -> tuple[float, float]:
+    from stable_baselines3.common.env_util import make_vec_env
+
+    # from the id, as sb3's users build it (it asks for render_mode="rgb_array"); the reward
+    # scale goes on after sb3's Monitor, which so records the task's own returns
+    venv = make_vec_env(
+        env_id,
+        n_envs=8,
+        seed=seed,
+        env_kwargs={**kwargs, "seed": seed},
+        wrapper_class=gym.wrappers.TransformReward,
+        wrapper_kwargs={"func": lambda r: 0.1 * r},
+    )
+    model = sb3_trpo(venv, n_steps=128, seed=seed)
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps)
     rate = steps / (time.perf_counter() - t0)

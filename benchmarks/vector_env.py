@@ -54,26 +54,10 @@ def rate(env: Any, seconds: float, seed: int = 0) -> float:
 
 
 def trpo(venv: Any, steps: int, n_steps: int) -> float:
-    """Training steps/s of sb3-contrib's TRPO on sb3 vector env ``venv``."""
-    from sb3_contrib import TRPO
-    from torch import nn
+    """Training steps/s of sb3-contrib's TRPO (``trpo_vs_sb3.py``'s configuration) on sb3 vector env ``venv``."""
+    from trpo_vs_sb3 import sb3_trpo  # this folder is the script's: on sys.path
 
-    model = TRPO(
-        "MlpPolicy",
-        venv,
-        learning_rate=1e-3,
-        n_steps=n_steps,
-        batch_size=128,
-        gamma=0.99,
-        gae_lambda=0.98,
-        target_kl=0.005,
-        cg_max_steps=10,
-        cg_damping=1e-2,
-        n_critic_updates=5,
-        seed=0,
-        device="cpu",
-        policy_kwargs={"net_arch": [64, 64], "activation_fn": nn.Tanh, "log_std_init": -1.0},
-    )
+    model = sb3_trpo(venv, n_steps=n_steps)
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps)
     return model.num_timesteps / (time.perf_counter() - t0)

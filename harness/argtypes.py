@@ -62,13 +62,10 @@ def check_plugins(
         plugins.check_config(plugins.get_controller(controller), controller_config or {})
     if robot:
         record = plugins.get_robot(robot)
-        plugins.check_config(record, robot_config or {})
-        # A robot's settings are whole without training defaults: build them, and run the
-        # machine checks they declare.
-        schema = record.load_settings() if machine else None
-        check = None
-        if schema is not None:
-            check = getattr(schema.from_config(robot_config or {}, owner=f"robot {record.name}"), "preflight", None)
+        # A robot's settings are whole without training defaults: built here (a lab file they
+        # name is read), their checks across settings run too, and the machine checks they declare.
+        settings = plugins.check_config(record, robot_config or {}, whole=machine)
+        check = getattr(settings, "preflight", None)
         if callable(check) and _no_required(check):
             try:
                 check()

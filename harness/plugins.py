@@ -488,21 +488,25 @@ def _load(record: Record, what: str, target: object) -> Any:
         ) from None
 
 
-def check_config(record: Record, config: Mapping[str, object] | None) -> None:
+def check_config(record: Record, config: Mapping[str, object] | None, *, whole: bool = False) -> object:
     """Refuse what :func:`instantiate` would refuse of ``config`` by the record's settings
     class alone (an unknown setting, a wrong type, a value out of its bounds), without
     importing the factory: the command line checks this before torch or a robot loads.
     Checks across settings (a plugin's own ``__post_init__``) are left to ``instantiate``,
-    which sees the robot's training defaults as well."""
+    which sees the robot's training defaults as well; with ``whole`` (settings that need no
+    defaults from elsewhere: a robot's), the settings object is built, which runs them too,
+    and returned. None for a record without a settings class."""
     import typing
 
     from harness.settings import coerce
 
     schema = _load(record, "settings", record.settings)
     if schema is None:
-        return
+        return None
     config = dict(config or {})
     owner = f"{record.kind} {record.name}"
+    if whole:
+        return schema.from_config(config, owner=owner)
     names = schema.names()
     if set(config) - set(names):
         schema.from_config(config, owner=owner)  # raises, with the message instantiate gives
@@ -513,6 +517,7 @@ def check_config(record: Record, config: Mapping[str, object] | None) -> None:
             coerce(key, value, hints[key], fields[key].metadata.get("bounds", {}))
         except UserError as exc:
             raise type(exc)(f"{owner} {exc}") from None
+    return None
 
 
 def instantiate(record: Record, config: Mapping[str, object] | None = None) -> Any:
