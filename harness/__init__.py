@@ -33,7 +33,7 @@ from harness.interfaces import (
 from harness.settings import SettingError, Settings, derived_seed, setting
 from harness.spec import MAX_CASE_SECONDS, MAX_SEED, MM_PER_M, NOMINAL, SCENARIO_FAMILIES, RobotSpec, Scenario
 
-__version__ = "0.7.0"
+__version__ = "0.8.0"
 """The package's version (CHANGELOG.md); ``CONTRACT_VERSION`` is the plugin contract's."""
 
 # Public modules, imported on first use so that ``import harness`` stays light.

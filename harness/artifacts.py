@@ -46,9 +46,10 @@ def cache_root() -> Path:
 
 # Spec fields that do not change what a trained model means: a learned simulator plays
 # fewer scenarios than its source robot but is the same arm, and the defaults a robot
-# suggests to controllers are settings (``training.keyed_config`` keys the controller's
-# among its settings), not the arm.
-_SPEC_IGNORED = ("scenarios", "training_defaults")
+# suggests to controllers (its training defaults, its babbling step) are settings
+# (``training.keyed_config`` keys the controller's among its settings; a collection records
+# the step it used), not the arm.
+_SPEC_IGNORED = ("scenarios", "training_defaults", "babbling_delta")
 
 
 def _canonical(obj: Any) -> str:

@@ -55,8 +55,8 @@ def _configure_delta_m(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True, help="the disturbance, e.g. payload-25g")
     p.add_argument(
         "--controller",
-        default="static-inverse",
-        help="whose open-loop actuations play the circle (default static-inverse)",
+        default="",
+        help="whose actuations, recorded undisturbed, play the circle (default: the robot's own static inverse)",
     )
     p.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="controller setting")
     p.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot setting")
@@ -80,7 +80,12 @@ def _cmd_delta_m(args: argparse.Namespace) -> int:
         if not spec.supports(scenario):
             raise UserError(f"robot {args.robot} does not support scenario {scenario.name}")
         traj = trajectories.build("circle-v1", spec, {"laps": args.laps}, lead_in_s=3.0)
-        if args.controller == "static-inverse" and isinstance(robot, StaticInverse):
+        if not args.controller:
+            if not isinstance(robot, StaticInverse):
+                raise UserError(
+                    f"robot {args.robot} has no static inverse to play the circle open loop: name a controller "
+                    "whose actuations play it (--controller)"
+                )
             plan = np.asarray(robot.static_inverse(traj.points), dtype=np.float64)
         else:
             settings = argtypes.parse_sets(args.sets, "--set")
@@ -92,13 +97,14 @@ def _cmd_delta_m(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(found.to_dict(), indent=2))
         return 0
-    print(f"delta_m of {scenario.name} on {args.robot} (Eq. 6.12; open-loop circle by {args.controller}):")
+    by = args.controller or "the robot's static inverse"
+    print(f"delta_m of {scenario.name} on {args.robot} (Eq. 6.12; open-loop circle by {by}):")
     for i, axis in enumerate("xyz"):
         print(
             f"  {axis}: {found.mean[i]:.3f} ± {found.std[i]:.3f} over {found.n_used[i]} steps; "
             f"least-squares scale {found.lsq[i]:.3f}"
         )
-    print(f"  trpo-robust variant 3: --set delta_m={np.mean(found.lsq[:2]):.3f} (the x-y mean of the scale)")
+    print(f"  the x-y mean of the scale (a controller's delta_m setting): {np.mean(found.lsq[:2]):.3f}")
     return 0
 
 

@@ -183,7 +183,11 @@ def _add_info_commands(sub: Any) -> None:
     ps.add_argument("--json", action="store_true", help="machine-readable output")
     pc = pl_sub.add_parser("check", help="run the conformance kit on installed plugins (one line per finding)")
     pc.add_argument("names", nargs="+", metavar="NAME", help="robots, controllers, models, trajectories or suites")
-    pc.add_argument("--robot", default="", help="robot a controller or trajectory is checked on (default i-support)")
+    pc.add_argument(
+        "--robot",
+        default="",
+        help='robot a controller, trajectory or suite is checked on (default: the installed robot tagged "default")',
+    )
     pc.add_argument("--set", action="append", dest="sets", metavar="KEY=VALUE", help="the plugin's settings")
     pc.add_argument("--robot-set", action="append", dest="robot_sets", metavar="KEY=VALUE", help="robot settings")
     pc.add_argument("--data", type=argtypes.nonempty_path, help="dataset a model is fitted on")
@@ -238,7 +242,7 @@ def _add_learning_commands(sub: Any) -> None:
     co.add_argument(
         "--delta",
         type=argtypes.number(0, 1, low_open=True),
-        help="step as a fraction of the range (Alg. 1/2; default 0.1, dynamic: the robot's own, 0.2 on the -r1 twins)",
+        help="step as a fraction of the range (Alg. 1/2; default 0.1, dynamic: the robot's babbling_delta if set)",
     )
     co.add_argument(
         "--settle",
@@ -273,7 +277,7 @@ def _add_learning_commands(sub: Any) -> None:
     sw.add_argument(
         "--delta",
         type=argtypes.number(0, 1, low_open=True),
-        help="with --robot: babbling step, a fraction of the range (default: the robot's; 0.2 on the -r1 twins)",
+        help="with --robot: babbling step, a fraction of the range (default: the robot's babbling_delta, else 0.1)",
     )
     sw.add_argument("--seed", type=argtypes.seed, default=0)
     sw.add_argument(

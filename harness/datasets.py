@@ -199,13 +199,43 @@ class _Plan:
     params: dict[str, Any]
 
 
+# Before contract 1.10 a robot declared its dynamic babbling step as the ``delta`` of the
+# training defaults of this controller; read, with a warning, until 0.9.0.
+_LEGACY_DELTA_OWNER = "trpo"
+_warned_legacy: set[str] = set()
+
+
 def default_delta(spec: RobotSpec, algorithm: str) -> float:
     """The babbling step when none is given: :data:`DEFAULT_DELTA`, or for dynamic babbling
-    the ``delta`` of the robot's ``training_defaults["trpo"]``, so that ``harness collect
-    dynamic`` and ``harness models sweep`` babble as the robot's closed-loop pipeline does."""
-    if algorithm == Babbling.DYNAMIC:
-        return float(spec.training_defaults.get("trpo", {}).get("delta", DEFAULT_DELTA))
-    return DEFAULT_DELTA
+    the robot's ``babbling_delta`` (``RobotSpec``), so that ``harness collect dynamic`` and
+    ``harness models sweep`` babble as the robot's own pipeline does."""
+    if algorithm != Babbling.DYNAMIC:
+        return DEFAULT_DELTA
+    if spec.babbling_delta is not None:
+        return float(spec.babbling_delta)
+    legacy = spec.training_defaults.get(_LEGACY_DELTA_OWNER, {}).get("delta")
+    if legacy is None:
+        return DEFAULT_DELTA
+    if spec.name not in _warned_legacy:
+        import warnings
+
+        from harness.interfaces import PluginDeprecationWarning
+
+        _warned_legacy.add(spec.name)
+        warnings.warn(
+            f"robot {spec.name} declares its dynamic babbling step as training_defaults"
+            f"[{_LEGACY_DELTA_OWNER!r}]['delta'] (contract 1.9); declare RobotSpec(babbling_delta=...) "
+            "instead: the old form is read until 0.9.0",
+            PluginDeprecationWarning,
+            stacklevel=2,
+        )
+    return float(legacy)
+
+
+def _arm_of(spec: object) -> object:
+    """A recorded spec less its babbling step (a suggestion, recorded in the params; a file
+    of a harness before contract 1.10 has none)."""
+    return {k: v for k, v in spec.items() if k != "babbling_delta"} if isinstance(spec, dict) else spec
 
 
 def _plan(
@@ -275,7 +305,7 @@ def _resume_state(out: Path, resume: bool, plan: _Plan, spec: RobotSpec, seed: i
             return _Resume()
         raise
     m = done.meta
-    if m.get("algorithm") != plan.algorithm or m.get("robot_spec") != spec.to_dict():
+    if m.get("algorithm") != plan.algorithm or _arm_of(m.get("robot_spec")) != _arm_of(spec.to_dict()):
         raise UserError(f"{out} was collected with another algorithm or robot; it cannot be resumed here")
     if m.get("params", {}).get("n_chains") != plan.chains or m.get("seed") != seed:
         raise UserError(f"{out} was collected with other chains/seed; resume with the same --chains and --seed")

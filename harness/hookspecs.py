@@ -20,7 +20,7 @@ PROJECT = "harness"
 hookspec = pluggy.HookspecMarker(PROJECT)
 hookimpl = pluggy.HookimplMarker(PROJECT)
 
-CONTRACT_VERSION = "1.9"
+CONTRACT_VERSION = "1.10"
 """The plugin contract this harness implements, ``MAJOR.MINOR``: a minor release only adds
 to it (and keeps every older form working, with a ``PluginDeprecationWarning``); only a
 major release may remove a form that was deprecated (docs/plugins.md, Stability)."""

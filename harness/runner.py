@@ -43,8 +43,10 @@ from harness.progress import Progress
 from harness.provenance import environment
 from harness.recording import McapWriter, line_strip, pose_in_frame
 from harness.results import CaseResult, Reference, ResultsWriter, format_mm, safe_name
+from harness.settings import SettingError, setting
 from harness.spec import MAX_SEED, MM_PER_M, RobotSpec, Scenario
 from harness.suite import Case, Suite, check_distinct
+from harness.tables import Table, required, table_setting
 
 
 class CaseFailure(Exception):
@@ -118,59 +120,48 @@ class RunRequest:
         run = data.pop("run", None)
         if not isinstance(run, dict):
             raise UserError(f"{source} is not a harness run config (no [run] table)")
-        values = _check_run_table(run, source)
+        values = RunTable.read(run, f"{source} [run]").request_keywords()
         return cls(suite=suites.from_dict(data, source, suites.known_trajectories()), **values)
 
 
-# key: (types accepted, required)
-_RUN_KEYS: dict[str, tuple[type | tuple[type, ...], bool]] = {
-    "harness_version": (str, False),
-    "controller": (str, True),
-    "robot": (str, True),
-    "seeds": (list, False),
-    "scenarios": (list, False),
-    "train": (bool, False),
-    "train_on_hardware": (bool, False),
-    "controller_config": (dict, False),
-    "robot_config": (dict, False),
-    "artifact": (str, False),
-    "artifacts": (list, False),
-    "given_artifact": (str, False),
-}
+@dataclass(frozen=True)
+class RunTable(Table):
+    """The ``[run]`` table of a ``config.toml``, what ``to_config`` writes and ``rerun`` reads."""
 
+    controller: str = required("the controller")
+    robot: str = required("the robot")
+    harness_version: str = setting("", "the harness that wrote the file")
+    seeds: tuple[int, ...] = setting((), "the seeds run (empty: the suite's)", ge=0, le=MAX_SEED)
+    scenarios: tuple[str, ...] = setting((), "the scenarios run (empty: the suite's)")
+    train: bool = setting(True, "train the controller when no artifact is cached")
+    train_on_hardware: bool = setting(False, "training on a real arm was allowed")
+    controller_config: dict[str, object] = table_setting("the controller's settings (--set)")
+    robot_config: dict[str, object] = table_setting("the robot's settings (--robot-set)")
+    artifact: str = setting("", "the trained artifact the run used (written by the run)")
+    artifacts: tuple[str, ...] = setting((), "every artifact the run used (written by the run)")
+    given_artifact: str | None = setting(None, "the artifact given with --artifact")
 
-def _check_run_table(run: dict[str, Any], source: str) -> dict[str, Any]:
-    """The ``[run]`` table as ``RunRequest`` keywords, or a ``UserError``."""
-    where = f"{source} [run]"
-    for key, value in run.items():
-        if key not in _RUN_KEYS:
-            raise UserError(f"{where}: unknown key {key!r}; allowed keys: {', '.join(_RUN_KEYS)}")
-        want = _RUN_KEYS[key][0]
-        if not isinstance(value, want) or (want is not bool and isinstance(value, bool)):
-            name = {str: "a string", bool: "true or false", list: "an array", dict: "a table"}[want]  # type: ignore[index]
-            raise UserError(f"{where}: {key!r} must be {name}, got {value!r}")
-    missing = [k for k, (_, required) in _RUN_KEYS.items() if required and k not in run]
-    if missing:
-        raise UserError(f"{where}: missing {', '.join(map(repr, missing))}")
-    seeds = run.get("seeds", [])
-    if not all(isinstance(x, int) and not isinstance(x, bool) and 0 <= x <= MAX_SEED for x in seeds):
-        raise UserError(f"{where}: 'seeds' must be integers in 0..{MAX_SEED}, got {seeds!r}")
-    scenarios = run.get("scenarios", [])
-    if not all(isinstance(x, str) for x in scenarios):
-        raise UserError(f"{where}: 'scenarios' must be strings, got {scenarios!r}")
-    for name in scenarios:
-        Scenario.parse(name)
-    return {
-        "controller": run["controller"],
-        "robot": run["robot"],
-        "controller_config": run.get("controller_config", {}),
-        "robot_config": run.get("robot_config", {}),
-        "seeds": tuple(seeds) or None,
-        "scenarios": tuple(scenarios) or None,
-        "train": run.get("train", True),
-        "train_on_hardware": run.get("train_on_hardware", False),
-        "artifact": Path(run["given_artifact"]) if "given_artifact" in run else None,
-    }
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in self.scenarios:
+            try:
+                Scenario.parse(name)
+            except UserError as exc:  # the table's error: from_config prefixes the file's name
+                raise SettingError(str(exc)) from None
+
+    def request_keywords(self) -> dict[str, Any]:
+        """The table as ``RunRequest`` keywords."""
+        return {
+            "controller": self.controller,
+            "robot": self.robot,
+            "controller_config": self.controller_config,
+            "robot_config": self.robot_config,
+            "seeds": self.seeds or None,
+            "scenarios": self.scenarios or None,
+            "train": self.train,
+            "train_on_hardware": self.train_on_hardware,
+            "artifact": Path(self.given_artifact) if self.given_artifact is not None else None,
+        }
 
 
 def read_config(path: Path) -> RunRequest:

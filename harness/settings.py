@@ -14,13 +14,18 @@ help, optional bounds)::
         mode: Mode = setting(Mode.FAST, "which integrator")   # a StrEnum: its values are the choices
 
 Constructing the dataclass validates every field against its annotation (``bool``,
-``int``, ``float``, ``str``, a ``StrEnum``, or ``X | None`` of those) and its bounds:
+``int``, ``float``, ``str``, a ``StrEnum``, or ``X | None`` of those; ``tuple[X, ...]``,
+an array of one of those, each item inside the bounds; ``dict[str, object]``, a table;
+``object``, any value, for a class that checks it itself in its ``__post_init__``) and
+its bounds:
 an ``int`` is accepted for a ``float``, a string names a ``StrEnum`` member, NaN and inf
 (and integers beyond any float) are refused, so is a string with a control character
 (a newline, a NUL), and anything else is a :class:`SettingError` (a ``UserError``: one
 line, exit 2) naming the setting and what it accepts. :meth:`Settings.from_config` also
-refuses unknown keys. ``harness plugins show NAME``, ``harness plugins --json`` and
-``docs/settings.md`` all read :meth:`Settings.describe`.
+refuses unknown keys, and a field without a default (a required setting) that is
+missing. The harness's own files (``[run]``, ``[suite]``, ``[[cases]]``, ``[sweep]``) are
+checked by the same machinery (:mod:`harness.tables`). ``harness plugins show NAME``,
+``harness plugins --json`` and ``docs/settings.md`` all read :meth:`Settings.describe`.
 
 :func:`derived_seed` keeps the seeds a plugin derives from a run's seed (``seed + i``) in
 range for every valid run seed.
@@ -74,6 +79,8 @@ class SettingRow(TypedDict):
     """The bounds, as text (``>= 0 and <= 1000``)."""
     trained: NotRequired[bool]
     """Present (False) for a run-time setting (``setting(trained=False)``)."""
+    required: NotRequired[bool]
+    """Present (True) for a setting without a default: a configuration must give it."""
 
 
 def setting(
@@ -108,10 +115,28 @@ def _unwrap_optional(tp: object) -> tuple[object, bool]:
     return tp, False
 
 
+def _item_type(tp: object) -> object | None:
+    """``tuple[X, ...]`` -> X; anything else -> None."""
+    if typing.get_origin(tp) is tuple:
+        args: tuple[object, ...] = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return args[0]
+    return None
+
+
+def _is_table(tp: object) -> bool:
+    return tp is dict or typing.get_origin(tp) is dict
+
+
 def _type_text(tp: object) -> str:
     """How a type reads in a message or a table."""
     base, optional = _unwrap_optional(tp)
-    if isinstance(base, type) and issubclass(base, enum.Enum):
+    item = _item_type(base)
+    if item is not None:
+        text = "an array of " + _plural(_type_text(item))
+    elif _is_table(base):
+        text = "a table"
+    elif isinstance(base, type) and issubclass(base, enum.Enum):
         text = "one of " + ", ".join(str(m.value) for m in base)
     else:
         names: dict[object, str] = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
@@ -119,10 +144,22 @@ def _type_text(tp: object) -> str:
     return text + (" (or empty)" if optional else "")
 
 
+def _plural(text: str) -> str:
+    """``an integer`` -> ``integers``, for ``an array of ...``."""
+    words = {"true or false": "true or false values", "an integer": "integers", "a number": "numbers",
+             "a string": "strings"}  # fmt: skip
+    return words.get(text, text)
+
+
 def _type_name(tp: object) -> str:
     """A short type name for tables: int, float, bool, str or choice."""
     base, optional = _unwrap_optional(tp)
-    if isinstance(base, type) and issubclass(base, enum.Enum):
+    item = _item_type(base)
+    if item is not None:
+        name = f"list[{_type_name(item)}]"
+    elif _is_table(base):
+        name = "table"
+    elif isinstance(base, type) and issubclass(base, enum.Enum):
         name = "choice"
     else:
         name = getattr(base, "__name__", str(base))
@@ -140,7 +177,14 @@ def _bounds_text(bounds: dict[str, float]) -> str:
 def known_type(tp: object) -> bool:
     """Whether ``coerce`` checks values of annotation ``tp`` (else they pass unchanged)."""
     base, _ = _unwrap_optional(tp)
-    return base in (bool, int, float, str) or (isinstance(base, type) and issubclass(base, enum.Enum))
+    item = _item_type(base)
+    if item is not None:
+        return known_type(item) and _item_type(_unwrap_optional(item)[0]) is None
+    return (
+        base in (bool, int, float, str, object)
+        or _is_table(base)
+        or (isinstance(base, type) and issubclass(base, enum.Enum))
+    )
 
 
 def coerce(
@@ -172,6 +216,20 @@ def _coerce(name: str, value: object, tp: object, bounds: dict[str, float], what
         want = _type_text(tp) + (f" {extra}" if extra else "")
         return SettingError(f"{what} {name} must be {want}, got {_shown(value)}")
 
+    if base is object:  # any value: the class checks it in its __post_init__
+        return value
+    item = _item_type(base)
+    if item is not None:
+        if not isinstance(value, (list, tuple)):
+            raise bad(_bounds_text(bounds))
+        try:
+            return tuple(_coerce(name, v, item, bounds, what) for v in value)
+        except SettingError:
+            raise bad(_bounds_text(bounds)) from None  # the whole array, as it was given
+    if _is_table(base):
+        if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
+            raise bad()
+        return dict(value)
     if isinstance(base, type) and issubclass(base, enum.Enum):
         if isinstance(value, base):
             return value
@@ -235,12 +293,19 @@ class Settings:
     """Base class of every plugin's settings dataclass (see the module docstring)."""
 
     _hints: ClassVar[dict[type, dict[str, object]]] = {}
+    _what: ClassVar[str] = "setting"
+    """What a message calls a field (``setting``; a :class:`Table`'s say ``key``)."""
 
     def __post_init__(self) -> None:
         hints = type(self)._type_hints()
         for f in dataclasses.fields(self):
-            value = _coerce(f.name, getattr(self, f.name), hints[f.name], f.metadata.get("bounds", {}))
+            bounds = f.metadata.get("bounds", {})
+            value = _coerce(self._shown_name(f.name), getattr(self, f.name), hints[f.name], bounds, self._what)
             object.__setattr__(self, f.name, value)
+
+    @classmethod
+    def _shown_name(cls, name: str) -> str:
+        return name
 
     @classmethod
     def _type_hints(cls) -> dict[str, object]:
@@ -262,14 +327,30 @@ class Settings:
         prefix = f"{owner} " if owner else ""
         unknown = sorted(set(config) - set(cls.names()))
         if unknown:
-            raise SettingError(
-                f"{prefix}has no setting {', '.join(map(repr, unknown))}; its settings: "
-                f"{', '.join(cls.names()) or 'none'} (see 'harness plugins show')"
-            )
+            raise SettingError(prefix + cls._unknown_text(unknown))
+        missing = [name for name in cls.required_names() if name not in config]
+        if missing:
+            raise SettingError(f"{prefix}missing required {cls._what} {', '.join(map(repr, missing))}")
         try:
             return cls(**config)
         except SettingError as exc:
             raise SettingError(f"{prefix}{exc}") from None
+
+    @classmethod
+    def _unknown_text(cls, unknown: list[str]) -> str:
+        return (
+            f"has no setting {', '.join(map(repr, unknown))}; its settings: "
+            f"{', '.join(cls.names()) or 'none'} (see 'harness plugins show')"
+        )
+
+    @classmethod
+    def required_names(cls) -> tuple[str, ...]:
+        """The fields without a default (required settings), in declaration order."""
+        return tuple(
+            f.name
+            for f in dataclasses.fields(cls)
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        )
 
     @classmethod
     def build(cls: type[S], settings: S | None = None, overrides: Mapping[str, object] | None = None) -> S:
@@ -299,7 +380,12 @@ class Settings:
         for f in dataclasses.fields(cls):
             tp = hints[f.name]
             base, _ = _unwrap_optional(tp)
-            default = f.default.value if isinstance(f.default, enum.Enum) else f.default
+            if f.default_factory is not dataclasses.MISSING:
+                default: object = f.default_factory()
+            elif f.default is dataclasses.MISSING:
+                default = None
+            else:
+                default = f.default.value if isinstance(f.default, enum.Enum) else f.default
             row: SettingRow = {
                 "name": f.name,
                 "type": _type_name(tp),
@@ -313,6 +399,8 @@ class Settings:
                 row["range"] = _bounds_text(bounds)
             if f.metadata.get("trained", True) is False:
                 row["trained"] = False
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                row["required"] = True
             rows.append(row)
         return rows
 
@@ -327,7 +415,10 @@ def markdown_table(settings: type[Settings]) -> str:
     lines = ["| setting | type | default | allowed | meaning |", "| --- | --- | --- | --- | --- |"]
     for row in settings.describe():
         allowed = ", ".join(row.get("choices", [])) or row.get("range", "")
-        default = "(none)" if row["default"] is None else f"`{row['default']}`"
+        if row.get("required"):
+            default = "(required)"
+        else:
+            default = "(none)" if row["default"] is None else f"`{row['default']}`"
         text = str(row["help"]).replace("|", "\\|")
         if row.get("trained") is False:
             text += " (run time: changing it keeps the trained artifact)"

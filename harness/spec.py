@@ -48,10 +48,14 @@ class RobotSpec:
         hardware: True for a real arm; training on it needs an explicit opt-in.
         training_defaults: settings a controller should use on this robot unless the user
             sets them, by controller name (``{"trpo": {"steps": 3000000}}``): what depends
-            on the arm is declared by the arm, never guessed from its other fields. The
-            ``delta`` of ``"trpo"`` is also the step of the robot's dynamic babbling
-            (:func:`harness.datasets.default_delta`).
+            on the arm is declared by the arm, never guessed from its other fields.
         extra: free-form facts for tools and plugins (units, pressures per unit, ...).
+        babbling_delta: the step of the robot's dynamic babbling (Alg. 2's delta, a fraction
+            of the actuation range), for a collection that is not told one (``harness
+            collect dynamic``, ``harness models sweep``, a controller that babbles), so that
+            they babble as the arm's own pipeline does; None: the harness's default, 0.1
+            (:func:`harness.datasets.default_delta`). Contract 1.10; before it, the ``delta``
+            of ``training_defaults["trpo"]`` said this, and still does, with a warning.
     """
 
     name: str
@@ -69,6 +73,7 @@ class RobotSpec:
     hardware: bool = False
     training_defaults: dict[str, dict[str, Any]] = field(default_factory=dict, compare=False, hash=False)
     extra: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
+    babbling_delta: float | None = field(default=None, compare=False, hash=False)
 
     def __post_init__(self) -> None:
         if self.n_actuators < 1:
@@ -81,6 +86,8 @@ class RobotSpec:
             raise ValueError("tracked_points must start with 'tip'")
         if self.control_rate_hz <= 0:
             raise ValueError("control_rate_hz must be positive")
+        if self.babbling_delta is not None and not 0 < self.babbling_delta <= 1:  # NaN fails too
+            raise ValueError(f"babbling_delta must be in (0, 1], got {self.babbling_delta!r}")
         _check_families(self.scenarios)
 
     @property

@@ -28,7 +28,9 @@ from pathlib import Path
 from typing import Any
 
 from harness.errors import UserError
+from harness.settings import SettingError, setting
 from harness.spec import MAX_SEED, Scenario
+from harness.tables import Table, required, table_setting
 
 
 @dataclass(frozen=True)
@@ -73,37 +75,43 @@ class Suite:
         }
 
 
-_SUITE_KEYS: dict[str, type | tuple[type, ...]] = {
-    "name": str,
-    "description": str,
-    "seeds": list,
-    "scenarios": list,
-    "lead_in_s": (int, float),
-}
-_CASE_KEYS: dict[str, type | tuple[type, ...]] = {
-    "name": str,
-    "trajectory": str,
-    "params": dict,
-    "trajectory_seed": int,
-}
+@dataclass(frozen=True)
+class SuiteTable(Table):
+    """The ``[suite]`` table of a suite file."""
+
+    name: str = required("the suite's name")
+    description: str = setting("", "one line on what the suite measures")
+    seeds: tuple[int, ...] = setting((0,), "the seeds each case runs with", ge=0, le=MAX_SEED)
+    scenarios: tuple[str, ...] = setting(("nominal",), "the scenarios each case runs in")
+    lead_in_s: float = setting(3.0, "seconds of lead-in before each case is scored", ge=0, le=60)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.name.strip():
+            raise SettingError("key 'name' must not be empty")
+        for key in ("seeds", "scenarios"):
+            if not getattr(self, key):
+                raise SettingError(f"key {key!r} must not be empty")
+        try:  # a UserError of these is the table's: SettingError, which from_config prefixes
+            for s in self.scenarios:
+                Scenario.parse(s)
+            check_distinct(self.seeds, "key 'seeds'")
+            check_distinct(self.scenarios, "key 'scenarios'")
+        except SettingError:
+            raise
+        except UserError as exc:
+            raise SettingError(str(exc)) from None
 
 
-def _type_name(t: type | tuple[type, ...]) -> str:
-    if isinstance(t, tuple):
-        return " or ".join(x.__name__ for x in t)
-    return {"str": "string", "list": "array", "dict": "table", "int": "integer"}.get(t.__name__, t.__name__)
+@dataclass(frozen=True)
+class CaseTable(Table):
+    """One ``[[cases]]`` entry of a suite file."""
 
-
-def _check_table(where: str, table: dict[str, Any], keys: dict[str, Any], required: tuple[str, ...]) -> None:
-    for k, v in table.items():
-        if k not in keys:
-            raise UserError(f"{where}: unknown key {k!r}; allowed keys: {', '.join(keys)}")
-        t = keys[k]
-        if isinstance(v, bool) or not isinstance(v, t):
-            raise UserError(f"{where}: key {k!r} must be a {_type_name(t)}, got {type(v).__name__} {v!r}")
-    for k in required:
-        if k not in table:
-            raise UserError(f"{where}: missing required key {k!r}")
+    trajectory: str = required("the trajectory generator")
+    name: str = setting("", "the case's name (empty: the trajectory's)")
+    params: dict[str, object] = table_setting("the generator's parameters")
+    trajectory_seed: int | None = setting(None, "the seed of a random trajectory (empty: the run's)", ge=0,
+                                          le=MAX_SEED)  # fmt: skip
 
 
 def check_distinct(values: Sequence[Any], what: str) -> None:
@@ -124,25 +132,7 @@ def from_dict(data: dict[str, Any], source: str = "<suite>", known_trajectories:
     head = data.get("suite")
     if not isinstance(head, dict):
         raise UserError(f"{source}: missing [suite] table")
-    _check_table(f"{source} [suite]", head, _SUITE_KEYS, ("name",))
-    if not head["name"].strip():
-        raise UserError(f"{source} [suite]: 'name' must not be empty")
-    seeds = head.get("seeds", [0])
-    if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= MAX_SEED for s in seeds):
-        raise UserError(f"{source} [suite]: 'seeds' must be a non-empty array of integers in 0..{MAX_SEED}")
-    scenarios = head.get("scenarios", ["nominal"])
-    if not scenarios or not all(isinstance(s, str) for s in scenarios):
-        raise UserError(f"{source} [suite]: 'scenarios' must be a non-empty array of strings")
-    for s in scenarios:
-        try:
-            Scenario.parse(s)
-        except UserError as exc:
-            raise UserError(f"{source} [suite]: {exc}") from None
-    check_distinct(seeds, f"{source} [suite]: 'seeds'")
-    check_distinct(scenarios, f"{source} [suite]: 'scenarios'")
-    lead_in_s = float(head.get("lead_in_s", 3.0))
-    if not 0 <= lead_in_s <= 60:
-        raise UserError(f"{source} [suite]: 'lead_in_s' must be between 0 and 60 seconds")
+    table = SuiteTable.read(head, f"{source} [suite]")
 
     raw_cases = data.get("cases")
     if not isinstance(raw_cases, list) or not raw_cases:
@@ -151,30 +141,26 @@ def from_dict(data: dict[str, Any], source: str = "<suite>", known_trajectories:
     seen: set[str] = set()
     for i, c in enumerate(raw_cases, start=1):
         where = f"{source} case {i}"
-        if not isinstance(c, dict):
-            raise UserError(f"{where}: must be a table")
-        _check_table(where, c, _CASE_KEYS, ("trajectory",))
-        traj = c["trajectory"]
+        case = CaseTable.read(c, where)
+        traj = case.trajectory
         if known_trajectories is not None and traj not in known_trajectories:
             raise UserError(
                 f"{where}: unknown trajectory {traj!r}; known: {', '.join(sorted(known_trajectories))}" + _broken_note()
             )
-        name = c.get("name", traj)
+        name = case.name if "name" in c else traj
         if not name.strip():
-            raise UserError(f"{where}: 'name' must not be empty")
-        if c.get("trajectory_seed") is not None and not 0 <= c["trajectory_seed"] <= MAX_SEED:
-            raise UserError(f"{where}: 'trajectory_seed' must be in 0..{MAX_SEED}")
+            raise UserError(f"{where}: key 'name' must not be empty")
         if name in seen:
             raise UserError(f"{where}: case name {name!r} is used twice; give each case a distinct 'name'")
         seen.add(name)
-        cases.append(Case(name, traj, dict(c.get("params", {})), c.get("trajectory_seed")))
+        cases.append(Case(name, traj, case.params, case.trajectory_seed))
     return Suite(
-        name=head["name"],
+        name=table.name,
         cases=tuple(cases),
-        seeds=tuple(seeds),
-        scenarios=tuple(scenarios),
-        lead_in_s=lead_in_s,
-        description=head.get("description", ""),
+        seeds=table.seeds,
+        scenarios=table.scenarios,
+        lead_in_s=table.lead_in_s,
+        description=table.description,
         source=source,
     )
 

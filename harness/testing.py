@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from harness._arrays import to_numpy
+from harness.errors import UserError
 from harness.interfaces import Controller, Robot, SamplesReachable, StaticInverse, UnreportedMeta, adapt_legacy
 from harness.spec import LEGACY_FAMILIES, NOMINAL, RobotSpec, Scenario, builtin_scenario_families, scenario_families
 
@@ -415,6 +416,21 @@ def check_executor(name: str) -> None:
 # --------------------------------------------------------------------------- any installed plugin
 
 
+def default_robot() -> str:
+    """The robot a check plays on when none is named: the installed robot record tagged
+    ``default`` (the first by name if several are), or a ``UserError`` asking for one."""
+    from harness import plugins
+
+    robots = plugins.registry().records("robot")
+    tagged = sorted(name for name, record in robots.items() if "default" in record.capabilities)
+    if not tagged:
+        raise UserError(
+            f"no installed robot is tagged 'default': name the robot to check on (--robot; installed: "
+            f"{', '.join(sorted(robots)) or 'none'})"
+        )
+    return tagged[0]
+
+
 def plugin_findings(
     name: str,
     *,
@@ -430,7 +446,8 @@ def plugin_findings(
     needs a cached artifact, or ``train``); a model is fitted on the dataset ``data`` and
     saved and loaded; a trajectory is built for ``robot``; a scenario family's example is
     parsed, and played on ``robot`` when one is named; a metric measures a known case; a
-    sweep executor is built."""
+    sweep executor is built. Without ``robot``, what needs one plays on the robot tagged
+    ``default`` (:func:`default_robot`)."""
     from harness import plugins, runner
 
     records = plugins.find(name)
@@ -439,7 +456,7 @@ def plugin_findings(
     # check with one UserError before anything runs.
     needs_robot = {r.kind for r in records} - {"robot", "metric", "executor"} - ({"scenario"} if not robot else set())
     if needs_robot:
-        runner.make_robot(robot or "i-support", robot_settings or {})[0].close()
+        runner.make_robot(robot or default_robot(), robot_settings or {})[0].close()
     for record in records:
         try:
             schema = record.load_settings() if record.kind in ("robot", "controller", "model") else None
@@ -479,7 +496,7 @@ def _record_findings(
             return scenario_family_findings(record.name, played, steps=steps)
         finally:
             played.close()
-    target, _ = runner.make_robot(robot or "i-support", robot_settings)
+    target, _ = runner.make_robot(robot or default_robot(), robot_settings)
     spec = target.spec
     target.close()
     if record.kind == "suite":
@@ -488,13 +505,12 @@ def _record_findings(
         return trajectory_findings(record.name, spec, settings)
     if record.kind == "model":
         return _model_findings(record, settings, data)
-    return _controller_findings_trained(record.name, settings, robot or "i-support", robot_settings, spec, train)
+    return _controller_findings_trained(record.name, settings, robot or default_robot(), robot_settings, spec, train)
 
 
 def _suite_findings(name: str, spec: RobotSpec) -> list[str]:
     """Every case of suite ``name`` built for ``spec`` (a case that does not build is a finding)."""
     from harness import suite, trajectories
-    from harness.errors import UserError
     from harness.spec import Scenario
 
     s = suite.load(name)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+import harness
 from harness import UserError, datasets
 from harness_testplugin import GAIN, REST, LagArm
 
@@ -23,11 +24,11 @@ def test_dynamic_babbling_follows_alg_2_and_aligns_tau_t_with_x_t(tmp_path):
         np.testing.assert_allclose(x[1:], x[:-1] + 0.6 * (goal - x[:-1]), atol=1e-12)
 
 
-def test_dynamic_babbling_defaults_to_the_step_the_robots_closed_loop_declares(tmp_path):
-    """A robot whose ``trpo`` defaults carry a babbling step (the realistic twins: §6.1's
-    20 %) babbles dynamically at that step unless told otherwise; static babbling keeps 10 %."""
+def test_dynamic_babbling_defaults_to_the_step_the_robot_declares(tmp_path):
+    """A robot that declares a babbling step (the realistic twins: §6.1's 20 %) babbles
+    dynamically at that step unless told otherwise; static babbling keeps 10 %."""
     arm = LagArm(alpha=0.6)
-    arm.spec = replace(arm.spec, training_defaults={"trpo": {"delta": 0.3}})
+    arm.spec = replace(arm.spec, babbling_delta=0.3)
     out = datasets.collect(arm, "dynamic", 300, tmp_path / "d.mcap", seed=1, chains=1, progress=False)
     ds = datasets.load(out)
     assert ds.meta["params"]["delta"] == 0.3
@@ -36,6 +37,17 @@ def test_dynamic_babbling_defaults_to_the_step_the_robots_closed_loop_declares(t
     assert datasets.default_delta(arm.spec, "static") == datasets.DEFAULT_DELTA == 0.1
     given = datasets.collect(arm, "dynamic", 30, tmp_path / "g.mcap", seed=1, chains=1, delta=0.05, progress=False)
     assert datasets.load(given).meta["params"]["delta"] == 0.05
+
+
+def test_the_step_declared_the_contract_1_9_way_is_still_read_with_a_warning():
+    """Before contract 1.10 the step was the ``delta`` of ``training_defaults["trpo"]``."""
+    spec = replace(LagArm(alpha=0.6).spec, name="old-arm", training_defaults={"trpo": {"delta": 0.25}})
+    with pytest.warns(harness.PluginDeprecationWarning, match="babbling_delta"):
+        assert datasets.default_delta(spec, "dynamic") == 0.25
+    assert datasets.default_delta(replace(spec, babbling_delta=0.05), "dynamic") == 0.05  # the new field wins
+    assert datasets.default_delta(replace(spec, training_defaults={}), "dynamic") == datasets.DEFAULT_DELTA
+    with pytest.raises(ValueError, match="babbling_delta must be in"):
+        replace(spec, babbling_delta=0.0)
 
 
 def test_static_babbling_follows_alg_1(tmp_path):

@@ -1,6 +1,6 @@
 """The real-arm package is the hardware plugin's (``harness_plugins.hardware``); its old paths
 (``harness.hardware``, ``harness.hardware.NAME``, ``harness.hardware_cli``) stay importable
-until 0.8.0, each warning once and giving the very same objects; the core imports nothing
+until 0.9.0, each warning once and giving the very same objects; the core imports nothing
 else of the plugins."""
 
 from __future__ import annotations
@@ -54,10 +54,10 @@ def test_each_old_module_path_warns_once_and_is_the_new_module(name):
     # the package's own warning, then the module's: each once, although imported twice
     assert len(got["moved"]) == 2, got
     assert got["moved"][0].startswith(
-        "harness.hardware is deprecated and goes in 0.8.0: import harness_plugins.hardware"
+        "harness.hardware is deprecated and goes in 0.9.0: import harness_plugins.hardware"
     )
     assert got["moved"][1].startswith(
-        f"harness.hardware.{name} is deprecated and goes in 0.8.0: import harness_plugins.hardware.{name}"
+        f"harness.hardware.{name} is deprecated and goes in 0.9.0: import harness_plugins.hardware.{name}"
     )
     assert got["name"] == got["spec"] == f"harness_plugins.hardware.{name}"  # the module keeps its own identity
 
@@ -68,7 +68,7 @@ def test_the_old_package_and_command_module_warn_once_and_are_the_new_ones():
     got = _old("harness.hardware_cli", "harness_plugins.hardware.cli")
     assert got["same"] and len(got["moved"]) == 1, got
     assert got["moved"][0].startswith(
-        "harness.hardware_cli is deprecated and goes in 0.8.0: import harness_plugins.hardware.cli"
+        "harness.hardware_cli is deprecated and goes in 0.9.0: import harness_plugins.hardware.cli"
     )
 
 

@@ -248,7 +248,7 @@ def test_mppi_trains_its_forward_model_and_tracks_through_the_harness(tmp_path):
 
 def test_mppi_babbles_as_trpo_does_on_each_robot():
     r1 = _robot("i-support-r1").spec
-    assert MPPIController().babbling_delta(r1) == r1.training_defaults["trpo"]["delta"] == 0.2
+    assert MPPIController().babbling_delta(r1) == r1.babbling_delta == r1.training_defaults["trpo"]["delta"] == 0.2
     assert MPPIController().babbling_delta(_robot("i-support").spec) == 0.1
     assert MPPIController(delta=0.3).babbling_delta(r1) == 0.3
 

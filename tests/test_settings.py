@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
 
 import pytest
 
 from harness import MAX_SEED
-from harness.settings import SettingError, Settings, derived_seed, markdown_table, setting
+from harness.settings import (
+    SettingError,
+    Settings,
+    derived_seed,
+    markdown_table,
+    setting,
+)
+from harness.tables import Table, required
 
 
 class Mode(StrEnum):
@@ -119,3 +126,68 @@ def test_derived_seeds_keep_their_value_in_range_and_are_hashed_into_it_beyond()
     assert 1_000_000 <= derived_seed(3, low=1_000_000) <= MAX_SEED
     with pytest.raises(ValueError):
         derived_seed(1, low=MAX_SEED + 1)
+
+
+@dataclass(frozen=True)
+class Shaped(Settings):
+    gains: tuple[float, ...] = setting((1.0, 2.0), "a gain per axis", gt=0)
+    labels: tuple[str, ...] | None = setting(None, "optional labels")
+    extra: dict[str, object] = field(default_factory=dict, metadata={"help": "free-form values"})
+
+
+@dataclass(frozen=True)
+class Needs(Settings):
+    port: str = field(metadata={"help": "the serial port"})  # no default: required
+    rate: int = setting(10, "Hz", ge=1)
+
+
+def test_arrays_are_checked_item_by_item_and_kept_as_tuples():
+    s = Shaped.from_config({"gains": [3, 0.5], "labels": ["a"], "extra": {"k": [1]}})
+    assert s.gains == (3.0, 0.5) and all(isinstance(g, float) for g in s.gains)
+    assert s.labels == ("a",) and s.extra == {"k": [1]}
+    assert Shaped().extra == {} and Shaped().extra is not Shaped().extra  # no shared default
+    for config, fragment in [
+        ({"gains": 3}, "gains must be an array of numbers > 0, got 3"),
+        ({"gains": [1, 0]}, "gains must be an array of numbers > 0, got [1, 0]"),
+        ({"gains": [1, "x"]}, "got [1, 'x']"),
+        ({"labels": [1]}, "labels must be an array of strings (or empty)"),
+        ({"extra": [1]}, "extra must be a table, got [1]"),
+    ]:
+        with pytest.raises(SettingError) as err:
+            Shaped.from_config(config, owner="robot arm")
+        assert str(err.value).startswith("robot arm setting ") and fragment in str(err.value), str(err.value)
+
+
+def test_a_required_setting_left_out_is_named():
+    assert Needs.from_config({"port": "/dev/ttyUSB0"}).rate == 10
+    with pytest.raises(SettingError, match="^robot arm missing required setting 'port'$"):
+        Needs.from_config({"rate": 5}, owner="robot arm")
+    rows = {r["name"]: r for r in Needs.describe()}
+    assert rows["port"]["required"] is True and "required" not in rows["rate"]
+    assert "| `port` | str | (required) |" in markdown_table(Needs)
+    assert {r["name"]: r["type"] for r in Shaped.describe()} == {
+        "gains": "list[float]",
+        "labels": "list[str]?",
+        "extra": "table",
+    }
+
+
+def test_a_file_table_speaks_of_keys_and_names_the_file():
+    @dataclass(frozen=True)
+    class Head(Table):
+        name: str = required("a name")
+        seeds: tuple[int, ...] = setting((0,), "seeds", ge=0, le=MAX_SEED)
+
+    assert Head.read({"name": "x", "seeds": [1, 2]}, "f.toml [head]").seeds == (1, 2)
+    for table, message in [
+        ({"name": "x", "colour": 1}, "f.toml [head]: unknown key 'colour'; allowed keys: name, seeds"),
+        ({"seeds": [1]}, "f.toml [head]: missing required key 'name'"),
+        (
+            {"name": "x", "seeds": [True]},
+            f"f.toml [head]: key 'seeds' must be an array of integers >= 0 and <= {MAX_SEED}, got [True]",
+        ),
+        ([1], "f.toml [head]: must be a table"),
+    ]:
+        with pytest.raises(SettingError) as err:
+            Head.read(table, "f.toml [head]")
+        assert str(err.value) == message

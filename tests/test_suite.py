@@ -43,7 +43,22 @@ def test_a_valid_file_loads(tmp_path):
     "text,needle",
     [
         (GOOD.replace("seeds = [0, 1]", "seeds = [0, 1]\ncolour = 'red'"), "unknown key 'colour'"),
-        (GOOD.replace("seeds = [0, 1]", "seeds = 3"), "'seeds' must be a array"),
+        (GOOD.replace("seeds = [0, 1]", "seeds = 3"), "key 'seeds' must be an array of integers"),
+        (GOOD.replace("seeds = [0, 1]", "seeds = []"), "key 'seeds' must not be empty"),
+        (GOOD.replace("seeds = [0, 1]", "seeds = [0, 0]"), "key 'seeds' names 0 twice"),
+        (
+            GOOD.replace("seeds = [0, 1]", "seeds = [0, 1]\nlead_in_s = 61"),
+            "key 'lead_in_s' must be a number >= 0 and <= 60",
+        ),
+        (
+            GOOD.replace("seeds = [0, 1]", "seeds = [0, 1]\nname = ''").replace('name = "mine"', ""),
+            "key 'name' must not be empty",
+        ),
+        (GOOD.replace('trajectory = "circle-v1"', 'name = "c"'), "case 1: missing required key 'trajectory'"),
+        (
+            GOOD.replace("trajectory_seed = 7", "trajectory_seed = -1"),
+            "case 2: key 'trajectory_seed' must be an integer (or empty) >= 0",
+        ),
         (GOOD.replace('trajectory = "circle-v1"', 'trajectory = "square-v1"'), "unknown trajectory 'square-v1'"),
         (GOOD.replace('"payload-25g"', '"payload-heavy"'), "unknown scenario 'payload-heavy'"),
         (GOOD.replace("params = { laps = 1 }", "params = 1"), "'params' must be a table"),

@@ -152,11 +152,21 @@ def test_bad_seeds_are_refused(items, match):
         ('controllers = []\nrobots = ["test-arm"]', "", "non-empty array"),
         ('controllers = ["ik"]\nrobots = ["test-arm"]\nsuite = "standard"', "", "not both"),
         ('controllers = ["ik"]\nrobots = ["test-arm"]\nscenarios = ["payload-lots"]', "", "payload"),
+        ('robots = ["test-arm"]', "", r"\[sweep\]: missing required key 'controllers'"),
+        ('controllers = ["ik", "ik"]\nrobots = ["test-arm"]', "", "key 'controllers' lists a name twice"),
+        ('controllers = [1]\nrobots = ["test-arm"]', "", "key 'controllers' must be an array of strings, got \\[1\\]"),
+        ('controllers = "ik"\nrobots = "test-arm"\nname = " "', "", "key 'name' must be a non-empty string"),
+        ('controllers = "ik"\nrobots = "test-arm"\nsuite = 3', "", "key 'suite' must be a string"),
     ],
 )
 def test_bad_sweep_files_are_one_user_error(tmp_path, head, tail, match):
     with pytest.raises(UserError, match=match):
         sweep.load_file(sweep_file(tmp_path, head, tail))
+
+
+def test_a_single_name_in_a_sweep_file_is_a_list_of_one(tmp_path):
+    spec = sweep.load_file(sweep_file(tmp_path, 'controllers = "ik"\nrobots = "test-arm"\nscenarios = "nominal"'))
+    assert (spec.controllers, spec.robots, spec.scenarios, spec.name) == (("ik",), ("test-arm",), ("nominal",), "grid")
 
 
 def test_bad_variants_are_refused_before_anything_runs(tmp_path):

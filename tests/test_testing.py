@@ -1,6 +1,7 @@
 import pytest
 import torch
 
+from harness import UserError
 from harness.cli import main
 from harness.testing import ConformanceError, check_controller, check_robot, check_trajectory, robot_findings
 from harness_testplugin import InverseController, LagArm, NanController, arm_spec
@@ -96,3 +97,19 @@ def test_plugins_check_prints_one_line_per_finding_and_exits_1(capsys):
     ]
     assert main(["plugins", "check", "ik", "--robot", "test-arm"]) == 1
     assert "not trained for test-arm: pass --train" in capsys.readouterr().out
+
+
+def test_without_a_robot_a_check_plays_on_the_robot_tagged_default(capsys, monkeypatch):
+    from harness import plugins
+    from harness.testing import default_robot
+
+    assert default_robot() == "i-support"  # the first-party record carries the tag
+    assert main(["plugins", "check", "circle-v1"]) == 0
+    assert capsys.readouterr().out.splitlines() == ["circle-v1: ok"]
+    robots = plugins.registry().records("robot")
+    untagged = {n: r for n, r in robots.items() if "default" not in r.capabilities}
+    monkeypatch.setitem(plugins.registry()._records, "robot", untagged)
+    with pytest.raises(UserError, match="no installed robot is tagged 'default': name the robot to check on"):
+        default_robot()
+    assert main(["plugins", "check", "circle-v1"]) == 2
+    assert "--robot" in capsys.readouterr().err

@@ -209,3 +209,28 @@ def test_a_policy_keeps_its_action_scale_on_an_arm_with_a_higher_bound():
     torch.testing.assert_close(task.actuation(torch.zeros(1, spec.n_actuators))[0], ((low + high) / 2).float())
     torch.testing.assert_close(task.actuation(beyond)[0], (low + 1.25 * (high - low)).float())
     torch.testing.assert_close(task.actuation(torch.full((1, spec.n_actuators), 9.0))[0], 1.5 * high.float())
+
+
+def test_calibrate_delta_m_plays_a_named_controller_or_the_robots_own_static_inverse(capsys, monkeypatch):
+    """Without --controller the robot's own static inverse plays the circle; a named
+    controller's actuations, recorded on the undisturbed arm, play it otherwise."""
+    import json
+    from typing import Protocol, runtime_checkable
+
+    from harness import calibration_cli
+    from harness.cli import main
+
+    argv = ["calibrate", "delta-m", "--robot", "test-arm", "--scenario", "payload-25g", "--json"]
+    assert main(argv) == 0
+    own = json.loads(capsys.readouterr().out)
+    assert main([*argv, "--controller", "test-inverse"]) == 0
+    named = json.loads(capsys.readouterr().out)
+    assert abs(named["lsq"][2] - own["lsq"][2]) < 0.05 and named["lsq"][2] > 1  # the same sag, by another plan
+
+    @runtime_checkable
+    class Nothing(Protocol):
+        def no_such_method(self) -> None: ...
+
+    monkeypatch.setattr(calibration_cli, "StaticInverse", Nothing)
+    assert main(argv) == 2
+    assert "test-arm has no static inverse" in capsys.readouterr().err

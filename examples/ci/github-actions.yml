@@ -20,7 +20,7 @@ jobs:
     runs-on: ubuntu-latest
     env:
       HARNESS_REPO: ${{ vars.HARNESS_REPO }}
-      HARNESS_REF: v0.7.0       # the harness's release tag; bump it to upgrade
+      HARNESS_REF: v0.8.0       # the harness's release tag; bump it to upgrade
       HARNESS_CACHE_DIR: ${{ github.workspace }}/.harness-cache
       CONTROLLER: id
       ROBOT: i-support

@@ -12,7 +12,7 @@
 tracking-gate:
   image: python:3.11
   variables:
-    HARNESS_REF: v0.7.0         # the harness's release tag; bump it to upgrade
+    HARNESS_REF: v0.8.0         # the harness's release tag; bump it to upgrade
     HARNESS_CACHE_DIR: "$CI_PROJECT_DIR/.harness-cache"
     CONTROLLER: id
     ROBOT: i-support

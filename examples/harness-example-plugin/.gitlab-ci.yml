@@ -6,7 +6,7 @@
 test:
   image: python:3.11
   variables:
-    HARNESS_REF: v0.7.0         # the harness release this plugin is tested against
+    HARNESS_REF: v0.8.0         # the harness release this plugin is tested against
     PIP_ROOT_USER_ACTION: ignore  # the image's pip runs as root: no warning about it
   script:
     - |

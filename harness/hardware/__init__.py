@@ -1,7 +1,7 @@
 """Deprecated: the real-arm package is the hardware plugin's now, ``harness_plugins.hardware``.
 
 ``harness.hardware`` and each of its modules (``harness.hardware.driver``, ``.rig``, ...:
-``harness_plugins.hardware.MODULES``) stay importable until 0.8.0, each with one
+``harness_plugins.hardware.MODULES``) stay importable until 0.9.0, each with one
 ``harness.PluginDeprecationWarning`` naming its new path. They are the new modules
 themselves, not copies: every name is the same object under both paths, so ``isinstance``
 holds across them and a patch through one path patches the other.
@@ -24,7 +24,7 @@ from typing import Any
 import harness_plugins.hardware as _new
 from harness.interfaces import PluginDeprecationWarning
 
-REMOVED_IN = "0.8.0"
+REMOVED_IN = "0.9.0"
 
 
 def _moved(old: str, new: str) -> str:

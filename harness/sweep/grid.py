@@ -18,8 +18,10 @@ from typing import Any
 import tomli_w
 
 from harness.errors import UserError
+from harness.settings import SettingError, setting
 from harness.spec import MAX_SEED
 from harness.suite import Suite
+from harness.tables import Table, required
 
 MAX_CELLS = 10_000  # a grid that large is a typo, not a plan
 MAX_SEEDS = 1_000
@@ -197,17 +199,41 @@ def _settings_table(raw: Any, names: tuple[str, ...], what: str, where: str) -> 
     return out
 
 
-def _names(raw: Any, key: str, where: str) -> tuple[str, ...]:
-    if isinstance(raw, str):
-        raw = [raw]
-    if not isinstance(raw, list) or not raw or not all(isinstance(x, str) and x for x in raw):
-        raise UserError(f"{where}: '{key}' must be a non-empty array of names")
-    if len(set(raw)) != len(raw):
-        raise UserError(f"{where}: '{key}' lists a name twice")
-    return tuple(raw)
+def _names(names: tuple[str, ...], key: str) -> None:
+    if not names or not all(names):
+        raise SettingError(f"key {key!r} must be a non-empty array of names")
+    if len(set(names)) != len(names):
+        raise SettingError(f"key {key!r} lists a name twice")
 
 
-_SWEEP_KEYS = ("name", "suite", "controllers", "robots", "scenarios", "seeds")
+@dataclass(frozen=True)
+class SweepTable(Table):
+    """The ``[sweep]`` table of a sweep file (a single name is read as a list of one)."""
+
+    controllers: tuple[str, ...] = required("the controllers swept")
+    robots: tuple[str, ...] = required("the robots swept")
+    name: str = setting("sweep", "the sweep's name (a sweep file's own name when it has none)")
+    suite: str | None = setting(None, "a suite's name or a .toml path (default standard; or an inline [suite])")
+    scenarios: tuple[str, ...] | None = setting(None, "the scenarios (default: the suite's)")
+    seeds: object = setting(None, "seeds: integers or ranges such as 0-4, or a string of them (default: the suite's)")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.name.strip():
+            raise SettingError("key 'name' must be a non-empty string")
+        if self.suite is not None and not self.suite:
+            raise SettingError("key 'suite' must be a suite name or a path to a .toml file")
+        _names(self.controllers, "controllers")
+        _names(self.robots, "robots")
+        if self.scenarios is not None:
+            _names(self.scenarios, "scenarios")
+
+    @classmethod
+    def read_head(cls, head: dict[str, Any], where: str) -> SweepTable:
+        """The checked ``[sweep]`` table; a bare string where names are listed is a list of one."""
+        head = {k: [v] if k in ("controllers", "robots", "scenarios") and isinstance(v, str) else v
+                for k, v in head.items()}  # fmt: skip
+        return cls.read(head, where)
 
 
 def from_dict(data: dict[str, Any], source: str = "<sweep>", base_dir: Path | None = None) -> SweepSpec:
@@ -223,23 +249,17 @@ def from_dict(data: dict[str, Any], source: str = "<sweep>", base_dir: Path | No
     head = data.get("sweep")
     if not isinstance(head, dict):
         raise UserError(f"{source}: missing [sweep] table")
-    for k in head:
-        if k not in _SWEEP_KEYS:
-            raise UserError(f"{source} [sweep]: unknown key {k!r}; allowed keys: {', '.join(_SWEEP_KEYS)}")
     where = f"{source} [sweep]"
-    suite_obj = _suite_of(data, head, where, source, base_dir)
-    sweep_name = head.get("name", "sweep")
-    if not isinstance(sweep_name, str) or not sweep_name.strip():
-        raise UserError(f"{where}: 'name' must be a non-empty string")
-    controllers = _names(head.get("controllers"), "controllers", where)
-    robots = _names(head.get("robots"), "robots", where)
-    scenarios = _names(head.get("scenarios", list(suite_obj.scenarios)), "scenarios", where)
+    table = SweepTable.read_head(head, where)
+    suite_obj = _suite_of(data, table, where, source, base_dir)
+    controllers, robots = table.controllers, table.robots
+    scenarios = table.scenarios if table.scenarios is not None else suite_obj.scenarios
     for s in scenarios:
         try:
             Scenario.parse(s)
         except UserError as exc:
             raise UserError(f"{where}: {exc}") from None
-    raw_seeds = head.get("seeds", list(suite_obj.seeds))
+    raw_seeds = table.seeds if table.seeds is not None else list(suite_obj.seeds)
     seeds = parse_seeds(raw_seeds if isinstance(raw_seeds, list) else [raw_seeds], f"{where} seeds")
     settings = _settings_table(data.get("settings", {}), controllers, "settings", source)
     robot_settings = _settings_table(data.get("robot_settings", {}), robots, "robot_settings", source)
@@ -247,7 +267,7 @@ def from_dict(data: dict[str, Any], source: str = "<sweep>", base_dir: Path | No
     if n > MAX_CELLS:  # counted before anything is expanded
         raise UserError(f"{source}: the grid has {n} cells; a sweep holds at most {MAX_CELLS}")
     return SweepSpec(
-        name=sweep_name.strip(),
+        name=table.name.strip(),
         suite=suite_obj,
         controllers=controllers,
         robots=robots,
@@ -258,20 +278,18 @@ def from_dict(data: dict[str, Any], source: str = "<sweep>", base_dir: Path | No
     )
 
 
-def _suite_of(data: dict[str, Any], head: dict[str, Any], where: str, source: str, base_dir: Path | None) -> Any:
+def _suite_of(data: dict[str, Any], head: SweepTable, where: str, source: str, base_dir: Path | None) -> Any:
     """The sweep's suite: ``[sweep] suite`` (a name, or a path from ``base_dir``) or inline."""
     from harness import suite as suites
 
     inline = "suite" in data or "cases" in data
-    if inline and "suite" in head:
+    if inline and head.suite is not None:
         raise UserError(f"{where}: give the suite either as [sweep] suite or as an inline [suite] table, not both")
     if inline:
         return suites.from_dict(
             {"suite": data.get("suite"), "cases": data.get("cases")}, source, suites.known_trajectories()
         )
-    name = head.get("suite", "standard")
-    if not isinstance(name, str) or not name:
-        raise UserError(f"{where}: 'suite' must be a suite name or a path to a .toml file")
+    name = head.suite if head.suite is not None else "standard"
     rel = base_dir / name if base_dir is not None else None
     return suites.load(rel if rel is not None and rel.is_file() else name)
 

@@ -226,11 +226,11 @@ class MPPIController(harness.TrainableController):
         return FMLSTM(horizon=s.horizon, epochs=s.fm_epochs, batch_size=s.fm_batch, lr=s.fm_lr, seed=seed)
 
     def babbling_delta(self, spec: harness.RobotSpec) -> float:
-        """The babbling step: the setting, else the one the robot declares for ``trpo``
-        (the same dynamic babbling that ``trpo``'s forward models learn from), else 0.1."""
+        """The babbling step: the setting, else the one the robot declares (``babbling_delta``:
+        the same dynamic babbling that ``trpo``'s forward models learn from), else 0.1."""
         if self.settings.delta is not None:
             return self.settings.delta
-        return float(spec.training_defaults.get("trpo", {}).get("delta", 0.1))
+        return datasets.default_delta(spec, datasets.Babbling.DYNAMIC)
 
     def fit(
         self, robot_factory: Callable[[], harness.Robot], *, seed: int, workdir: Path, progress: bool = True

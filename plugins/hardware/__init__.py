@@ -25,7 +25,7 @@ built, and the twin only by the rig):
 - ``harness_plugins.hardware.rig``: :class:`~harness_plugins.hardware.rig.Rig` (imports the twin's
   plugin through the registry when built).
 
-Until 0.8.0 the same modules are importable, deprecated, as ``harness.hardware``.
+Until 0.9.0 the same modules are importable, deprecated, as ``harness.hardware``.
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ MODULES = (
     "timing",
     "tracker",
 )
-"""The package's modules (each also importable, until 0.8.0, as ``harness.hardware.NAME``)."""
+"""The package's modules (each also importable, until 0.9.0, as ``harness.hardware.NAME``)."""
 
 
 def __getattr__(name: str) -> Any:  # PEP 562

@@ -26,7 +26,7 @@ def harness_robots() -> list[harness.RobotRecord]:
             factory=f"{_P}.twins:ISupport",
             description="I-Support twin (§2.1): 1 PCC module, 3 chambers, box digits 0-100, Lagrangian dynamics",
             version="1",
-            capabilities=_TWIN_CAPS,
+            capabilities=(*_TWIN_CAPS, "default"),  # the robot a check plays on when none is named
             settings=f"{_S}:ISupportSettings",
         ),
         harness.RobotRecord(

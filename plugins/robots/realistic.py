@@ -117,7 +117,7 @@ class RealisticMixin(PCCTwin):
         for name in ("trpo", "trpo-robust"):  # the controllers that babble (their ``delta``)
             defaults[name] = {**defaults.get(name, {}), "delta": BABBLING_DELTA}
         extra = {**self.spec.extra, "calibration": CALIBRATION}
-        self.spec = replace(self.spec, training_defaults=defaults, extra=extra)
+        self.spec = replace(self.spec, training_defaults=defaults, extra=extra, babbling_delta=BABBLING_DELTA)
         e = self.settings
         k, n = self.nominal.n_chambers, self.nominal.n
         self._band = e.regulator_band_mbar * MBAR

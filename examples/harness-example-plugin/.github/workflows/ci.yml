@@ -14,7 +14,7 @@ jobs:
     runs-on: ubuntu-latest
     env:
       HARNESS_REPO: ${{ vars.HARNESS_REPO }}
-      HARNESS_REF: v0.7.0       # the harness release this plugin is tested against
+      HARNESS_REF: v0.8.0       # the harness release this plugin is tested against
     steps:
       - uses: actions/checkout@v4
       - uses: actions/setup-python@v5
