@@ -181,3 +181,26 @@ def test_a_fit_that_stops_early_says_so_and_every_fit_ends_with_its_held_out_err
     )
     FMANN(horizon=1, epochs=2).fit(fresh, progress=False)
     assert capsys.readouterr().err == ""  # quiet means quiet
+
+
+def test_a_fit_saved_into_a_folder_appears_only_whole_and_replaces_a_half_one(dyn, tmp_path):
+    """What a resumed pipeline takes for done (a model folder's meta.json) is written only
+    once the model is whole: saved beside as NAME.part, then renamed."""
+    from harness_plugins.models.nets import fit_into
+
+    target = tmp_path / "fm-ann"
+    target.mkdir()
+    (target / "meta.json").write_text("{}")  # what an interrupted save left
+    fit_into(FMANN(horizon=2, epochs=2, batch_size=128), dyn, target, progress=False)
+    assert json.loads((target / "meta.json").read_text())["model"] == "fm-ann"
+    FMANN.load(target)  # whole: its manifest covers meta and weights
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fm-ann"]
+
+    class Boom(FMANN):
+        def save(self, directory):
+            super().save(directory)
+            raise KeyboardInterrupt  # an interruption after the files, before the rename
+
+    with pytest.raises(KeyboardInterrupt):
+        fit_into(Boom(horizon=2, epochs=2, batch_size=128), dyn, tmp_path / "fm-lstm", progress=False)
+    assert not (tmp_path / "fm-lstm").exists()

@@ -54,6 +54,7 @@ from harness.artifacts import check_spec
 from harness.progress import Stages
 from harness.settings import derived_seed
 from harness_plugins.controllers.settings import MPPISettings, OracleSettings, PlannerSettings
+from harness_plugins.models.nets import fit_into
 
 _F64 = torch.float64
 _MM2 = 1.0e6  # m^2 -> mm^2
@@ -270,7 +271,7 @@ class MPPIController(harness.TrainableController):
                 f"{len(ds)} samples, horizon T = {fm.horizon}, at most {fm.settings.epochs} epochs (stopping after "
                 f"{fm.settings.patience} without a better validation loss)",
             )
-            fm.fit(ds, progress=progress).save(workdir / "fm-lstm")
+            fit_into(fm, ds, workdir / "fm-lstm", progress=progress)
         test = json.loads((workdir / "fm-lstm" / "meta.json").read_text())["test"]
         self.meta = {"fm_lstm_test": test}
         trained = {k: v for k, v in s.to_dict().items() if k not in s.run_time_settings()}  # the planner's are not

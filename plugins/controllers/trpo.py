@@ -45,6 +45,7 @@ from harness.results import write_curve
 from harness.settings import derived_seed
 from harness_plugins.controllers.settings import TRPOSettings
 from harness_plugins.controllers.trpo_env import Task, TrackingCore, make_torchrl_env, trajectory_bank
+from harness_plugins.models.nets import fit_into
 
 # ---------------------------------------------------------------------------- 1. settings
 # ``TRPOSettings`` (plugins/controllers/settings.py): every hyperparameter with its
@@ -448,6 +449,21 @@ class TRPOController(harness.TrainableController):
             for cls, name in ((FMANN, "fm-ann"), (FMLSTM, "fm-lstm"))
         ]
 
+    def _fit_forward_models(self, seed: int, data: Path, workdir: Path, stages: Stages) -> None:
+        """Both forward models on the babbling ``data``, each saved in ``workdir`` once whole."""
+        ds = None
+        for fm, name in self._forward_models(seed):
+            if (workdir / name / "meta.json").exists():
+                stages.skip(f"fit {name}")
+                continue
+            ds = ds or datasets.load(data)
+            stages.start(
+                f"fit {name}",
+                f"{len(ds)} samples, horizon T = {fm.horizon}, at most {fm.settings.epochs} epochs (stopping after "
+                f"{fm.settings.patience} without a better validation loss)",
+            )
+            fit_into(fm, ds, workdir / name, progress=stages.enabled)
+
     # ------------------------------------------------------------------ pipeline
     def fit(
         self,
@@ -489,18 +505,7 @@ class TRPOController(harness.TrainableController):
                 progress=progress,
             )
             (workdir / "dynamic.done").touch()
-        ds = None
-        for fm, name in self._forward_models(seed):
-            if (workdir / name / "meta.json").exists():
-                stages.skip(f"fit {name}")
-                continue
-            ds = ds or datasets.load(data)
-            stages.start(
-                f"fit {name}",
-                f"{len(ds)} samples, horizon T = {fm.horizon}, at most {fm.settings.epochs} epochs (stopping after "
-                f"{fm.settings.patience} without a better validation loss)",
-            )
-            fm.fit(ds, progress=progress).save(workdir / name)
+        self._fit_forward_models(seed, data, workdir, stages)
         sim = LSTMSimulator(model=str(workdir / "fm-lstm"), simple=str(workdir / "fm-ann"))
         spec = sim.spec
         # the run's seed plus the setting's, kept in range for the largest of both (derived_seed)

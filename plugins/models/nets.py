@@ -608,3 +608,19 @@ class IDLSTM(InverseDynamics):
 
     def features(self, seq: Tensor) -> Tensor:
         return seq.flip(1)  # oldest first
+
+
+def fit_into(model: NetModel, dataset: Any, target: Path, *, progress: bool = True) -> NetModel:
+    """``model.fit(dataset)`` saved as ``target`` through ``target.part``: ``target`` (whose
+    ``meta.json`` a resumed pipeline takes for "done") appears only once the model is whole,
+    and a folder an interrupted fit or save left is replaced."""
+    import os
+    import shutil
+
+    part = target.with_name(target.name + ".part")
+    shutil.rmtree(part, ignore_errors=True)
+    model.fit(dataset, progress=progress)
+    model.save(part)
+    shutil.rmtree(target, ignore_errors=True)
+    os.replace(part, target)
+    return model
