@@ -333,18 +333,20 @@ def plot_case_actuations(log: CaseLog, out_png: Path) -> Path:
     return _save(fig, out_png)
 
 
-def plot_case(log_path: Path, plots_dir: Path) -> list[Path]:
-    """All four figures of one case into ``plots_dir``; empty when the log holds no steps."""
+def plot_case(log_path: Path, plots_dir: Path, kinds: Sequence[str] = CASE_KINDS) -> list[Path]:
+    """The figures of one case (all four, or those of ``kinds``) into ``plots_dir``; empty
+    when the log holds no steps."""
     log = read_case_log(log_path)
     if not len(log.t) and not len(log.lead_t):
         return []
     paths = case_plot_paths(plots_dir, log_path)
-    return [
-        plot_case_3d(log, paths["3d"]),
-        plot_case_plane(log, paths["plane"]),
-        plot_case_errors(log, paths["errors"]),
-        plot_case_actuations(log, paths["actuations"]),
-    ]
+    draw = {
+        "3d": plot_case_3d,
+        "plane": plot_case_plane,
+        "errors": plot_case_errors,
+        "actuations": plot_case_actuations,
+    }
+    return [draw[kind](log, paths[kind]) for kind in CASE_KINDS if kind in kinds]
 
 
 def case_label(row: dict[str, Any], *, scenario: bool = True, seed: bool = True) -> str:
@@ -635,6 +637,118 @@ def _warn(msg: str) -> None:
     print(f"harness: warning: {msg}", file=sys.stderr)
 
 
+def _case_figures(log: Path, out: Path, kinds: Sequence[str] = CASE_KINDS, warn: Any = None) -> list[Path]:
+    """``plot_case``, a failure a warning (see ``write_run_plots``: a figure never fails a run)."""
+    try:
+        return plot_case(log, out, kinds)
+    except Exception as exc:
+        (warn or _warn)(f"no figures for {log.name}: {type(exc).__name__}: {exc}")
+        return []
+
+
+PLOT_PROCESSES_ENV = "HARNESS_PLOT_PROCESSES"
+"""``1`` draws a run's figures in one process; unset or ``2``, in two where that helps."""
+
+
+def _fork_helps(n_figures: int) -> bool:
+    """Whether a second, forked process should draw half of a run's case figures: two or
+    more, a second core, fork on this system, and no other thread in this process (a fork
+    copies only the calling thread; a lock another one held would stay locked in the copy)."""
+    import os
+    import threading
+
+    if os.environ.get(PLOT_PROCESSES_ENV, "2").strip() == "1" or n_figures < 2 or not hasattr(os, "fork"):
+        return False
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    return cores >= 2 and threading.active_count() == 1
+
+
+class _PlotHelper:
+    """A forked process drawing some of a run's figures, their paths sent back through a pipe.
+
+    A figure takes about 0.2 s of matplotlib; on two cores two processes draw a run's in a
+    little over half the time, and their files are the same (each figure is drawn from its
+    case's log alone, by one process or the other). The child ignores Ctrl-C (the parent
+    stops it), writes nothing but its figures and, through the pipe, their paths and its
+    warnings (the parent prints them), and leaves with ``os._exit`` (none of the parent's
+    exit handlers run twice)."""
+
+    def __init__(self, pid: int, read_fd: int) -> None:
+        self.pid, self.read_fd = pid, read_fd
+
+    @classmethod
+    def start(cls, jobs: list[tuple[Path, str]], out: Path) -> _PlotHelper | None:
+        import os
+        import signal
+
+        read_fd, write_fd = os.pipe()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        try:
+            pid = os.fork()
+        except OSError:  # no process to spare: the parent draws them all
+            os.close(read_fd)
+            os.close(write_fd)
+            return None
+        if pid:
+            os.close(write_fd)
+            return cls(pid, read_fd)
+        code = 1
+        try:  # the child
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            os.close(read_fd)
+            warnings: list[str] = []
+            paths = []
+            for log in dict.fromkeys(log for log, _ in jobs):  # each log read once, in order
+                kinds = [kind for j, kind in jobs if j == log]
+                paths += [str(p) for p in _case_figures(log, out, kinds, warnings.append)]
+            with os.fdopen(write_fd, "w") as pipe:
+                json.dump({"paths": paths, "warnings": warnings}, pipe)
+            code = 0
+        finally:
+            os._exit(code)
+
+    def wait(self, warnings: list[str]) -> list[Path] | None:
+        """The helper's figures (its warnings added to ``warnings``), or None when it did not
+        finish (its figures then need drawing)."""
+        import os
+
+        with os.fdopen(self.read_fd, "r") as pipe:
+            self.read_fd = -1
+            text = pipe.read()
+        _, status = os.waitpid(self.pid, 0)
+        self.pid = 0
+        if os.waitstatus_to_exitcode(status) != 0:
+            return None
+        try:
+            sent = json.loads(text)
+            paths, said = [Path(p) for p in sent["paths"]], [str(w) for w in sent["warnings"]]
+        except (ValueError, KeyError, TypeError):
+            return None
+        warnings += said
+        return paths
+
+    def stop(self) -> None:
+        """End the helper if it still runs (the parent was interrupted) and reap it."""
+        import os
+        import signal
+
+        if self.pid:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+                os.waitpid(self.pid, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass
+            self.pid = 0
+        if self.read_fd >= 0:
+            os.close(self.read_fd)
+            self.read_fd = -1
+
+
 def write_run_plots(run_dir: Path, *, progress: bool | None = None) -> list[Path]:
     """Write every figure of a run into ``run_dir/plots/``; return the PNGs written.
 
@@ -656,12 +770,34 @@ def write_run_plots(run_dir: Path, *, progress: bool | None = None) -> list[Path
     written: list[Path] = []
     enabled = sys.stderr.isatty() if progress is None else progress
     bar = Progress(len(logs) + 1, "plots", enabled=enabled)
-    for log in logs:
-        try:
-            written += plot_case(log, out)
-        except Exception as exc:  # see the docstring: a figure never fails a run
-            _warn(f"no figures for {log.name}: {type(exc).__name__}: {exc}")
-        bar.update(1, info=log.name)
+    _pyplot()  # imported once, before a helper process is forked
+    # A case's figures are four jobs; a helper takes every other one (it draws about as
+    # many as this process, which also draws the suite's figures).
+    jobs = [(log, kind) for log in logs for kind in CASE_KINDS]
+    helper = _PlotHelper.start(jobs[0::2], out) if _fork_helps(len(jobs)) else None
+    warnings: list[str] = []  # a damaged log is found by both processes: each warning once
+    try:
+        for log in logs:
+            kinds = [kind for j, kind in (jobs[1::2] if helper is not None else jobs) if j == log]
+            if kinds:
+                written += _case_figures(log, out, kinds, warnings.append)
+            bar.update(1, info=log.name)
+        if helper is not None:
+            theirs = helper.wait(warnings)
+            if theirs is None:  # the helper failed: its figures are drawn here
+                theirs = [
+                    p
+                    for log in logs
+                    for p in _case_figures(log, out, [k for j, k in jobs[0::2] if j == log], warnings.append)
+                ]
+            written += theirs
+    finally:
+        if helper is not None:
+            helper.stop()
+        for line in dict.fromkeys(warnings):
+            _warn(line)
+    order = {p: i for i, p in enumerate(q for log in logs for q in case_plot_paths(out, log).values())}
+    written.sort(key=lambda p: order.get(p, len(order)))  # by case and kind, however they were shared
     if rows:
         suite = str(rows[0].get("suite", ""))
         title = f"{suite}: {rows[0].get('controller', '')} on {rows[0].get('robot', '')}"

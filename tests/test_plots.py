@@ -107,13 +107,16 @@ def test_failed_cases_get_what_their_partial_log_holds_and_never_crash(tmp_path)
         _assert_real_png(p)
 
 
-def test_a_damaged_log_is_skipped_with_a_warning(run_copy, capsys):
+@pytest.mark.parametrize("helper", [False, True])
+def test_a_damaged_log_is_skipped_with_a_warning(run_copy, capsys, monkeypatch, helper):
+    monkeypatch.setattr(plots, "_fork_helps", lambda n: helper)
     log = run_copy / "cases" / f"{CASES[1]}.mcap"
     log.write_bytes(log.read_bytes()[:100])
     (run_copy / "cases" / f"{CASES[2]}.mcap").unlink()  # a missing log is skipped too (and saves time)
     written = {p.name for p in plots.write_run_plots(run_copy, progress=False)}
     assert not any(n.startswith("002-") for n in written) and f"{CASES[0]}-3d.png" in written
-    assert "warning" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.count(f"no figures for {CASES[1]}.mcap") == 1, err  # once, though both processes read it
 
 
 def test_read_case_log_splits_scored_steps_from_the_lead_in(base_run):
@@ -242,3 +245,67 @@ def test_the_learning_curve_is_titled_by_what_was_trained_not_its_cache_key(tmp_
         "learning curve: test-inverse on test-arm, seed 3 (lr=0.1, steps=900)",
         f"learning curve: {entry.name}",
     ]
+
+
+def _figures(run: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted((run / "plots").glob("*.png"))}
+
+
+def test_two_processes_draw_the_figures_one_process_draws(run_copy, tmp_path, monkeypatch):
+    """Half of the cases' figures drawn by a forked helper: the same files, byte for byte."""
+    other = Path(shutil.copytree(run_copy, tmp_path / "other"))
+    monkeypatch.setattr(plots, "_fork_helps", lambda n: False)
+    one = plots.write_run_plots(run_copy, progress=False)
+    forked = []
+    real_start = plots._PlotHelper.start
+
+    def start(jobs, out):
+        forked.append([(log.name, kind) for log, kind in jobs])
+        return real_start(jobs, out)
+
+    monkeypatch.setattr(plots, "_fork_helps", lambda n: True)
+    monkeypatch.setattr(plots._PlotHelper, "start", staticmethod(start))
+    two = plots.write_run_plots(other, progress=False)
+    jobs = [(f"{c}.mcap", kind) for c in CASES for kind in plots.CASE_KINDS]
+    assert forked == [jobs[0::2]]  # the helper drew every other figure of the three cases
+    assert [p.name for p in one] == [p.name for p in two] and len(one) == 13  # in the same order
+    assert _figures(run_copy) == _figures(other)
+
+
+def test_a_helper_that_fails_leaves_its_cases_to_the_parent(run_copy, monkeypatch):
+    import os
+
+    parent = os.getpid()
+    real = plots._case_figures
+
+    def only_in_the_parent(log, out, *args):
+        if os.getpid() != parent:
+            raise SystemExit(3)  # the helper dies without a word
+        return real(log, out, *args)
+
+    monkeypatch.setattr(plots, "_fork_helps", lambda n: True)
+    monkeypatch.setattr(plots, "_case_figures", only_in_the_parent)
+    written = plots.write_run_plots(run_copy, progress=False)
+    assert {f"{c}-{k}.png" for c in CASES for k in plots.CASE_KINDS} <= {p.name for p in written}
+    assert all(p.is_file() for p in written)
+
+
+def test_the_figures_are_drawn_in_one_process_where_a_second_would_not_help(monkeypatch):
+    monkeypatch.delenv(plots.PLOT_PROCESSES_ENV, raising=False)
+    import os
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _: {0, 1})  # two cores, whatever this machine has
+    assert plots._fork_helps(3) and not plots._fork_helps(1)
+    monkeypatch.setenv(plots.PLOT_PROCESSES_ENV, "1")
+    assert not plots._fork_helps(3)
+    monkeypatch.delenv(plots.PLOT_PROCESSES_ENV)
+    import threading
+
+    done = threading.Event()
+    t = threading.Thread(target=done.wait)
+    t.start()
+    try:
+        assert not plots._fork_helps(3)  # another thread: no fork
+    finally:
+        done.set()
+        t.join()
