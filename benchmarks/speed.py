@@ -34,6 +34,7 @@ import argparse
 import collections
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -104,6 +105,9 @@ def _base_python(base: str, folder: Path) -> str:
     py = str(folder / "venv" / "bin" / "python")
     if (folder / "commit").is_file() and (folder / "commit").read_text() == commit and Path(py).exists():
         return py
+    (folder / "commit").unlink(missing_ok=True)  # another commit's, or a half-made one, goes
+    shutil.rmtree(folder / "src", ignore_errors=True)
+    shutil.rmtree(folder / "venv", ignore_errors=True)
     src = folder / "src"
     src.mkdir(parents=True)
     archive = subprocess.run(["git", "-C", str(ROOT), "archive", base], capture_output=True, check=True).stdout

@@ -223,9 +223,9 @@ def default_delta(spec: RobotSpec, algorithm: str) -> float:
 
         _warned_legacy.add(spec.name)
         warnings.warn(
-            f"robot {spec.name} declares its dynamic babbling step as training_defaults"
-            f"[{_LEGACY_DELTA_OWNER!r}]['delta'] (contract 1.9); declare RobotSpec(babbling_delta=...) "
-            "instead: the old form is read until 0.9.0",
+            f"robot {spec.name} declares its dynamic babbling step for collections as training_defaults"
+            f"[{_LEGACY_DELTA_OWNER!r}]['delta'] (contract 1.9); declare RobotSpec(babbling_delta=...) as well "
+            "(a controller's training defaults stay its own): the old form is read for this until 0.9.0",
             PluginDeprecationWarning,
             stacklevel=2,
         )

@@ -647,13 +647,29 @@ def _case_figures(log: Path, out: Path, kinds: Sequence[str] = CASE_KINDS, warn:
 
 
 PLOT_PROCESSES_ENV = "HARNESS_PLOT_PROCESSES"
-"""``1`` draws a run's figures in one process; unset or ``2``, in two where that helps."""
+"""``1`` draws a run's figures in one process; unset (or anything else), in two where that
+helps. A sweep's workers set it to 1: they run side by side already."""
+_HELPER_DEADLINE_S = (60.0, 5.0)
+"""How long the parent waits for a helper: 60 s and 5 s a figure (a figure takes about 0.2 s);
+past it the helper is killed and its figures are drawn by the parent."""
+
+
+def _die_with_parent() -> None:
+    """Linux: this process gets SIGKILL when its parent dies (best effort elsewhere)."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        pass
 
 
 def _fork_helps(n_figures: int) -> bool:
     """Whether a second, forked process should draw half of a run's case figures: two or
-    more, a second core, fork on this system, and no other thread in this process (a fork
-    copies only the calling thread; a lock another one held would stay locked in the copy)."""
+    more, a second core, fork on this system, and no other Python thread in this process (a
+    fork copies only the calling thread; a lock another one held would stay locked in the
+    copy; a native pool's threads are not seen, hence the helper's deadline)."""
     import os
     import threading
 
@@ -676,8 +692,9 @@ class _PlotHelper:
     warnings (the parent prints them), and leaves with ``os._exit`` (none of the parent's
     exit handlers run twice)."""
 
-    def __init__(self, pid: int, read_fd: int) -> None:
+    def __init__(self, pid: int, read_fd: int, n_jobs: int) -> None:
         self.pid, self.read_fd = pid, read_fd
+        self.deadline_s = _HELPER_DEADLINE_S[0] + _HELPER_DEADLINE_S[1] * n_jobs
 
     @classmethod
     def start(cls, jobs: list[tuple[Path, str]], out: Path) -> _PlotHelper | None:
@@ -687,6 +704,7 @@ class _PlotHelper:
         read_fd, write_fd = os.pipe()
         sys.stdout.flush()
         sys.stderr.flush()
+        parent = os.getpid()
         try:
             pid = os.fork()
         except OSError:  # no process to spare: the parent draws them all
@@ -695,11 +713,14 @@ class _PlotHelper:
             return None
         if pid:
             os.close(write_fd)
-            return cls(pid, read_fd)
+            return cls(pid, read_fd, len(jobs))
         code = 1
         try:  # the child
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            _die_with_parent()  # a parent killed outright (SIGTERM, SIGKILL) takes the helper along
+            if os.getppid() != parent:  # it died before that took effect
+                os._exit(1)
             os.close(read_fd)
             warnings: list[str] = []
             paths = []
@@ -714,14 +735,31 @@ class _PlotHelper:
 
     def wait(self, warnings: list[str]) -> list[Path] | None:
         """The helper's figures (its warnings added to ``warnings``), or None when it did not
-        finish (its figures then need drawing)."""
+        finish, or not within its deadline (its figures then need drawing)."""
         import os
+        import select
+        import time
 
-        with os.fdopen(self.read_fd, "r") as pipe:
-            self.read_fd = -1
-            text = pipe.read()
-        _, status = os.waitpid(self.pid, 0)
+        chunks: list[bytes] = []
+        end = time.monotonic() + self.deadline_s
+        while (left := end - time.monotonic()) > 0:
+            ready, _, _ = select.select([self.read_fd], [], [], left)
+            if not ready:
+                continue
+            chunk = os.read(self.read_fd, 1 << 16)
+            if not chunk:  # the helper closed its end: done or dead
+                break
+            chunks.append(chunk)
+        else:  # past the deadline: stop() kills it
+            _warn(f"the process drawing half of the figures did not finish within {self.deadline_s:.0f} s")
+            return None
+        try:
+            _, status = os.waitpid(self.pid, 0)
+        except OSError:  # reaped elsewhere: its figures cannot be trusted
+            self.pid = 0
+            return None
         self.pid = 0
+        text = b"".join(chunks).decode("utf-8", "replace")
         if os.waitstatus_to_exitcode(status) != 0:
             return None
         try:
@@ -741,7 +779,7 @@ class _PlotHelper:
             try:
                 os.kill(self.pid, signal.SIGKILL)
                 os.waitpid(self.pid, 0)
-            except (ProcessLookupError, ChildProcessError):
+            except OSError:  # gone already, or reaped elsewhere
                 pass
             self.pid = 0
         if self.read_fd >= 0:

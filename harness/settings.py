@@ -70,7 +70,8 @@ class SettingRow(TypedDict):
 
     name: str
     type: str
-    """``int``, ``float``, ``bool``, ``str`` or ``choice``, with ``?`` when it may be empty."""
+    """``int``, ``float``, ``bool``, ``str`` or ``choice``, an array of one (``list[int]``),
+    ``table`` or ``object``, with ``?`` when it may be empty."""
     default: object
     help: str
     choices: NotRequired[list[str]]
@@ -148,6 +149,8 @@ def _plural(text: str) -> str:
     """``an integer`` -> ``integers``, for ``an array of ...``."""
     words = {"true or false": "true or false values", "an integer": "integers", "a number": "numbers",
              "a string": "strings"}  # fmt: skip
+    if text.startswith("one of "):
+        return "values, each " + text
     return words.get(text, text)
 
 
@@ -175,16 +178,12 @@ def _bounds_text(bounds: dict[str, float]) -> str:
 
 
 def known_type(tp: object) -> bool:
-    """Whether ``coerce`` checks values of annotation ``tp`` (else they pass unchanged)."""
+    """Whether ``tp`` is one of the scalar kinds ``coerce`` checks (``bool``, ``int``,
+    ``float``, ``str``, a ``StrEnum``, or ``X | None`` of those): what a trajectory's
+    parameters are checked against, as before contract 1.10 (a parameter of another
+    annotation passes unchanged). ``coerce`` also takes arrays, tables and ``object``."""
     base, _ = _unwrap_optional(tp)
-    item = _item_type(base)
-    if item is not None:
-        return known_type(item) and _item_type(_unwrap_optional(item)[0]) is None
-    return (
-        base in (bool, int, float, str, object)
-        or _is_table(base)
-        or (isinstance(base, type) and issubclass(base, enum.Enum))
-    )
+    return base in (bool, int, float, str) or (isinstance(base, type) and issubclass(base, enum.Enum))
 
 
 def coerce(
@@ -222,10 +221,14 @@ def _coerce(name: str, value: object, tp: object, bounds: dict[str, float], what
     if item is not None:
         if not isinstance(value, (list, tuple)):
             raise bad(_bounds_text(bounds))
-        try:
-            return tuple(_coerce(name, v, item, bounds, what) for v in value)
-        except SettingError:
-            raise bad(_bounds_text(bounds)) from None  # the whole array, as it was given
+        out_items = []
+        for i, v in enumerate(value, 1):
+            try:
+                out_items.append(_coerce(name, v, item, bounds, what))
+            except SettingError as exc:  # the whole array, as it was given, and which item fails
+                reason = str(exc)[len(f"{what} {name} ") :]
+                raise SettingError(f"{bad(_bounds_text(bounds))}: item {i} {reason}") from None
+        return tuple(out_items)
     if _is_table(base):
         if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
             raise bad()
@@ -356,7 +359,9 @@ class Settings:
     def build(cls: type[S], settings: S | None = None, overrides: Mapping[str, object] | None = None) -> S:
         """What a plugin's constructor does with ``(settings=None, **overrides)``: the given
         settings (or the defaults) with ``overrides`` applied, validated."""
-        base = cls() if settings is None else settings
+        if settings is None:  # the defaults: a required setting must come with the overrides
+            return cls.from_config(dict(overrides or {}))
+        base = settings
         if not isinstance(base, cls):
             raise TypeError(f"expected {cls.__name__}, got {type(base).__name__}")
         return base if not overrides else cls.from_config({**base.to_dict(), **overrides})

@@ -101,8 +101,12 @@ class RobotSpec:
         return 1.0 / self.control_rate_hz
 
     def to_dict(self) -> dict[str, object]:
-        """A JSON-ready dict (tuples become lists)."""
+        """A JSON-ready dict (tuples become lists). ``babbling_delta`` is left out when None,
+        so that the spec of a robot without one reads as it did before contract 1.10 (and a
+        harness of then reads it)."""
         d = asdict(self)
+        if d["babbling_delta"] is None:
+            del d["babbling_delta"]
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
     @classmethod

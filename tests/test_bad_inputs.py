@@ -232,7 +232,10 @@ def _config(tmp_path: Path) -> Path:
             lambda t: t.replace("seeds = [\n    0,\n]", "seeds = [-3]"),
             "key 'seeds' must be an array of integers >= 0 and <= 4294967295, got [-3]",
         ),
-        (lambda t: t.replace("[run.controller_config]", 'controller_config = "x"\n[run.other]'), "controller_config"),
+        (
+            lambda t: t.replace("[run.controller_config]\n", 'controller_config = "x"\n'),
+            "[run]: key 'controller_config' must be a table, got 'x'",
+        ),
         (lambda t: t.replace("[run.robot_config]", '[run.robot_config]\nalpha = "abc"'), "setting alpha must be"),
     ],
 )

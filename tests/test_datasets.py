@@ -42,6 +42,9 @@ def test_dynamic_babbling_defaults_to_the_step_the_robot_declares(tmp_path):
 def test_the_step_declared_the_contract_1_9_way_is_still_read_with_a_warning():
     """Before contract 1.10 the step was the ``delta`` of ``training_defaults["trpo"]``."""
     spec = replace(LagArm(alpha=0.6).spec, name="old-arm", training_defaults={"trpo": {"delta": 0.25}})
+    datasets._warned_legacy.discard("old-arm")  # it warns once a process: here, once a test
+    assert "babbling_delta" not in spec.to_dict()  # none: the spec reads as before contract 1.10
+    assert replace(spec, babbling_delta=0.05).to_dict()["babbling_delta"] == 0.05
     with pytest.warns(harness.PluginDeprecationWarning, match="babbling_delta"):
         assert datasets.default_delta(spec, "dynamic") == 0.25
     assert datasets.default_delta(replace(spec, babbling_delta=0.05), "dynamic") == 0.05  # the new field wins

@@ -263,9 +263,19 @@ def test_two_processes_draw_the_figures_one_process_draws(run_copy, tmp_path, mo
         forked.append([(log.name, kind) for log, kind in jobs])
         return real_start(jobs, out)
 
+    sent = []
+    real_wait = plots._PlotHelper.wait
+
+    def wait(self, warnings):
+        sent.append(real_wait(self, warnings))
+        return sent[-1]
+
     monkeypatch.setattr(plots, "_fork_helps", lambda n: True)
     monkeypatch.setattr(plots._PlotHelper, "start", staticmethod(start))
+    monkeypatch.setattr(plots._PlotHelper, "wait", wait)
     two = plots.write_run_plots(other, progress=False)
+    helper_drew = [f"{log.removesuffix('.mcap')}-{kind}.png" for log, kind in forked[0]]
+    assert [p.name for p in sent[0]] == helper_drew  # the helper drew its half itself (no fallback)
     jobs = [(f"{c}.mcap", kind) for c in CASES for kind in plots.CASE_KINDS]
     assert forked == [jobs[0::2]]  # the helper drew every other figure of the three cases
     assert [p.name for p in one] == [p.name for p in two] and len(one) == 13  # in the same order
@@ -293,19 +303,13 @@ def test_a_helper_that_fails_leaves_its_cases_to_the_parent(run_copy, monkeypatc
 def test_the_figures_are_drawn_in_one_process_where_a_second_would_not_help(monkeypatch):
     monkeypatch.delenv(plots.PLOT_PROCESSES_ENV, raising=False)
     import os
+    import threading
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda _: {0, 1})  # two cores, whatever this machine has
+    monkeypatch.setattr(threading, "active_count", lambda: 1)  # whatever other tests left running
     assert plots._fork_helps(3) and not plots._fork_helps(1)
     monkeypatch.setenv(plots.PLOT_PROCESSES_ENV, "1")
     assert not plots._fork_helps(3)
     monkeypatch.delenv(plots.PLOT_PROCESSES_ENV)
-    import threading
-
-    done = threading.Event()
-    t = threading.Thread(target=done.wait)
-    t.start()
-    try:
-        assert not plots._fork_helps(3)  # another thread: no fork
-    finally:
-        done.set()
-        t.join()
+    monkeypatch.setattr(threading, "active_count", lambda: 2)
+    assert not plots._fork_helps(3)  # another thread: no fork

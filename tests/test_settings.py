@@ -162,6 +162,12 @@ def test_a_required_setting_left_out_is_named():
     assert Needs.from_config({"port": "/dev/ttyUSB0"}).rate == 10
     with pytest.raises(SettingError, match="^robot arm missing required setting 'port'$"):
         Needs.from_config({"rate": 5}, owner="robot arm")
+    # what a plugin's constructor does (Settings.build): the overrides must bring it
+    assert Needs.build(None, {"port": "/dev/ttyUSB0"}).port == "/dev/ttyUSB0"
+    with pytest.raises(SettingError, match="missing required setting 'port'"):
+        Needs.build(None, {"rate": 5})
+    with pytest.raises(SettingError, match="setting labels must be an array of strings .*: item 2 must be a string"):
+        Shaped.from_config({"labels": ["a", 1]})
     rows = {r["name"]: r for r in Needs.describe()}
     assert rows["port"]["required"] is True and "required" not in rows["rate"]
     assert "| `port` | str | (required) |" in markdown_table(Needs)
@@ -184,7 +190,8 @@ def test_a_file_table_speaks_of_keys_and_names_the_file():
         ({"seeds": [1]}, "f.toml [head]: missing required key 'name'"),
         (
             {"name": "x", "seeds": [True]},
-            f"f.toml [head]: key 'seeds' must be an array of integers >= 0 and <= {MAX_SEED}, got [True]",
+            f"f.toml [head]: key 'seeds' must be an array of integers >= 0 and <= {MAX_SEED}, got [True]: "
+            f"item 1 must be an integer >= 0 and <= {MAX_SEED}, got True",
         ),
         ([1], "f.toml [head]: must be a table"),
     ]:

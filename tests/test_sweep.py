@@ -157,6 +157,7 @@ def test_bad_seeds_are_refused(items, match):
         ('controllers = [1]\nrobots = ["test-arm"]', "", "key 'controllers' must be an array of strings, got \\[1\\]"),
         ('controllers = "ik"\nrobots = "test-arm"\nname = " "', "", "key 'name' must be a non-empty string"),
         ('controllers = "ik"\nrobots = "test-arm"\nsuite = 3', "", "key 'suite' must be a string"),
+        ('controllers = "ik"\nrobots = "test-arm"\nsuite = ""', "", "key 'suite' must be a suite name or a path"),
     ],
 )
 def test_bad_sweep_files_are_one_user_error(tmp_path, head, tail, match):

@@ -221,8 +221,6 @@ class SweepTable(Table):
         super().__post_init__()
         if not self.name.strip():
             raise SettingError("key 'name' must be a non-empty string")
-        if self.suite is not None and not self.suite:
-            raise SettingError("key 'suite' must be a suite name or a path to a .toml file")
         _names(self.controllers, "controllers")
         _names(self.robots, "robots")
         if self.scenarios is not None:
@@ -231,6 +229,8 @@ class SweepTable(Table):
     @classmethod
     def read_head(cls, head: dict[str, Any], where: str) -> SweepTable:
         """The checked ``[sweep]`` table; a bare string where names are listed is a list of one."""
+        if head.get("suite") == "":  # an optional key given empty would read as left out: refused
+            raise SettingError(f"{where}: key 'suite' must be a suite name or a path to a .toml file")
         head = {k: [v] if k in ("controllers", "robots", "scenarios") and isinstance(v, str) else v
                 for k, v in head.items()}  # fmt: skip
         return cls.read(head, where)

@@ -26,6 +26,7 @@ def _init_worker(parent: int) -> None:
     when the driver is (so a killed driver leaves no worker running a cell behind)."""
     os.environ["OMP_NUM_THREADS"] = "1"
     os.environ["MKL_NUM_THREADS"] = "1"
+    os.environ["HARNESS_PLOT_PROCESSES"] = "1"  # a cell's figures (--plots) in this process: workers share the cores
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         import ctypes
