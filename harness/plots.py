@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from harness._process import die_with_parent
 from harness.errors import UserError
 from harness.spec import MM_PER_M
 
@@ -637,13 +638,16 @@ def _warn(msg: str) -> None:
     print(f"harness: warning: {msg}", file=sys.stderr)
 
 
-def _case_figures(log: Path, out: Path, kinds: Sequence[str] = CASE_KINDS, warn: Any = None) -> list[Path]:
-    """``plot_case``, a failure a warning (see ``write_run_plots``: a figure never fails a run)."""
-    try:
-        return plot_case(log, out, kinds)
-    except Exception as exc:
-        (warn or _warn)(f"no figures for {log.name}: {type(exc).__name__}: {exc}")
-        return []
+def _draw(jobs: Sequence[tuple[Path, str]], out: Path, warn: Any) -> list[Path]:
+    """The figures ``jobs`` names (``(case log, kind)``), each log read once; a case that
+    cannot be drawn is one warning (see ``write_run_plots``: a figure never fails a run)."""
+    written: list[Path] = []
+    for log in dict.fromkeys(log for log, _ in jobs):
+        try:
+            written += plot_case(log, out, [kind for j, kind in jobs if j == log])
+        except Exception as exc:
+            warn(f"no figures for {log.name}: {type(exc).__name__}: {exc}")
+    return written
 
 
 PLOT_PROCESSES_ENV = "HARNESS_PLOT_PROCESSES"
@@ -652,17 +656,6 @@ helps. A sweep's workers set it to 1: they run side by side already."""
 _HELPER_DEADLINE_S = (60.0, 5.0)
 """How long the parent waits for a helper: 60 s and 5 s a figure (a figure takes about 0.2 s);
 past it the helper is killed and its figures are drawn by the parent."""
-
-
-def _die_with_parent() -> None:
-    """Linux: this process gets SIGKILL when its parent dies (best effort elsewhere)."""
-    try:
-        import ctypes
-        import signal
-
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # pragma: no cover - not Linux
-        pass
 
 
 def _fork_helps(n_figures: int) -> bool:
@@ -718,15 +711,10 @@ class _PlotHelper:
         try:  # the child
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            _die_with_parent()  # a parent killed outright (SIGTERM, SIGKILL) takes the helper along
-            if os.getppid() != parent:  # it died before that took effect
-                os._exit(1)
+            die_with_parent(parent, signal.SIGKILL)  # a parent killed outright takes the helper along
             os.close(read_fd)
             warnings: list[str] = []
-            paths = []
-            for log in dict.fromkeys(log for log, _ in jobs):  # each log read once, in order
-                kinds = [kind for j, kind in jobs if j == log]
-                paths += [str(p) for p in _case_figures(log, out, kinds, warnings.append)]
+            paths = [str(p) for p in _draw(jobs, out, warnings.append)]
             with os.fdopen(write_fd, "w") as pipe:
                 json.dump({"paths": paths, "warnings": warnings}, pipe)
             code = 0
@@ -815,19 +803,14 @@ def write_run_plots(run_dir: Path, *, progress: bool | None = None) -> list[Path
     helper = _PlotHelper.start(jobs[0::2], out) if _fork_helps(len(jobs)) else None
     warnings: list[str] = []  # a damaged log is found by both processes: each warning once
     try:
+        mine = jobs[1::2] if helper is not None else jobs
         for log in logs:
-            kinds = [kind for j, kind in (jobs[1::2] if helper is not None else jobs) if j == log]
-            if kinds:
-                written += _case_figures(log, out, kinds, warnings.append)
+            written += _draw([job for job in mine if job[0] == log], out, warnings.append)
             bar.update(1, info=log.name)
         if helper is not None:
             theirs = helper.wait(warnings)
             if theirs is None:  # the helper failed: its figures are drawn here
-                theirs = [
-                    p
-                    for log in logs
-                    for p in _case_figures(log, out, [k for j, k in jobs[0::2] if j == log], warnings.append)
-                ]
+                theirs = _draw(jobs[0::2], out, warnings.append)
             written += theirs
     finally:
         if helper is not None:

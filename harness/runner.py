@@ -43,7 +43,7 @@ from harness.progress import Progress
 from harness.provenance import environment
 from harness.recording import McapWriter, line_strip, pose_in_frame
 from harness.results import CaseResult, Reference, ResultsWriter, format_mm, safe_name
-from harness.settings import SettingError, setting
+from harness.settings import setting
 from harness.spec import MAX_SEED, MM_PER_M, RobotSpec, Scenario
 from harness.suite import Case, Suite, check_distinct
 from harness.tables import Table, required, table_setting
@@ -144,10 +144,7 @@ class RunTable(Table):
     def __post_init__(self) -> None:
         super().__post_init__()
         for name in self.scenarios:
-            try:
-                Scenario.parse(name)
-            except UserError as exc:  # the table's error: from_config prefixes the file's name
-                raise SettingError(str(exc)) from None
+            Scenario.parse(name)
 
     def request_keywords(self) -> dict[str, Any]:
         """The table as ``RunRequest`` keywords."""

@@ -92,15 +92,10 @@ class SuiteTable(Table):
         for key in ("seeds", "scenarios"):
             if not getattr(self, key):
                 raise SettingError(f"key {key!r} must not be empty")
-        try:  # a UserError of these is the table's: SettingError, which from_config prefixes
-            for s in self.scenarios:
-                Scenario.parse(s)
-            check_distinct(self.seeds, "key 'seeds'")
-            check_distinct(self.scenarios, "key 'scenarios'")
-        except SettingError:
-            raise
-        except UserError as exc:
-            raise SettingError(str(exc)) from None
+        for s in self.scenarios:
+            Scenario.parse(s)
+        check_distinct(self.seeds, "key 'seeds'")
+        check_distinct(self.scenarios, "key 'scenarios'")
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any, ClassVar, TypeVar
 
+from harness.errors import UserError
 from harness.settings import SettingError, Settings
 
 T = TypeVar("T", bound="Table")
@@ -49,7 +50,12 @@ class Table(Settings):
     @classmethod
     def read(cls: type[T], table: object, where: str) -> T:
         """The checked table, or a ``SettingError`` (a ``UserError``) starting with ``where``
-        (``s.toml [suite]``)."""
+        (``s.toml [suite]``), also for a ``UserError`` that its own ``__post_init__`` raises."""
         if not isinstance(table, Mapping):
             raise SettingError(f"{where}: must be a table")
-        return cls.from_config(table, owner=f"{where}:")
+        try:
+            return cls.from_config(table, owner=f"{where}:")  # its SettingErrors start with ``where``
+        except SettingError:
+            raise
+        except UserError as exc:  # a check of the table's own (a scenario that does not parse)
+            raise SettingError(f"{where}: {exc}") from None

@@ -286,15 +286,15 @@ def test_a_helper_that_fails_leaves_its_cases_to_the_parent(run_copy, monkeypatc
     import os
 
     parent = os.getpid()
-    real = plots._case_figures
+    real = plots._draw
 
-    def only_in_the_parent(log, out, *args):
+    def only_in_the_parent(jobs, out, warn):
         if os.getpid() != parent:
             raise SystemExit(3)  # the helper dies without a word
-        return real(log, out, *args)
+        return real(jobs, out, warn)
 
     monkeypatch.setattr(plots, "_fork_helps", lambda n: True)
-    monkeypatch.setattr(plots, "_case_figures", only_in_the_parent)
+    monkeypatch.setattr(plots, "_draw", only_in_the_parent)
     written = plots.write_run_plots(run_copy, progress=False)
     assert {f"{c}-{k}.png" for c in CASES for k in plots.CASE_KINDS} <= {p.name for p in written}
     assert all(p.is_file() for p in written)

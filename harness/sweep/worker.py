@@ -4,12 +4,10 @@ when it is complete."""
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import os
 import shutil
 import signal
-import sys
 import time
 import traceback
 from collections.abc import Callable
@@ -17,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from harness._atomic import file_lock
+from harness._process import die_with_parent
 from harness.errors import UserError
 from harness.sweep.plan import LOGS, Status, Unit, UnitOutcome, as_outcome
 
@@ -28,13 +27,7 @@ def _init_worker(parent: int) -> None:
     os.environ["MKL_NUM_THREADS"] = "1"
     os.environ["HARNESS_PLOT_PROCESSES"] = "1"  # a cell's figures (--plots) in this process: workers share the cores
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        with contextlib.suppress(OSError, AttributeError):
-            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    if os.getppid() != parent:  # the driver died before prctl took effect
-        os._exit(1)
+    die_with_parent(parent, signal.SIGTERM)
     import torch
 
     torch.set_num_threads(1)

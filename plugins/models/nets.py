@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -614,9 +616,6 @@ def fit_into(model: NetModel, dataset: Any, target: Path, *, progress: bool = Tr
     """``model.fit(dataset)`` saved as ``target`` through ``target.part``: ``target`` (whose
     ``meta.json`` a resumed pipeline takes for "done") appears only once the model is whole,
     and a folder an interrupted fit or save left is replaced."""
-    import os
-    import shutil
-
     part = target.with_name(target.name + ".part")
     shutil.rmtree(part, ignore_errors=True)
     model.fit(dataset, progress=progress)
