@@ -45,6 +45,7 @@ EXTRA_USES = {
     "ray": "harness sweep --executor ray",
     "bench": "the stable-baselines3 / sb3-contrib baselines (benchmarks/) and their tests",
     "live": "harness run --live: the running case streamed to Foxglove",
+    "cosserat": "the robot i-support-cr: the I-Support as a Cosserat rod (PyElastica)",
     "test": "the test suite (pytest) and the linter (ruff)",
 }
 

@@ -1,11 +1,13 @@
 """First-party robots: the physical twins of the thesis's two arms, their realistic
-variants and the learned simulator.
+variants, the I-Support as a Cosserat rod and the learned simulator.
 
 Nothing here imports torch: the records name their factories and settings by import
 path. The implementation: ``pcc.py`` (kinematics and dynamics), ``twins.py`` (the clean
 twins), ``realistic.py`` (the ``-r1`` twins), ``am_inverse.py`` (the AM-I-Support's
 static inverse), ``measurements.py`` (what ``describe()`` measures), ``settings.py``
-(the typed settings, also light), ``lstm_sim.py`` (the learned simulator).
+(the typed settings, also light), ``lstm_sim.py`` (the learned simulator),
+``cosserat.py`` and ``cosserat_statics.py`` (the Cosserat I-Support on PyElastica, an
+optional extra, and its static solver).
 """
 
 from __future__ import annotations
@@ -52,6 +54,14 @@ def harness_robots() -> list[harness.RobotRecord]:
             version="2",
             capabilities=_TWIN_CAPS,
             settings=f"{_S}:AMISupportR1Settings",
+        ),
+        harness.RobotRecord(
+            name="i-support-cr",
+            factory=f"{_P}.cosserat:CosseratISupport",
+            description="I-Support as a Cosserat rod on PyElastica (a second physics; needs harness[cosserat])",
+            version="1",
+            capabilities=("static_inverse", "sample_reachable"),
+            settings=f"{_S}:CosseratISupportSettings",
         ),
         harness.RobotRecord(
             name="lstm-sim",

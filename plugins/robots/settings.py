@@ -162,6 +162,43 @@ class AMISupportR1Settings(RealisticEffects, AMISupportSettings):
 
 
 @dataclass(frozen=True)
+class CosseratISupportSettings(Settings):
+    """The Cosserat-rod I-Support (``i-support-cr``, PyElastica): the rod's discretisation,
+    its damping and the pneumatics with a flow limit and their own fill and exhaust rates."""
+
+    noise_mm: float = setting(
+        0.15, "motion-capture noise, standard deviation per axis (mm); a VICON is 0.1-0.2", ge=0, le=10
+    )
+    elements: int = setting(20, "elements of the rod", ge=6, le=100)
+    dt_ms: float = setting(
+        0.2,
+        "the integrator's step (ms), a divisor of the 100 ms period; the default is the largest whose tip stays "
+        "within 0.1 mm of a 10x finer step's (docs/robots.md)",
+        ge=0.01,
+        le=5,
+    )
+    damping: float = setting(6.0, "damping of the rod's velocities and spins (1/s)", ge=0, le=200)
+    shear_ratio: float = setting(
+        10.0, "shear modulus over Young's modulus (the rings keep the chambers parallel)", ge=0.3, le=100
+    )
+    pressure_tau: float = setting(0.2, "time constant of a filling chamber's pressure (s)", ge=0.02, le=5)
+    exhaust_tau: float = setting(0.3, "time constant of an exhausting chamber's pressure (s)", ge=0.02, le=5)
+    flow_limit_bar_s: float = setting(
+        2.0, "the valves' flow limit: the fastest a chamber's pressure changes (bar/s); 0 = none", ge=0, le=100
+    )
+    delay_s: float = setting(
+        0.05, "transport delay between a command and the chamber (s), inside one period", ge=0, lt=_PERIOD_S
+    )
+    actuation_high: float = setting(
+        100.0, "upper actuation bound in box digits (the datasets use 100; the box allows 255)", gt=0, le=255
+    )
+    gravity: float = setting(9.81, "gravitational acceleration along -z (m/s^2); 0 for a bench check", ge=0, le=20)
+    leak_ramp_s: float = setting(
+        23.0, "seconds over which a chamber-leak-<i>-<pct> scenario's loss grows from 0 to pct", gt=0, le=3600
+    )
+
+
+@dataclass(frozen=True)
 class LSTMSimSettings(Settings):
     """The learned simulator (``lstm-sim``)."""
 

@@ -137,6 +137,17 @@ def as_points(points: Any) -> Tensor:
     return torch.as_tensor(np.asarray(points, dtype=np.float64) if not isinstance(points, Tensor) else points).to(_F64)
 
 
+def box_around(tips: Tensor) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The spec's workspace box around static tips ``(M, 3)``: dynamic overshoot, payloads and
+    frame shifts go beyond the static set, so 30 % of its largest extent on every side, and
+    at most 5 cm above the base."""
+    lo, hi = tips.min(0).values, tips.max(0).values
+    margin = 0.3 * (hi - lo).max()
+    lo, hi = lo - margin, hi + margin
+    hi[2] = min(float(hi[2]), 0.05)
+    return tuple(float(x) for x in lo), tuple(float(x) for x in hi)  # type: ignore[return-value]
+
+
 def training_defaults(settings: dict[str, Any], robust: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """The spec's ``training_defaults``: ``trpo``'s, and ``trpo-robust``'s with its own on top
     of trpo's, less trpo's shifted episodes (``robust`` sets its own)."""
@@ -323,13 +334,7 @@ class PCCTwin(harness.Robot):
         g = torch.Generator().manual_seed(12345)
         corners = torch.tensor(list(np.ndindex(*(2,) * k)), dtype=_F64) if k <= 6 else torch.zeros(0, k, dtype=_F64)
         u = torch.cat([corners, torch.rand(256, k, generator=g, dtype=_F64)]) * self.u_high
-        tips = self.nominal.tip(self.nominal.equilibrium(u * self.pa_per_unit))
-        lo, hi = tips.min(0).values, tips.max(0).values
-        # Dynamic overshoot, payloads and frame shifts go beyond the static set: 30 % margin.
-        margin = 0.3 * (hi - lo).max()
-        lo, hi = lo - margin, hi + margin
-        hi[2] = min(float(hi[2]), 0.05)
-        return tuple(float(x) for x in lo), tuple(float(x) for x in hi)  # type: ignore[return-value]
+        return box_around(self.nominal.tip(self.nominal.equilibrium(u * self.pa_per_unit)))
 
     # ------------------------------------------------------------------ scenarios
     def _chamber(self, scenario: harness.Scenario) -> int:
