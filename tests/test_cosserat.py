@@ -187,12 +187,26 @@ def test_payload_stiffness_and_chamber_loss_move_the_arm_the_way_physics_does(ro
     np.testing.assert_allclose(shifted - plain, [0.005, 0.0, 0.0], atol=1e-12)
 
 
-def test_a_weight_caught_mid_case_keeps_the_tips_momentum(robot):
+def test_a_weight_hung_mid_case_waits_for_its_time_then_lowers_the_tip(robot):
     robot.reset(0, "payload-25g-at-1s", 1)
     before = [robot.step(torch.zeros(1, 3, dtype=F64))[0, 0, 2].item() for _ in range(10)]
     after = [robot.step(torch.zeros(1, 3, dtype=F64))[0, 0, 2].item() for _ in range(20)]
     assert max(before) - min(before) < 1e-5  # hanging still until the catch
     assert after[-1] < before[-1] - 1e-3  # then lower, under the weight
+
+
+def test_a_caught_weight_keeps_the_moving_tips_momentum():
+    elastica()
+    rods = RodBatch(ROD, elements=20, b=2, dt=2e-4, damping=6.0, gravity=9.81, shear_ratio=10.0)
+    rods.set_tip_mass(0.0)
+    v = np.array([[0.1, -0.2, 0.3], [0.0, 0.05, -0.4]]).T
+    for r, vi in zip(rods.rods, v.T, strict=True):
+        r.velocity_collection[:, -1] = vi
+    m0 = rods.rods[0].mass[-1]
+    rods.catch_tip_mass(0.025)
+    for r, vi in zip(rods.rods, v.T, strict=True):
+        assert r.mass[-1] == pytest.approx(m0 + 0.025)
+        np.testing.assert_allclose(r.mass[-1] * r.velocity_collection[:, -1], m0 * vi, rtol=1e-12)
 
 
 def test_the_rest_pose_is_where_the_rod_hangs_still(robot):

@@ -36,6 +36,7 @@ from the static solver; there is no ``rollout`` (the oracle needs the PCC twins)
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -54,7 +55,11 @@ from harness_plugins.robots.twins import (
     TWIN_SCENARIOS,
     ISupport,
     as_points,
+    attach_step,
     box_around,
+    chamber_of,
+    check_payload,
+    stiffness_of,
     training_defaults,
 )
 
@@ -95,7 +100,8 @@ def _offsets(view: np.ndarray, block: np.ndarray) -> int:
     return (view.__array_interface__["data"][0] - block.__array_interface__["data"][0]) // block.itemsize
 
 
-def _block_operators(ea: Any) -> Any:
+@functools.cache
+def _block_operators(ea: Any) -> tuple[Any, Any, Any]:
     """The clamp at the base, gravity and damping of a :class:`RodBatch`, as PyElastica
     operators that act on the batch's whole memory block (registered on its first rod)."""
 
@@ -144,7 +150,7 @@ def _block_operators(ea: Any) -> Any:
             self.batch.block.velocity_collection *= self.decay
             self.batch.block.omega_collection *= self.decay
 
-    return type("BlockOperators", (), {"Clamp": Clamp, "Gravity": Gravity, "Damper": Damper})
+    return Clamp, Gravity, Damper
 
 
 class RodBatch:
@@ -162,7 +168,7 @@ class RodBatch:
         class _Sim(ea.BaseSystemCollection, ea.Constraints, ea.Forcing, ea.Damping):  # type: ignore[misc]
             pass
 
-        self.rod, self.b, self.n, self.dt = rod, b, elements, dt
+        self.rod, self.n, self.dt = rod, elements, dt
         radius = rod.chamber_radius * math.sqrt(2.0)
         area = math.pi * radius**2
         young = rod.axial_stiffness / area
@@ -184,11 +190,11 @@ class RodBatch:
             self.rods.append(r)
         # The clamp, gravity and damping act on the whole block in one call each, registered
         # on the first rod (PyElastica's own would be one call per rod and step).
-        ops = _block_operators(ea)
+        clamp, weight, damper = _block_operators(ea)
         first = self.rods[0]
-        sim.constrain(first).using(ops.Clamp, batch=self)
-        sim.add_forcing_to(first).using(ops.Gravity, batch=self, gravity=gravity)
-        sim.dampen(first).using(ops.Damper, batch=self, decay=math.exp(-damping * dt))
+        sim.constrain(first).using(clamp, batch=self)
+        sim.add_forcing_to(first).using(weight, batch=self, gravity=gravity)
+        sim.dampen(first).using(damper, batch=self, decay=math.exp(-damping * dt))
         sim.finalize()
         self.sim = sim
         self.stepper = ea.PositionVerlet()
@@ -213,7 +219,8 @@ class RodBatch:
         # per step the stiffness follows the stretch, per actuation the rest strains.
         k = blk.shear_matrix
         self._shear_diag = np.array([k[i, i, self.elem_idx[0]] for i in range(3)])
-        self._b_diag = np.array([rod.bending_stiffness, rod.bending_stiffness, rod.torsion_stiffness])
+        self._b_diag = rod.section_stiffness().numpy()
+        self._couples = rod.chamber_couples().numpy()  # (k, 3)
         self._stiffness = 1.0
         self._kappa0 = np.zeros_like(blk.rest_kappa)
         self._elem_mask = np.zeros(blk.dilatation.shape[0], dtype=bool)
@@ -237,12 +244,9 @@ class RodBatch:
     def actuate(self, force: np.ndarray, stiffness: float) -> None:
         """Chamber forces ``(b, k)`` (N) from now on: the rest strains of the laws in the
         module docstring; ``stiffness`` scales EA, EI and GJ."""
-        rod = self.rod
-        c = rod.chamber_offsets().numpy()  # (k, 3), local frame
-        couple = np.stack([c[:, 1], -c[:, 0], np.zeros(len(c))], axis=1)  # c x d3
         self._stiffness = stiffness
-        sigma0 = force.sum(axis=1) / (rod.axial_stiffness * stiffness)  # (b,)
-        kappa0 = (force @ couple) / (self._b_diag * stiffness)  # (b, 3)
+        sigma0 = force.sum(axis=1) / (self.rod.axial_stiffness * stiffness)  # (b,)
+        kappa0 = (force @ self._couples) / (self._b_diag * stiffness)  # (b, 3)
         self.block.rest_sigma[2, self.elem_idx] = np.repeat(sigma0, self.n)
         self._kappa0[:, self.vor_idx] = np.repeat(kappa0, self.n - 1, axis=0).T
 
@@ -443,12 +447,6 @@ class CosseratISupport(harness.Robot):
         return box_around(self.steady_state(u)[:, 0])
 
     # ------------------------------------------------------------------ scenarios
-    def _chamber(self, scenario: harness.Scenario) -> int:
-        i, pct = int(scenario.get("chamber")), scenario.get("percent")
-        if not 1 <= i <= 3 or pct > 100:
-            raise harness.UserError(f"{scenario.name}: chamber must be 1..3 and percent at most 100")
-        return i - 1
-
     def _begin(self, b: int, scenario: harness.Scenario) -> None:
         fam = scenario.family
         self._scenario = scenario
@@ -457,27 +455,18 @@ class CosseratISupport(harness.Robot):
         self._attach: tuple[int, float] | None = None
         self._stiffness = 1.0
         tip_kg = 0.0
-        if fam in ("payload", "payload-at") and scenario.get("grams") > self.max_payload_g:
-            raise harness.UserError(
-                f"{scenario.name}: i-support-cr carries at most {self.max_payload_g:g} g (its own mass is 160 g)"
-            )
+        check_payload(scenario, "i-support-cr", self.max_payload_g, 1000 * self.rod.mass)
         if fam == "payload":
             tip_kg = scenario.get("grams") / 1000.0
         elif fam == "payload-at":
-            self._attach = (
-                math.ceil(scenario.get("seconds") * self.control_rate_hz - 1e-9),
-                scenario.get("grams") / 1000.0,
-            )
+            self._attach = (attach_step(scenario, self.control_rate_hz), scenario.get("grams") / 1000.0)
         elif fam == "chamber-loss":
-            self._gain[self._chamber(scenario)] = 1.0 - scenario.get("percent") / 100.0
+            self._gain[chamber_of(scenario, 3)] = 1.0 - scenario.get("percent") / 100.0
         elif fam == "chamber-leak":
             self._leak = np.zeros(3)
-            self._leak[self._chamber(scenario)] = scenario.get("percent") / 100.0
+            self._leak[chamber_of(scenario, 3)] = scenario.get("percent") / 100.0
         elif fam == "stiffness":
-            pct = scenario.get("percent")
-            if not 10 <= pct <= 1000:
-                raise harness.UserError(f"{scenario.name}: the stiffness percent must be in 10..1000")
-            self._stiffness = pct / 100.0
+            self._stiffness = stiffness_of(scenario)
         self._noise = (scenario.get("mm") if fam == "sensor-noise" else self.settings.noise_mm) / 1000.0
         self._offset = np.zeros(3)
         if fam == "frame-shift":

@@ -3,8 +3,9 @@ Cosserat twins (:mod:`harness_plugins.robots.cosserat`) settle to, without stepp
 
 The rod is the one PyElastica integrates (Gazzola et al., R. Soc. open sci. 2018): a
 reference arc length ``s`` in ``[0, L0]``, clamped at the base, hanging along -z, with the
-directors ``R = (d1 d2 d3)`` (``d3`` the tangent), unshearable here (its shear stiffness is
-two orders above what gravity and the chambers load it with). Per unit reference length:
+directors ``R = (d1 d2 d3)`` (``d3`` the tangent), unshearable here (PyElastica's rod, with
+a shear modulus of 10 E, settles within about 1 mm of these shapes). Per unit reference
+length:
 
 - stretch ``e = |r'|``: the axial force ``n3 = EA (e - 1) - N_a``, the chambers acting as
   axial springs beside the backbone, ``N_a = sum_j F_j`` their pushing force, so
@@ -71,16 +72,20 @@ class RodModel:
         ]
         return torch.tensor(rows, dtype=_F64)
 
+    def section_stiffness(self) -> Tensor:
+        """``B = (EI, EI, GJ)``, the diagonal of the section's bending and twisting stiffness."""
+        return torch.tensor([self.bending_stiffness, self.bending_stiffness, self.torsion_stiffness], dtype=_F64)
+
+    def chamber_couples(self) -> Tensor:
+        """``(k, 3)``: the couple ``c_j x d3`` of a unit force in each chamber, local frame."""
+        c = self.chamber_offsets()
+        return torch.stack([c[:, 1], -c[:, 0], torch.zeros_like(c[:, 0])], dim=1)
+
     def chamber_strains(self, force: Tensor) -> tuple[Tensor, Tensor]:
         """Active strains ``(sigma0 (M,), kappa0 (M, 3))`` of chamber forces ``(M, k)`` in N:
         ``N_a / EA`` and ``B^-1 M_a`` (module docstring); a pushing chamber bends the rod
         away from itself."""
-        c = self.chamber_offsets()
-        couple = torch.stack([c[:, 1], -c[:, 0], torch.zeros_like(c[:, 0])], dim=1)  # c x d3 per chamber
-        sigma0 = force.sum(-1) / self.axial_stiffness
-        b = torch.tensor([self.bending_stiffness, self.bending_stiffness, self.torsion_stiffness], dtype=_F64)
-        kappa0 = (force @ couple) / b
-        return sigma0, kappa0
+        return force.sum(-1) / self.axial_stiffness, (force @ self.chamber_couples()) / self.section_stiffness()
 
 
 # skew(k) = k @ _SKEW, viewed as 3 x 3: the cross-product matrix [k]x.
@@ -119,9 +124,7 @@ class RodStatics:
         self.gravity = float(gravity)
         self.tip_mass = float(tip_mass)
         self.steps = int(steps)
-        self._b_inv = 1.0 / torch.tensor(
-            [rod.bending_stiffness, rod.bending_stiffness, rod.torsion_stiffness], dtype=_F64
-        )
+        self._b_inv = 1.0 / rod.section_stiffness()
         self._g = torch.tensor([0.0, 0.0, -self.gravity], dtype=_F64)
 
     def _force(self, s: float) -> Tensor:

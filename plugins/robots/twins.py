@@ -148,6 +148,34 @@ def box_around(tips: Tensor) -> tuple[tuple[float, float, float], tuple[float, f
     return tuple(float(x) for x in lo), tuple(float(x) for x in hi)  # type: ignore[return-value]
 
 
+def chamber_of(scenario: harness.Scenario, k: int) -> int:
+    """The 0-based chamber a chamber-loss/leak scenario names, checked with its percent."""
+    i, pct = int(scenario.get("chamber")), scenario.get("percent")
+    if not 1 <= i <= k or pct > 100:
+        raise harness.UserError(f"{scenario.name}: chamber must be 1..{k} and percent at most 100")
+    return i - 1
+
+
+def stiffness_of(scenario: harness.Scenario) -> float:
+    """The stiffness factor of a stiffness-<pct> scenario, checked: pct in 10..1000."""
+    pct = scenario.get("percent")
+    if not 10 <= pct <= 1000:
+        raise harness.UserError(f"{scenario.name}: the stiffness percent must be in 10..1000")
+    return pct / 100.0
+
+
+def attach_step(scenario: harness.Scenario, rate_hz: float) -> int:
+    """The control step at which a payload-<g>g-at-<s>s weight is attached: the start of the
+    first control period that begins at or after ``s`` seconds."""
+    return math.ceil(scenario.get("seconds") * rate_hz - 1e-9)
+
+
+def check_payload(scenario: harness.Scenario, robot: str, max_g: float, own_g: float) -> None:
+    """Refuse a payload scenario heavier than ``max_g``, in one line."""
+    if scenario.family in ("payload", "payload-at") and scenario.get("grams") > max_g:
+        raise harness.UserError(f"{scenario.name}: {robot} carries at most {max_g:g} g (its own mass is {own_g:g} g)")
+
+
 def training_defaults(settings: dict[str, Any], robust: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """The spec's ``training_defaults``: ``trpo``'s, and ``trpo-robust``'s with its own on top
     of trpo's, less trpo's shifted episodes (``robust`` sets its own)."""
@@ -338,12 +366,7 @@ class PCCTwin(harness.Robot):
 
     # ------------------------------------------------------------------ scenarios
     def _chamber(self, scenario: harness.Scenario) -> int:
-        """The 0-based chamber a chamber-loss/leak scenario names, checked with its percent."""
-        k = self.nominal.n_chambers
-        i, pct = int(scenario.get("chamber")), scenario.get("percent")
-        if not 1 <= i <= k or pct > 100:
-            raise harness.UserError(f"{scenario.name}: chamber must be 1..{k} and percent at most 100")
-        return i - 1
+        return chamber_of(scenario, self.nominal.n_chambers)
 
     def _arm_for(self, scenario: harness.Scenario) -> PCCArm:
         fam = scenario.family
@@ -355,10 +378,7 @@ class PCCTwin(harness.Robot):
             gain[self._chamber(scenario)] = 1.0 - scenario.get("percent") / 100.0
             return PCCArm(self.modules, gravity=self.gravity, chamber_gain=gain)
         if fam == "stiffness":
-            pct = scenario.get("percent")
-            if not 10 <= pct <= 1000:
-                raise harness.UserError(f"{scenario.name}: the stiffness percent must be in 10..1000")
-            return PCCArm(self.modules, gravity=self.gravity, stiffness_scale=pct / 100.0)
+            return PCCArm(self.modules, gravity=self.gravity, stiffness_scale=stiffness_of(scenario))
         return self.nominal
 
     def _events_for(self, scenario: harness.Scenario) -> None:
@@ -369,17 +389,11 @@ class PCCTwin(harness.Robot):
             leak[self._chamber(scenario)] = scenario.get("percent") / 100.0
             self._leak = leak
         elif scenario.family == "payload-at":
-            seconds = scenario.get("seconds")
             loaded = PCCArm(self.modules, gravity=self.gravity, tip_mass=scenario.get("grams") / 1000.0)
-            # Attached at the start of the first control period that begins at or after `seconds`.
-            self._attach = (math.ceil(seconds * self.spec.control_rate_hz - 1e-9), loaded)
+            self._attach = (attach_step(scenario, self.spec.control_rate_hz), loaded)
 
     def _check_payload(self, scenario: harness.Scenario) -> None:
-        if scenario.family in ("payload", "payload-at") and scenario.get("grams") > self.max_payload_g:
-            raise harness.UserError(
-                f"{scenario.name}: {self.spec.name} carries at most {self.max_payload_g:g} g (its own mass is "
-                f"{1000 * sum(m.mass for m in self.modules):g} g)"
-            )
+        check_payload(scenario, self.spec.name, self.max_payload_g, 1000 * sum(m.mass for m in self.modules))
 
     max_payload_g = 200.0
     """The heaviest payload a scenario may hang (beyond it the PCC model is not an arm)."""
