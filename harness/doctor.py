@@ -45,7 +45,7 @@ EXTRA_USES = {
     "ray": "harness sweep --executor ray",
     "bench": "the stable-baselines3 / sb3-contrib baselines (benchmarks/) and their tests",
     "live": "harness run --live: the running case streamed to Foxglove",
-    "cosserat": "the robot i-support-cr: the I-Support as a Cosserat rod (PyElastica)",
+    "cosserat": "the robots i-support-cr and am-i-support-cr: both arms as Cosserat rods (PyElastica)",
     "test": "the test suite (pytest) and the linter (ruff)",
 }
 

@@ -1,6 +1,7 @@
-"""The Cosserat I-Support (``i-support-cr``): its static solver against closed-form rods,
-PyElastica's settled rods against the static solver, the time step, the pneumatics, the
-scenarios and the harness around it (docs/robots.md, "The Cosserat I-Support")."""
+"""The Cosserat twins (``i-support-cr``, ``am-i-support-cr``): the static solver against
+closed-form rods, PyElastica's settled rods against the static solver, the time step, the
+pneumatics, the scenarios and the harness around them (docs/robots.md, "The Cosserat
+I-Support", "The Cosserat AM-I-Support")."""
 
 from __future__ import annotations
 
@@ -15,7 +16,14 @@ from conftest import cli_env
 
 import harness
 from harness.testing import check_robot
-from harness_plugins.robots.cosserat import CosseratISupport, RodBatch, isupport_rod
+from harness_plugins.robots.cosserat import (
+    CosseratAMISupport,
+    CosseratISupport,
+    RodBatch,
+    am_rods,
+    isupport_rod,
+    module_extremes,
+)
 from harness_plugins.robots.cosserat_statics import RodStatics
 
 F64 = torch.float64
@@ -52,19 +60,19 @@ def test_a_hanging_rod_stretches_under_its_own_weight_as_the_closed_form_says():
 
 @pytest.mark.parametrize("chamber", [0, 1, 2])
 def test_without_gravity_one_chamber_bends_the_rod_into_the_arc_of_its_couple(chamber):
-    # No load but the chamber: e = 1 + F / EA, curvature M_a / EI per stretched length, so an
-    # arc of length L e bending away from the chamber by theta = F d L e / EI.
+    # No load but the chamber: e = 1 + F / EA, curvature M_a / EI per unstretched length, so an
+    # arc of length L e bending away from the chamber by theta = F d L / EI, of radius L e / theta.
     u = [[0.0, 0.0, 0.0]]
     u[0][chamber] = 80.0
     f = forces(u)
     tip = RodStatics(ROD, gravity=0.0).solve(f)[0].numpy()
     force = float(f[0, chamber])
     e = 1.0 + force / ROD.axial_stiffness
-    kappa = force * ROD.chamber_radius / ROD.bending_stiffness
-    theta = kappa * ROD.length * e
+    theta = force * ROD.chamber_radius * ROD.length / ROD.bending_stiffness
+    radius = ROD.length * e / theta
     psi = math.radians(ROD.chamber_angles_deg[chamber])
     away = -np.array([math.cos(psi), math.sin(psi)])
-    expected = np.array([*(away * (1 - math.cos(theta)) / kappa), -math.sin(theta) / kappa])
+    expected = np.array([*(away * (1 - math.cos(theta)) * radius), -math.sin(theta) * radius])
     np.testing.assert_allclose(tip, expected, atol=1e-6)  # 1 um: RK4 in 20 steps on a bend of over 2 rad
 
 
@@ -255,3 +263,112 @@ def test_the_standard_suite_runs_on_it_from_the_command_line(tmp_path):
     assert r.returncode == 0, r.stderr
     rows = (out / "results.csv").read_text().splitlines()
     assert len(rows) == 4 and all(",ok," in row for row in rows[1:])
+
+
+# ---------------------------------------------------------------- the AM-I-Support (am-i-support-cr)
+
+AM_RODS = am_rods(4.4e-5, 0.96)
+
+
+@pytest.fixture(scope="module")
+def am() -> CosseratAMISupport:
+    elastica()
+    return CosseratAMISupport(noise_mm=0.0)
+
+
+def test_two_modules_in_a_row_hang_as_one_rod_of_their_length():
+    # The chain carries each module's weight and the weight below it: with equal modules, the
+    # closed form of one rod of twice the length, e = 1 + mu g (2 L - s) / EA.
+    proximal = AM_RODS[0]
+    g = 9.81
+    ends = RodStatics([proximal, proximal], gravity=g).ends(torch.zeros(1, 6, dtype=F64))[0][0]
+    mu, ea, length = proximal.mass / proximal.length, proximal.axial_stiffness, proximal.length
+    mid = -(length + mu * g * (2 * length * length - length**2 / 2) / ea)
+    tip = -(2 * length + mu * g * (2 * length) ** 2 / (2 * ea))
+    assert ends[:, :2].abs().max() < 1e-12
+    assert abs(float(ends[0, 2]) - mid) < 1e-9 and abs(float(ends[1, 2]) - tip) < 1e-9
+
+
+def test_without_gravity_the_distal_module_carries_on_along_the_bent_proximal_tangent():
+    # Only a proximal chamber pushes: the proximal module is the arc of its couple, the
+    # distal module (no load, no pressure) a straight rod of its rest length along the
+    # proximal end's tangent.
+    f = torch.zeros(1, 6, dtype=F64)
+    f[0, 0] = 5.0
+    pts = RodStatics(AM_RODS, gravity=0.0).solve(f, points=40)[0].numpy()
+    rod = AM_RODS[0]
+    e = 1.0 + 5.0 / rod.axial_stiffness
+    theta = 5.0 * rod.chamber_radius * rod.length / rod.bending_stiffness
+    radius = rod.length * e / theta
+    mid = np.array([-(1 - math.cos(theta)) * radius, 0.0, -math.sin(theta) * radius])
+    tangent = np.array([-math.sin(theta), 0.0, -math.cos(theta)])
+    np.testing.assert_allclose(pts[20], mid, atol=1e-6)
+    np.testing.assert_allclose(pts[40], mid + AM_RODS[1].length * tangent, atol=1e-6)
+
+
+def test_the_am_modules_against_fig_2_4_from_the_geometric_rule_unfitted():
+    # EA from the 47 % elongation at 4 bar; EI = EA d^2 / 2 then gives the bending angle of
+    # one chamber at 4 bar in closed form, theta = F d L / EI: 119.7 deg, 13 % under the
+    # thesis's 137 (the PCC twin fits its own bending stiffness to it).
+    for rod in AM_RODS:
+        elongation, bend = module_extremes(rod, 4e5)
+        force = rod.area * 4e5
+        theta = math.degrees(force * rod.chamber_radius * rod.length / rod.bending_stiffness)
+        assert elongation == pytest.approx(300 * force / rod.axial_stiffness, abs=1e-6)
+        assert bend == pytest.approx(theta, abs=1e-3)  # RK4 in 20 steps: 1e-3 deg is 3 um at the tip
+    assert module_extremes(AM_RODS[0], 4e5)[0] == pytest.approx(47.0, abs=1e-6)
+    assert 119 < module_extremes(AM_RODS[0], 4e5)[1] < 120.5
+
+
+def test_the_am_rod_tracks_its_tip_and_mid_section_from_rest(am):
+    obs = am.reset(0, harness.NOMINAL, 2)
+    assert am.spec.tracked_points == ("tip", "mid") and am.spec.n_actuators == 6
+    assert tuple(obs.shape) == (2, 2, 3)
+    np.testing.assert_allclose(obs[:, 0].numpy(), np.tile(am.spec.rest_position, (2, 1)), atol=1e-12)
+    assert -0.21 < float(obs[0, 1, 2]) < -0.20 and -0.41 < float(obs[0, 0, 2]) < -0.40
+    # A proximal chamber swings the mid-section and, further, the tip; a distal one swings the
+    # tip, and the mid-section leans a little the other way under the moved weight.
+    u = torch.zeros(2, 6, dtype=F64)
+    u[0, 0], u[1, 3] = 60.0, 60.0
+    for _ in range(30):
+        obs = am.step(u)
+    prox, dist = obs[0].numpy(), obs[1].numpy()
+    assert prox[1, 0] < -0.02 and prox[0, 0] < prox[1, 0]
+    assert dist[0, 0] < -0.05 and 0 < dist[1, 0] < 0.25 * abs(dist[0, 0])
+    np.testing.assert_allclose(obs.numpy(), am.steady_state(u).numpy(), atol=2e-3)  # settled near its statics
+
+
+def test_the_am_static_inverse_holds_reachable_tips(am):
+    x = am.sample_reachable(6, np.random.default_rng(1))
+    u = am.static_inverse(x)
+    assert u.shape == (6, 6) and float(u.min()) >= 0 and float(u.max()) <= am.u_high
+    np.testing.assert_allclose(am.steady_state(u)[:, 0].numpy(), x, atol=1e-4)
+
+
+@pytest.mark.slow
+def test_the_am_defaults_pass_their_stress_test_and_a_larger_step_is_refused(am):
+    am._check_stable("nominal", 1.0, always=True)
+    with pytest.raises(harness.UserError, match=r"integrator diverges \(dt_ms=0\.1\); lower dt_ms \(now 0\.1\)"):
+        CosseratAMISupport(dt_ms=0.1)
+
+
+@pytest.mark.slow
+def test_the_am_rod_settles_where_the_static_solver_says():
+    elastica()
+    u = np.array([[0] * 6, [100, 0, 0, 0, 0, 0], [0, 0, 0, 100, 0, 0], [0, 60, 30, 30, 0, 60]], dtype=float)
+    f = u * 4e3 * np.array([r.area for r in AM_RODS for _ in range(3)])
+    expected = RodStatics(AM_RODS, gravity=9.81).solve(torch.tensor(f, dtype=F64), points=2)[:, 1:].numpy()
+    rods = RodBatch(AM_RODS, elements=20, b=len(u), dt=6.25e-5, damping=6.0, gravity=9.81, shear_ratio=10.0)
+    for _ in range(4000):  # 4 s, the forces held
+        rods.actuate(f, 1.0)
+        rods.advance(16)
+    err_mm = np.abs(rods.ends() - expected).max(axis=(1, 2)) * 1000
+    assert err_mm[0] < 0.05, err_mm  # straight: only the discretised stretch
+    # Bent: the discretisation and the shear the solver leaves out, as on the I-Support's rod
+    # (1.2 mm there), on an arm twice as long (3.1 mm with the proximal chamber at 4 bar).
+    assert err_mm.max() < 4.0, err_mm
+
+
+@pytest.mark.slow
+def test_the_am_conforms_to_the_robot_contract(am):
+    check_robot(am)

@@ -37,7 +37,7 @@ from harness.settings import Settings
 SEED = 34
 FIRST_PARTY = "harness_plugins."
 BUILDS = {"robot": 4, "robot-slow": 1}  # robots built per plugin (all values of the others are)
-SLOW = ("am-i-support", "am-i-support-r1", "i-support-cr")  # a build runs a stress test of 3-10 s
+SLOW = ("am-i-support", "am-i-support-r1", "i-support-cr", "am-i-support-cr")  # a build runs a stress test of 3-10 s
 
 
 def _shipped() -> list[tuple[str, str]]:

@@ -1,12 +1,12 @@
 """First-party robots: the physical twins of the thesis's two arms, their realistic
-variants, the I-Support as a Cosserat rod and the learned simulator.
+variants, both arms as Cosserat rods and the learned simulator.
 
 Nothing here imports torch: the records name their factories and settings by import
 path. The implementation: ``pcc.py`` (kinematics and dynamics), ``twins.py`` (the clean
 twins), ``realistic.py`` (the ``-r1`` twins), ``am_inverse.py`` (the AM-I-Support's
 static inverse), ``measurements.py`` (what ``describe()`` measures), ``settings.py``
 (the typed settings, also light), ``lstm_sim.py`` (the learned simulator),
-``cosserat.py`` and ``cosserat_statics.py`` (the Cosserat I-Support on PyElastica, an
+``cosserat.py`` and ``cosserat_statics.py`` (the Cosserat twins on PyElastica, an
 optional extra, and its static solver).
 """
 
@@ -59,9 +59,17 @@ def harness_robots() -> list[harness.RobotRecord]:
             name="i-support-cr",
             factory=f"{_P}.cosserat:CosseratISupport",
             description="I-Support as a Cosserat rod on PyElastica (a second physics; needs harness[cosserat])",
-            version="1",
+            version="2",  # 2: the chambers' couple linear in the unstretched curvature
             capabilities=("static_inverse", "sample_reachable"),
             settings=f"{_S}:CosseratISupportSettings",
+        ),
+        harness.RobotRecord(
+            name="am-i-support-cr",
+            factory=f"{_P}.cosserat:CosseratAMISupport",
+            description="AM-I-Support as two Cosserat rods on PyElastica (tip + mid tracked; needs harness[cosserat])",
+            version="1",
+            capabilities=("static_inverse", "sample_reachable"),
+            settings=f"{_S}:CosseratAMISupportSettings",
         ),
         harness.RobotRecord(
             name="lstm-sim",

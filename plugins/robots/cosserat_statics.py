@@ -4,23 +4,26 @@ Cosserat twins (:mod:`harness_plugins.robots.cosserat`) settle to, without stepp
 The rod is the one PyElastica integrates (Gazzola et al., R. Soc. open sci. 2018): a
 reference arc length ``s`` in ``[0, L0]``, clamped at the base, hanging along -z, with the
 directors ``R = (d1 d2 d3)`` (``d3`` the tangent), unshearable here (PyElastica's rod, with
-a shear modulus of 10 E, settles within about 1 mm of these shapes). Per unit reference
-length:
+a shear modulus of 10 E, settles within about 1 mm of these shapes on the I-Support and 4
+mm on the AM-I-Support's 40 cm). Modules chained base to tip (the AM's two) each have
+their own laws below; the force at ``s`` is the weight of everything below it. Per unit
+reference length:
 
 - stretch ``e = |r'|``: the axial force ``n3 = EA (e - 1) - N_a``, the chambers acting as
   axial springs beside the backbone, ``N_a = sum_j F_j`` their pushing force, so
   ``e = 1 + (n3 + N_a) / EA``;
-- curvature ``kappa`` (per reference length, local frame), ``kappa / e`` per length of the
-  stretched rod: the couple ``m = R (B kappa / e - M_a)``, ``B = diag(EI, EI, GJ)``, with
-  ``M_a = sum_j c_j x F_j d3`` the chambers' couple (chamber ``j`` at ``c_j`` in the
-  cross-section, ``F_j = A_eff p_j``). The rings keep the chambers at the radius ``d``, so
-  the section's stiffness does not change with the stretch (PyElastica's own law, for an
-  incompressible rod, softens it as ``e^-3``; :mod:`~harness_plugins.robots.cosserat`
+- curvature ``kappa`` (per reference length, local frame): the couple ``m = R (B kappa -
+  M_a)``, ``B = diag(EI, EI, GJ)``, with ``M_a = sum_j c_j x F_j d3`` the chambers' couple
+  (chamber ``j`` at ``c_j`` in the cross-section, ``F_j = A_eff p_j``). The rings keep the
+  chambers at ``c_j``, so a chamber's strain is ``e - 1 - (kappa x c_j) . d3``: the spring
+  laws sum to these two, linear in the reference strains (PyElastica's own law, for an
+  incompressible rod, softens the couple as ``e^-3``; :mod:`~harness_plugins.robots.cosserat`
   rescales it to this one);
 - as active strains (``chamber_strains``): ``sigma0 = N_a / EA`` and ``kappa0 = B^-1 M_a``,
-  so that ``e = 1 + sigma0 + n3 / EA`` and ``kappa = e (kappa0 + B^-1 R^T m)``;
+  so that ``e = 1 + sigma0 + n3 / EA`` and ``kappa = kappa0 + B^-1 R^T m``;
 - loads: gravity on the rod's own mass ``mu`` per reference length and a tip mass, so the
-  internal force is known in closed form, ``n(s) = (mu (L0 - s) + m_tip) g`` (g along -z);
+  internal force is known in closed form, ``n(s) = (mu (L0 - s) + m_below + m_tip) g`` (g
+  along -z; ``m_below`` the modules after this one);
 - balance: ``m' = -r' x n``, ``r' = e d3``, ``R' = R [kappa]x``, with ``m(L0) = 0``.
 
 The unknown is the base couple ``m(0)`` (3 numbers per rod): shooting, a Newton solve on
@@ -31,6 +34,7 @@ float64 and batched over rows.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -110,63 +114,93 @@ REST_DIRECTORS = torch.tensor([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.
 
 
 class RodStatics:
-    """Batched static shapes of a :class:`RodModel` (see the module docstring).
+    """Batched static shapes of a :class:`RodModel`, or of modules chained base to tip (the
+    AM-I-Support's two), see the module docstring.
 
     Args:
-        rod: the mechanics.
+        rod: the mechanics, or a sequence of modules; chamber forces are ``(M, k)`` with the
+            modules' chambers in order (``k`` in all).
         gravity: gravitational acceleration along -z (m/s^2).
         tip_mass: a point mass hanging at the tip (kg).
-        steps: RK4 steps along the rod.
+        steps: RK4 steps along each module.
     """
 
-    def __init__(self, rod: RodModel, *, gravity: float, tip_mass: float = 0.0, steps: int = 20) -> None:
-        self.rod = rod
+    def __init__(
+        self, rod: RodModel | Sequence[RodModel], *, gravity: float, tip_mass: float = 0.0, steps: int = 20
+    ) -> None:
+        self.modules = (rod,) if isinstance(rod, RodModel) else tuple(rod)
         self.gravity = float(gravity)
         self.tip_mass = float(tip_mass)
         self.steps = int(steps)
-        self._b_inv = 1.0 / rod.section_stiffness()
+        self.length = sum(m.length for m in self.modules)
+        self.mass = sum(m.mass for m in self.modules)
+        self._b_inv = [1.0 / m.section_stiffness() for m in self.modules]
         self._g = torch.tensor([0.0, 0.0, -self.gravity], dtype=_F64)
+        # Each module's span of arc length, the mass hanging below its end, its chambers' columns.
+        self._start, self._below, self._cols = [], [], []
+        s, col = 0.0, 0
+        for i, m in enumerate(self.modules):
+            k = len(m.chamber_angles_deg)
+            self._start.append(s)
+            self._below.append(sum(x.mass for x in self.modules[i + 1 :]))
+            self._cols.append(slice(col, col + k))
+            s, col = s + m.length, col + k
+        self.n_chambers = col
 
-    def _force(self, s: float) -> Tensor:
-        """The internal force at reference arc length ``s`` (3,)."""
-        mu = self.rod.mass / self.rod.length
-        return (mu * (self.rod.length - s) + self.tip_mass) * self._g
+    def strains(self, force: Tensor) -> list[tuple[Tensor, Tensor]]:
+        """Each module's active strains (:meth:`RodModel.chamber_strains`) for forces ``(M, k)``."""
+        return [m.chamber_strains(force[:, c]) for m, c in zip(self.modules, self._cols, strict=True)]
 
-    def _rates(self, s: float, R: Tensor, m: Tensor, sigma0: Tensor, kappa0: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        n = self._force(s)
-        ea = self.rod.axial_stiffness
+    def _force(self, i: int, s: float) -> Tensor:
+        """The internal force at arc length ``s`` from module ``i``'s base (3,): the weight below."""
+        m = self.modules[i]
+        return (m.mass / m.length * (m.length - s) + self._below[i] + self.tip_mass) * self._g
+
+    def _rates(
+        self, i: int, s: float, R: Tensor, m: Tensor, sigma0: Tensor, kappa0: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        n = self._force(i, s)
         n3 = R[:, :, 2] @ n
-        e = (1.0 + sigma0 + n3 / ea).clamp_min(0.05)
+        e = (1.0 + sigma0 + n3 / self.modules[i].axial_stiffness).clamp_min(0.05)
         m_local = (m.unsqueeze(1) @ R).squeeze(1)
-        kappa = e.unsqueeze(-1) * (kappa0 + self._b_inv * m_local)
+        kappa = kappa0 + self._b_inv[i] * m_local
         dr = e.unsqueeze(-1) * R[:, :, 2]
         dR = R @ _skew(kappa)
         dm = -torch.linalg.cross(dr, n.expand_as(dr))
         return dr, dR, dm
 
-    def integrate(self, m0: Tensor, sigma0: Tensor, kappa0: Tensor, points: int = 0) -> tuple[Tensor, Tensor, Tensor]:
-        """From base couples ``m0 (M, 3)``: the tip couple ``(M, 3)``, the tip ``(M, 3)`` and,
-        when ``points > 0``, ``points + 1`` equally spaced points ``(M, points + 1, 3)``."""
+    def integrate(
+        self, m0: Tensor, strains: list[tuple[Tensor, Tensor]], points: int = 0
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """From base couples ``m0 (M, 3)`` and the modules' :meth:`strains`: the tip couple
+        ``(M, 3)``, the modules' ends ``(M, n_modules, 3)`` (the last is the tip) and, when
+        ``points > 0``, ``points + 1`` equally spaced points ``(M, points + 1, 3)`` (``points``
+        dividing the RK4 steps of the whole rod)."""
         b = m0.shape[0]
-        h = self.rod.length / self.steps
         r = torch.zeros(b, 3, dtype=_F64)
         R = REST_DIRECTORS.expand(b, 3, 3).clone()
         m = m0.clone()
-        every = self.steps // points if points else 0
+        every = self.steps * len(self.modules) // points if points else 0
         out = [r] if points else []
-        for i in range(self.steps):
-            s = i * h
-            k1 = self._rates(s, R, m, sigma0, kappa0)
-            k2 = self._rates(s + h / 2, R + h / 2 * k1[1], m + h / 2 * k1[2], sigma0, kappa0)
-            k3 = self._rates(s + h / 2, R + h / 2 * k2[1], m + h / 2 * k2[2], sigma0, kappa0)
-            k4 = self._rates(s + h, R + h * k3[1], m + h * k3[2], sigma0, kappa0)
-            r = r + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-            R = R + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-            m = m + h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-            if every and (i + 1) % every == 0:
-                out.append(r)
+        ends = []
+        step = 0
+        for i, (mod, (sigma0, kappa0)) in enumerate(zip(self.modules, strains, strict=True)):
+            h = mod.length / self.steps
+            for j in range(self.steps):
+                s = j * h
+                k1 = self._rates(i, s, R, m, sigma0, kappa0)
+                k2 = self._rates(i, s + h / 2, R + h / 2 * k1[1], m + h / 2 * k1[2], sigma0, kappa0)
+                k3 = self._rates(i, s + h / 2, R + h / 2 * k2[1], m + h / 2 * k2[2], sigma0, kappa0)
+                k4 = self._rates(i, s + h, R + h * k3[1], m + h * k3[2], sigma0, kappa0)
+                r = r + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+                R = R + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+                m = m + h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+                step += 1
+                if every and step % every == 0:
+                    out.append(r)
+            ends.append(r)
         pts = torch.stack(out, 1) if points else r.unsqueeze(1)
-        return m, r, pts
+        return m, torch.stack(ends, 1), pts
 
     def solve(self, force: Tensor, points: int = 0, tol: float = 1e-10, iters: int = 30) -> Tensor:
         """Static shapes for chamber forces ``(M, k)`` (N): the tip ``(M, 3)``, or with
@@ -174,44 +208,63 @@ class RodStatics:
         first). Raises ``FloatingPointError`` where Newton does not converge."""
         force = force.to(_F64)
         m0 = self.base_couple(force, None, tol, iters)
-        _, tip, pts = self.integrate(m0, *self.rod.chamber_strains(force), points)
-        return pts if points else tip
+        _, ends, pts = self.integrate(m0, self.strains(force), points)
+        return pts if points else ends[:, -1]
 
     def tips(self, force: Tensor, start: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """The tips ``(M, 3)`` and base couples ``(M, 3)`` for chamber forces ``(M, k)``, Newton
         starting from the base couples ``start`` (of a nearby load) where given."""
-        m0 = self.base_couple(force.to(_F64), start, 1e-10, 30)
-        _, tip, _ = self.integrate(m0, *self.rod.chamber_strains(force.to(_F64)))
-        return tip, m0
+        ends, m0 = self.ends(force, start)
+        return ends[:, -1], m0
+
+    def ends(self, force: Tensor, start: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """The modules' ends ``(M, n_modules, 3)`` and the base couples ``(M, 3)``, as :meth:`tips`."""
+        force = force.to(_F64)
+        m0 = self.base_couple(force, start, 1e-10, 30)
+        _, ends, _ = self.integrate(m0, self.strains(force))
+        return ends, m0
 
     def base_couple(self, force: Tensor, start: Tensor | None, tol: float, iters: int) -> Tensor:
-        """The base couples ``(M, 3)`` that leave the tips free of couple."""
+        """The base couples ``(M, 3)`` that leave the tips free of couple. Raises
+        ``FloatingPointError`` where Newton does not converge."""
         b = force.shape[0]
-        sigma0, kappa0 = self.rod.chamber_strains(force)
-        try:
-            m0 = torch.zeros(b, 3, dtype=_F64) if start is None else start.clone()
-            return self._newton(m0, sigma0, kappa0, tol, iters)
-        except FloatingPointError:
-            # Continuation in the load: each quarter of the chamber forces starts from the
-            # last quarter's base couple, which keeps Newton inside its basin on strongly
-            # bent shapes.
-            m0 = torch.zeros(b, 3, dtype=_F64)
-            for frac in (0.25, 0.5, 0.75, 1.0):
-                m0 = self._newton(m0, *self.rod.chamber_strains(force * frac), tol, iters)
-            return m0
+        m0 = torch.zeros(b, 3, dtype=_F64) if start is None else start.clone()
+        m0, ok = self._newton(m0, self.strains(force), tol, iters)
+        for n in (4, 16):
+            if bool(ok.all()):
+                return m0
+            # Continuation in the load for the rows Newton missed: each n-th of the chamber
+            # forces starts from the last one's base couple, which keeps Newton inside its
+            # basin on strongly bent shapes.
+            rows = torch.nonzero(~ok).squeeze(-1)
+            m = torch.zeros(len(rows), 3, dtype=_F64)
+            for i in range(1, n + 1):
+                m, ok_rows = self._newton(m, self.strains(force[rows] * (i / n)), tol, iters)
+            m0[rows], ok[rows] = m, ok_rows
+        if not bool(ok.all()):
+            raise FloatingPointError("the rod's static solve did not converge")
+        return m0
 
-    def _newton(self, m0: Tensor, sigma0: Tensor, kappa0: Tensor, tol: float, iters: int) -> Tensor:
-        """The base couples for which the tip is free of couple, from ``m0``."""
+    def _newton(
+        self, m0: Tensor, strains: list[tuple[Tensor, Tensor]], tol: float, iters: int
+    ) -> tuple[Tensor, Tensor]:
+        """The base couples for which the tip is free of couple, from ``m0``, and which rows
+        converged ``(M,)``."""
         b = m0.shape[0]
-        scale = self.rod.mass * self.gravity * self.rod.length + 1e-9
+        scale = self.mass * self.gravity * self.length + 1e-9
         eps = 1e-7 * scale
         eye = torch.eye(3, dtype=_F64)
-        rep = (sigma0.repeat(3), kappa0.repeat(3, 1))
-        res, _, _ = self.integrate(m0, sigma0, kappa0)
+        rep = [(sigma0.repeat(3), kappa0.repeat(3, 1)) for sigma0, kappa0 in strains]
+        res, _, _ = self.integrate(m0, strains)
+        # A row whose tip couple has not shrunk by a tenth in 4 iterations is left to the
+        # load continuation of base_couple: once every other row has converged, Newton stops.
+        best = res.norm(dim=-1)
+        stalled = torch.zeros(b, dtype=torch.long)
         for _ in range(iters):
-            if float(res.abs().max()) < tol * scale:
-                return m0
-            rj, _, _ = self.integrate(torch.cat([m0 + eps * eye[j] for j in range(3)]), *rep)
+            done = res.abs().amax(-1) < tol * scale
+            if bool(done.all()) or bool((done | (stalled >= 4)).all()):
+                break
+            rj, _, _ = self.integrate(torch.cat([m0 + eps * eye[j] for j in range(3)]), rep)
             jac = torch.stack([(rj[j * b : (j + 1) * b] - res) / eps for j in range(3)], dim=-1)
             step = torch.linalg.solve(jac, -res.unsqueeze(-1)).squeeze(-1)
             # Backtracking per row: the step is halved until the tip couple shrinks.
@@ -219,12 +272,14 @@ class RodStatics:
             norm = res.norm(dim=-1)
             for _ in range(12):
                 trial = m0 + alpha * step
-                r_new, _, _ = self.integrate(trial, sigma0, kappa0)
+                r_new, _, _ = self.integrate(trial, strains)
                 worse = ~(r_new.norm(dim=-1) < norm) & (norm > tol * scale)
                 if not bool(worse.any()):
                     break
                 alpha = torch.where(worse.unsqueeze(-1), alpha / 2, alpha)
             m0, res = trial, r_new
-        if not bool(torch.isfinite(res).all()) or float(res.abs().max()) > 1e-6 * scale:
-            raise FloatingPointError("the rod's static solve did not converge")
-        return m0
+            norm = res.norm(dim=-1)
+            better = norm < 0.9 * best
+            best = torch.where(better, norm, best)
+            stalled = torch.where(better, 0, stalled + 1)
+        return m0, torch.isfinite(res).all(-1) & (res.abs().amax(-1) <= 1e-6 * scale)

@@ -12,6 +12,7 @@ units for actuations (I-Support: box digits; AM-I-Support: percent of 4 bar).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from harness import Settings, setting
 
@@ -55,15 +56,25 @@ class ISupportSettings(TwinSettings):
     )
 
 
+def _am_actuation_high() -> Any:
+    return setting(100.0, "upper actuation bound in percent of 4 bar", gt=0, le=100)
+
+
+def _am_distal_gain() -> Any:
+    return setting(0.96, "force of the distal module relative to the proximal (Fig. 2.5)", ge=0.5, le=1.5)
+
+
+def _am_area(follows: str) -> Any:
+    return setting(4.4e-5, f"effective chamber area (m^2); {follows} from it through Fig. 2.4", ge=1e-5, le=1e-4)
+
+
 @dataclass(frozen=True)
 class AMISupportSettings(TwinSettings):
     """The AM-I-Support twin (thesis §2.2): percent of 4 bar."""
 
-    actuation_high: float = setting(100.0, "upper actuation bound in percent of 4 bar", gt=0, le=100)
-    distal_gain: float = setting(0.96, "force of the distal module relative to the proximal (Fig. 2.5)", ge=0.5, le=1.5)
-    area: float = setting(
-        4.4e-5, "effective chamber area (m^2); the stiffnesses follow from it through Fig. 2.4", ge=1e-5, le=1e-4
-    )
+    actuation_high: float = _am_actuation_high()
+    distal_gain: float = _am_distal_gain()
+    area: float = _am_area("the stiffnesses follow")
     c_bend: float = setting(40.0, "bending damping per module (N s/m)", ge=0, le=500)
     c_axial: float = setting(20.0, "axial damping per module (N s/m)", ge=0, le=500)
 
@@ -196,6 +207,24 @@ class CosseratISupportSettings(Settings):
     leak_ramp_s: float = setting(
         23.0, "seconds over which a chamber-leak-<i>-<pct> scenario's loss grows from 0 to pct", gt=0, le=3600
     )
+
+
+@dataclass(frozen=True)
+class CosseratAMISupportSettings(CosseratISupportSettings):
+    """The Cosserat-rod AM-I-Support (``am-i-support-cr``): as the I-Support's, actuation in
+    % of 4 bar, and the AM twin's chamber area and distal module."""
+
+    elements: int = setting(20, "elements of each module's rod", ge=6, le=100)
+    dt_ms: float = setting(
+        0.0625,
+        "the integrator's step (ms), a divisor of the 100 ms period; the default is the largest whose tip stays "
+        "within 0.1 mm of a 10x finer step's and that passes the stress test (docs/robots.md)",
+        ge=0.002,
+        le=5,
+    )
+    actuation_high: float = _am_actuation_high()
+    distal_gain: float = _am_distal_gain()
+    area: float = _am_area("the axial stiffness follows")
 
 
 @dataclass(frozen=True)

@@ -121,6 +121,12 @@ ROBUST_TRAINING = {
 }
 
 
+# How each arm's commands map to pressure (the box's units): §2.1, digits 0-255 -> 0-1.5
+# bar; §2.2, 0-4 bar as 0-100 %.
+I_SUPPORT_PA_PER_UNIT, I_SUPPORT_SUPPLY_PA = 1.5 * BAR / 255.0, 1.5 * BAR
+AM_PA_PER_UNIT, AM_SUPPLY_PA = 4.0 * BAR / 100.0, 4.0 * BAR
+
+
 def am_module(area: float, gain: float, c_bend: float, c_axial: float, base: Module = AM_MODULE) -> Module:
     """An AM module whose stiffness reproduces Fig. 2.4 for force scale ``area * 4 bar``."""
     F = area * 4.0 * BAR
@@ -552,8 +558,8 @@ class ISupport(PCCTwin):
             modules,
             name=name,
             units="digits",
-            pa_per_unit=1.5 * BAR / 255.0,  # §2.1: digits 0-255 -> 0-1.5 bar
-            supply_pa=1.5 * BAR,
+            pa_per_unit=I_SUPPORT_PA_PER_UNIT,
+            supply_pa=I_SUPPORT_SUPPLY_PA,
             tracked=("tip",),
             # A 4 cm circle 4 cm below rest: inside the reachable set with margin (at that
             # depth, radii up to ~6 cm are held with 0-100 digits; nearer rest, bending
@@ -593,8 +599,8 @@ class AMISupport(PCCTwin):
             modules,
             name=name,
             units="percent of 4 bar",
-            pa_per_unit=4.0 * BAR / 100.0,  # §2.2: 0-4 bar as 0-100 %
-            supply_pa=4.0 * BAR,
+            pa_per_unit=AM_PA_PER_UNIT,
+            supply_pa=AM_SUPPLY_PA,
             tracked=("tip", "mid"),
             trajectory_size=0.15,
             trajectory_depth=0.03,
