@@ -136,15 +136,15 @@ class RodStatics:
         self.mass = sum(m.mass for m in self.modules)
         self._b_inv = [1.0 / m.section_stiffness() for m in self.modules]
         self._g = torch.tensor([0.0, 0.0, -self.gravity], dtype=_F64)
-        # Each module's span of arc length, the mass hanging below its end, its chambers' columns.
-        self._start, self._below, self._cols = [], [], []
-        s, col = 0.0, 0
+        # Each module's mass hanging below its end and its chambers' columns in the forces.
+        self._below: list[float] = []
+        self._cols: list[slice] = []
+        col = 0
         for i, m in enumerate(self.modules):
             k = len(m.chamber_angles_deg)
-            self._start.append(s)
             self._below.append(sum(x.mass for x in self.modules[i + 1 :]))
             self._cols.append(slice(col, col + k))
-            s, col = s + m.length, col + k
+            col += k
         self.n_chambers = col
 
     def strains(self, force: Tensor) -> list[tuple[Tensor, Tensor]]:
