@@ -84,10 +84,10 @@ def statics(name: str) -> None:
     else:
         u = np.array([[0, 0, 0], [100, 0, 0], [0, 60, 30], [100, 100, 100], [100, 100, 0], [50, 20, 0]], dtype=float)
     f = u * robot.pa_per_unit * robot._areas
-    expected = RodStatics(robot.rods_of_arm, gravity=9.81).solve(torch.tensor(f, dtype=F64)).numpy()
+    expected = RodStatics(robot.arm.modules, gravity=9.81).solve(torch.tensor(f, dtype=F64)).numpy()
     s = robot.settings
     rods = RodBatch(
-        robot.rods_of_arm,
+        robot.arm.modules,
         elements=s.elements,
         b=len(u),
         dt=s.dt_ms / 1000,

@@ -388,7 +388,6 @@ class CosseratTwin(harness.Robot):
         _elastica()
         arm = self.arm = self._arm(s)
         self.name = arm.name
-        self.rods_of_arm = arm.modules
         self.n_chambers = sum(len(m.chamber_angles_deg) for m in arm.modules)
         # Each chamber's force per pascal, the modules' chambers in order.
         self._areas = np.concatenate([[m.area] * len(m.chamber_angles_deg) for m in arm.modules])
@@ -447,7 +446,7 @@ class CosseratTwin(harness.Robot):
         if b not in self._batches:
             s = self.settings
             self._batches[b] = RodBatch(
-                self.rods_of_arm,
+                self.arm.modules,
                 elements=s.elements,
                 b=b,
                 dt=self.dt,
@@ -595,29 +594,20 @@ class CosseratTwin(harness.Robot):
             ramp = min((self._t + 0.5) / self.control_rate_hz / s.leak_ramp_s, 1.0)
             gain = gain * (1.0 - self._leak * ramp)
         target = np.clip(actuation.to(_F64).numpy() * self.pa_per_unit, 0.0, self.supply_pa)
-        p = self._period(rods, self._p, self._prev, target, gain, self._stiffness)
+        h = self.chunk * self.dt
+        fill, exhaust = math.exp(-h / s.pressure_tau), math.exp(-h / s.exhaust_tau)
+        max_dp = s.flow_limit_bar_s * BAR * h if s.flow_limit_bar_s > 0 else math.inf
+        p = self._p
+        for c in range(self.steps_per_period // self.chunk):
+            cmd = self._prev if (c + 0.5) * h < s.delay_s else target
+            decay = np.where(cmd > p, fill, exhaust)
+            p = p + np.clip((cmd - p) * (1.0 - decay), -max_dp, max_dp)
+            rods.actuate(self._areas * p * gain, self._stiffness)
+            rods.advance(self.chunk)
         rods.check_finite(self.spec.name)
         self._p, self._prev = p, target
         self._t += 1
         return self._observe(rods.ends())
-
-    def _period(
-        self, rods: RodBatch, p: np.ndarray, prev: np.ndarray, target: np.ndarray, gain: np.ndarray, stiffness: float
-    ) -> np.ndarray:
-        """One control period: the pneumatics (module docstring) drive the chamber pressures
-        ``p (b, k)`` towards the previous period's target ``prev`` until the delay has passed,
-        then towards ``target`` (Pa), and the rods follow; the pressures at its end."""
-        s = self.settings
-        h = self.chunk * self.dt
-        fill, exhaust = math.exp(-h / s.pressure_tau), math.exp(-h / s.exhaust_tau)
-        max_dp = s.flow_limit_bar_s * BAR * h if s.flow_limit_bar_s > 0 else math.inf
-        for c in range(self.steps_per_period // self.chunk):
-            cmd = prev if (c + 0.5) * h < s.delay_s else target
-            decay = np.where(cmd > p, fill, exhaust)
-            p = p + np.clip((cmd - p) * (1.0 - decay), -max_dp, max_dp)
-            rods.actuate(self._areas * p * gain, stiffness)
-            rods.advance(self.chunk)
-        return p
 
     # ------------------------------------------------------------------ capabilities
     def steady_state(self, actuation: Any) -> Tensor:
@@ -748,7 +738,7 @@ class CosseratAMISupport(CosseratTwin):
         """:meth:`CosseratTwin.describe` plus Fig. 2.4 per module (:func:`module_extremes`)."""
         out = super().describe()
         for i, label in enumerate(("proximal", "distal")):
-            el, bend = module_extremes(self.rods_of_arm[i], self.supply_pa)
+            el, bend = module_extremes(self.arm.modules[i], self.supply_pa)
             out[f"{label}_elongation_pct"] = el
             out[f"{label}_bending_deg"] = bend
         return out
